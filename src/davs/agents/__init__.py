@@ -1,0 +1,1 @@
+"""Policies and agents that act in the bag environments (they sit above envs and geometry)."""

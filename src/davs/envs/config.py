@@ -1,0 +1,178 @@
+"""Configuration of the bag environments: one frozen, JSON-serialisable dataclass.
+
+The same object is the ``gym.make`` keyword set, the CLI's options and the logged
+hyperparameters: ``CubeBagConfig(**json.load(f))`` rebuilds what ``config.to_dict()`` wrote.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["ALLOWED", "CubeBagConfig"]
+
+#: allowed values of the string options
+ALLOWED: dict[str, tuple[str, ...]] = {
+    "camera_birth": ("fixed", "random"),
+    "ee_birth": ("fixed", "random"),
+    "dynamics": ("seen", "new"),
+    "shape": ("train", "unseen"),
+}
+
+
+def _pair(name: str, v: Any) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in v)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a pair of numbers (low, high), got {v!r}") from exc
+    if not (math.isfinite(a) and math.isfinite(b) and a < b):
+        raise ValueError(f"{name} must be finite with low < high, got {v!r}")
+    return a, b
+
+
+@dataclass(frozen=True)
+class CubeBagConfig:
+    """Every knob of ``CubeBagClean-v0`` / ``CubeBagObst-v0`` (units: scene units, s, deg).
+
+    Attributes:
+        obstacle: add the circular obstacle (CubeBagObst).
+        camera_birth: ``"fixed"`` (the side pose ``camera_fixed_deg``, cube hidden) or
+            ``"random"`` (uniform pitch/yaw within the limits, redrawn if already solved).
+        ee_birth: ``"fixed"`` (handle lowered ``ee_fixed_offset`` from its rest pose, bag
+            pinched) or ``"random"`` (uniform in ``ee_random_low..ee_random_high`` offsets).
+        dynamics: ``"seen"`` (default stiffness) or ``"new"`` (stiffness and damping drawn
+            from ``new_elastic_range`` and ``new_damping_range``).
+        shape: ``"train"`` or ``"unseen"`` (one of 36 held-out shapes, drawn from the seed).
+        bag_mesh: path to an OBJ tote used instead of the generated one.
+        image_size: side of the square depth/heatmap images (>= 36 for the Nature CNN).
+        max_steps: ``T_max``; reaching it truncates the episode.
+        sphere_radius: camera sphere radius r.
+        fov_deg: vertical field of view.
+        pitch_limits_deg, yaw_limits_deg: camera limits (the paper's robot: [-89, -30] and
+            [45, 135]).
+        camera_fixed_deg: fixed birth ``(pitch, yaw)``.
+        camera_max_step_deg: the largest geodesic camera step per action.
+        depth_range: ``(near, far)`` of the uint8 depth quantisation (units).
+        ee_max_speed: end-effector speed for an action component of 1 (units/s).
+        ee_box_low, ee_box_high: end-effector box, offsets from the right handle's rest pose.
+        ee_fixed_offset: fixed birth, offset from the rest pose.
+        ee_random_low, ee_random_high: random birth box (offsets; a sub-box of the EE box
+            that the reset can reach quickly).
+        success_cube_fraction: cube pixels over image pixels needed for success.
+        success_ring_fraction: visible fraction of the rim vertices needed for success.
+        shaping_rigid, shaping_ring: size of the two potential-based terms at the success
+            thresholds (their sums over an episode telescope to about these values).
+        final_scale: ``lambda_f = final_scale * (T_max - t)``.
+        max_stretch: cloth edge stretch above which the step counts as a blow-up.
+        max_step_seconds: wall time of one action above which it counts as runaway.
+        new_elastic_range, new_damping_range: ranges for ``dynamics="new"``.
+    """
+
+    obstacle: bool = False
+    camera_birth: str = "fixed"
+    ee_birth: str = "fixed"
+    dynamics: str = "seen"
+    shape: str = "train"
+    bag_mesh: str | None = None
+    image_size: int = 64
+    max_steps: int = 200
+    sphere_radius: float = 3.0
+    fov_deg: float = 45.0
+    pitch_limits_deg: tuple[float, float] = (-89.0, -30.0)
+    yaw_limits_deg: tuple[float, float] = (45.0, 135.0)
+    camera_fixed_deg: tuple[float, float] = (-35.0, 60.0)
+    camera_max_step_deg: float = 5.0
+    depth_range: tuple[float, float] = (0.5, 6.5)
+    ee_max_speed: float = 2.0
+    ee_box_low: tuple[float, float, float] = (-0.4, -0.1, -0.6)
+    ee_box_high: tuple[float, float, float] = (0.4, 1.4, 0.4)
+    ee_fixed_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ee_random_low: tuple[float, float, float] = (-0.25, -0.1, -0.5)
+    ee_random_high: tuple[float, float, float] = (0.25, 0.5, 0.1)
+    success_cube_fraction: float = 0.022
+    success_ring_fraction: float = 0.5
+    shaping_rigid: float = 5.0
+    shaping_ring: float = 5.0
+    final_scale: float = 100.0
+    max_stretch: float = 3.0
+    max_step_seconds: float = 2.0
+    new_elastic_range: tuple[float, float] = (60.0, 160.0)
+    new_damping_range: tuple[float, float] = (0.05, 0.4)
+
+    def __post_init__(self) -> None:
+        for key, allowed in ALLOWED.items():
+            v = getattr(self, key)
+            if v not in allowed:
+                raise ValueError(f"{key}={v!r} is not allowed; choose one of {list(allowed)}")
+        if not isinstance(self.image_size, int) or not (36 <= self.image_size <= 512):
+            raise ValueError(f"image_size must be an int in [36, 512], got {self.image_size!r}")
+        if not isinstance(self.max_steps, int) or self.max_steps < 1:
+            raise ValueError(f"max_steps must be a positive int, got {self.max_steps!r}")
+        pairs = ("pitch_limits_deg", "yaw_limits_deg", "depth_range", "new_elastic_range",
+                 "new_damping_range")
+        for name in pairs:
+            object.__setattr__(self, name, _pair(name, getattr(self, name)))
+        lo, hi = self.pitch_limits_deg
+        if lo < -89.999 or hi > -1.0:
+            raise ValueError(
+                f"pitch_limits_deg must lie in [-89.999, -1] (above the focus), got {(lo, hi)}"
+            )
+        cam = tuple(float(x) for x in self.camera_fixed_deg)
+        if len(cam) != 2 or not (lo <= cam[0] <= hi) or not (
+            self.yaw_limits_deg[0] <= cam[1] <= self.yaw_limits_deg[1]
+        ):
+            raise ValueError(f"camera_fixed_deg {cam} must lie within the camera limits")
+        object.__setattr__(self, "camera_fixed_deg", cam)
+        for name in ("ee_box_low", "ee_box_high", "ee_fixed_offset", "ee_random_low",
+                     "ee_random_high"):
+            v = tuple(float(x) for x in getattr(self, name))
+            if len(v) != 3 or not all(math.isfinite(x) for x in v):
+                raise ValueError(f"{name} must be 3 finite numbers, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        for a, b, what in (
+            (self.ee_box_low, self.ee_box_high, "EE box"),
+            (self.ee_random_low, self.ee_random_high, "EE random birth box"),
+        ):
+            if any(x >= y for x, y in zip(a, b, strict=True)):
+                raise ValueError(f"{what}: every low must be below its high")
+        for v, name in ((self.ee_fixed_offset, "ee_fixed_offset"),
+                        (self.ee_random_low, "ee_random_low"),
+                        (self.ee_random_high, "ee_random_high")):
+            if any(x < lo_ or x > hi_ for x, lo_, hi_ in zip(v, self.ee_box_low,
+                                                             self.ee_box_high, strict=True)):
+                raise ValueError(f"{name} must lie inside the EE box")
+        positive = ("sphere_radius", "fov_deg", "camera_max_step_deg", "ee_max_speed",
+                    "success_cube_fraction", "success_ring_fraction", "final_scale",
+                    "max_stretch", "max_step_seconds")
+        for name in positive:
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        if self.success_cube_fraction >= 1 or self.success_ring_fraction > 1:
+            raise ValueError("success fractions must be below 1")
+        if self.fov_deg >= 170:
+            raise ValueError("fov_deg must be below 170")
+        for name in ("shaping_rigid", "shaping_ring"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a non-negative finite number, got {v!r}")
+
+    # ------------------------------------------------------------------ (de)serialisation
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (tuples become lists)."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) }
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> CubeBagConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown options: {unknown}; known: {sorted(names)}")
+        return cls(**d)
+
+    def replace(self, **changes: Any) -> CubeBagConfig:
+        return dataclasses.replace(self, **changes)

@@ -1,0 +1,484 @@
+"""CubeBagClean-v0 and CubeBagObst-v0: find a cube inside a cloth bag with a moving camera.
+
+The env composes a :class:`~davs.sim.scene.BagScene` (physics and rendering), a
+:class:`~davs.envs.camera.SphereCamera` (the perceiver), the end-effector controller of the
+scene (the actor), the rim vertices as structure of interest (SOI), the perception module
+and the pure reward function of :mod:`davs.envs.reward`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from davs import perception
+from davs.envs.camera import SphereCamera
+from davs.envs.config import CubeBagConfig
+from davs.envs.reward import Visibility, is_success, reward
+from davs.sim.bag_mesh import BagMesh, generate_bag, load_bag_obj, training_shape, unseen_shapes
+from davs.sim.scene import BagScene, SceneParams, SimFailure
+
+__all__ = ["CubeBagCleanEnv", "CubeBagEnv", "CubeBagObstEnv"]
+
+log = logging.getLogger(__name__)
+
+# Reset: physics steps per settling chunk, and limits of the settling phase.
+_SETTLE_CHUNK = 5
+_SETTLE_MAX_STEPS = 320
+_SETTLE_MIN_STEPS = 120
+_CUBE_DROP_SPEED = 3.0  # units/s downward at release, to keep the drop short
+_MAX_BIRTH_TRIES = 50
+
+
+@dataclass
+class _Frame:
+    """Everything observed at one step (kept to build obs and info)."""
+
+    obs: dict[str, np.ndarray]
+    vis: Visibility
+    ring_mask: np.ndarray
+    ring_pixels: np.ndarray
+    cube_pixels: int
+    soi_world: np.ndarray
+
+
+class CubeBagEnv(gym.Env):
+    """Base class of the two bag tasks; see :class:`CubeBagCleanEnv` for the task sheet."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    _OBSTACLE = False
+
+    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode={render_mode!r}; choose one of [None, 'rgb_array']")
+        if "obstacle" in kwargs:
+            raise ValueError("'obstacle' is set by the env id (CubeBagClean / CubeBagObst)")
+        self.config = CubeBagConfig.from_dict({**kwargs, "obstacle": self._OBSTACLE})
+        self.render_mode = render_mode
+        cfg = self.config
+        self._external_mesh: BagMesh | None = None
+        if cfg.bag_mesh is not None:
+            self._external_mesh = load_bag_obj(cfg.bag_mesh)  # ValueError on a bad mesh
+        self._unseen = unseen_shapes()
+        n = cfg.image_size
+        self.observation_space = spaces.Dict(
+            {
+                "image": spaces.Box(0, 255, (2, n, n), dtype=np.uint8),
+                "ee": spaces.Box(-1.0, 1.0, (3,), dtype=np.float32),
+                "camera": spaces.Box(-1.0, 1.0, (2,), dtype=np.float32),
+            }
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
+        self._scene = BagScene()
+        self._camera: SphereCamera | None = None
+        self._frame: _Frame | None = None
+        self._t = 0
+        self._done = True
+        self._episode_info: dict[str, Any] = {}
+        self._timing = {"physics": 0.0, "render": 0.0, "perception": 0.0, "reward": 0.0}
+        #: wall time of the last reset and step (kept out of ``info`` so that it stays
+        #: deterministic)
+        self.last_reset_seconds = 0.0
+        self.last_step_seconds = 0.0
+
+    # ------------------------------------------------------------------ scene draws
+    def _draw_scene(self, rng: np.random.Generator) -> tuple[BagMesh, SceneParams, dict]:
+        """Draw shape and dynamics from ``rng`` (always the same number of draws)."""
+        cfg = self.config
+        shape_index = int(rng.integers(len(self._unseen)))
+        elastic = float(rng.uniform(*cfg.new_elastic_range))
+        damping = float(rng.uniform(*cfg.new_damping_range))
+        if self._external_mesh is not None:
+            mesh = self._external_mesh
+            shape_desc = {"bag_mesh": cfg.bag_mesh}
+        elif cfg.shape == "unseen":
+            shape = self._unseen[shape_index]
+            mesh = generate_bag(shape)
+            shape_desc = {"shape_index": shape_index, **shape.__dict__}
+        else:
+            mesh = generate_bag(training_shape())
+            shape_desc = {"shape_index": -1, **training_shape().__dict__}
+        params = SceneParams(obstacle=cfg.obstacle)
+        if cfg.dynamics == "new":
+            params = SceneParams(
+                obstacle=cfg.obstacle, elastic_stiffness=elastic, damping_stiffness=damping
+            )
+        return mesh, params, shape_desc
+
+    def _bottom_vertices(self, mesh: BagMesh) -> np.ndarray:
+        z = mesh.vertices[:, 2]
+        h = float(np.ptp(z))
+        return np.flatnonzero(z <= z.min() + 0.05 * h)
+
+    def _build(self, rng: np.random.Generator) -> dict[str, Any]:
+        """Load the scene, drop the cube, move the EE to its birth pose and settle."""
+        cfg = self.config
+        mesh, params, shape_desc = self._draw_scene(rng)
+        rest_handle = mesh.vertices[mesh.right_handle].mean(axis=0) + [0, 0, params.bag_base_z]
+        low = rest_handle + np.asarray(cfg.ee_box_low)
+        high = rest_handle + np.asarray(cfg.ee_box_high)
+        # Draws in a fixed order: cube (x, y, height, yaw), EE random offset.
+        extent = np.ptp(mesh.vertices[mesh.rim], axis=0)
+        rim_z = params.bag_base_z + float(mesh.vertices[mesh.rim, 2].mean())
+        cube_xy = rng.uniform(-1.0, 1.0, size=2) * np.array([0.25 * extent[0], 0.02])
+        cube_h = float(rng.uniform(0.1, 0.4))
+        cube_yaw = float(rng.uniform(0.0, math.pi / 2))
+        ee_rand = rng.uniform(cfg.ee_random_low, cfg.ee_random_high)
+        offset = np.asarray(cfg.ee_fixed_offset) if cfg.ee_birth == "fixed" else ee_rand
+        ee_target = rest_handle + offset
+
+        sc = self._scene
+        sc.load(mesh, params, low, high)
+        height = float(np.ptp(mesh.vertices[:, 2]))
+        sc.spawn_cube(np.array([cube_xy[0], cube_xy[1], rim_z + cube_h]), cube_yaw)
+        # The cube passes the (pinched) opening without contact, as if it had been dropped
+        # into an open bag; contact is enabled once it is inside the lower half of the bag.
+        sc.set_cube_collisions(False)
+        sc.set_cube_velocity(np.array([0.0, 0.0, -_CUBE_DROP_SPEED]))
+        n, colliding = 0, False
+        while n < _SETTLE_MAX_STEPS:
+            ee = sc.ee_world()
+            v = np.clip((ee_target - ee) * 10.0, -cfg.ee_max_speed, cfg.ee_max_speed)
+            sc.step(v, n_steps=_SETTLE_CHUNK)
+            n += _SETTLE_CHUNK
+            cube = sc.cube_world()
+            if not colliding and cube[2] < params.bag_base_z + 0.35 * height:
+                # Land softly: a hard landing sets the hanging bag bouncing for seconds.
+                sc.set_cube_velocity(np.array([0.0, 0.0, -0.5]))
+                sc.set_cube_collisions(True)
+                colliding = True
+            if (
+                n >= _SETTLE_MIN_STEPS
+                and colliding
+                and np.linalg.norm(sc.cube_velocity()) < 0.15
+                and np.linalg.norm(ee_target - ee) < 0.02
+            ):
+                break
+        nodes = sc.bag_nodes_world()
+        if not colliding:
+            raise SimFailure("cube did not fall into the bag during reset")
+        sc.check(nodes, cfg.max_stretch, bag_box_margin=0.0)
+        bottom = nodes[self._bottom_vertices(mesh)]
+        focus = bottom.mean(axis=0)
+        return {
+            "mesh": mesh,
+            "params": params,
+            "shape": shape_desc,
+            "focus": focus,
+            "settle_steps": n,
+        }
+
+    # ------------------------------------------------------------------ observation
+    def _observe(self) -> _Frame:
+        cfg = self.config
+        cam = self._camera
+        sc = self._scene
+        n = cfg.image_size
+        view = cam.view_matrix()
+        proj = cam.projection_matrix()
+        depth, seg, _ = sc.render(view, proj, n, n, cam.near, cam.far)
+        t0 = time.perf_counter()
+        nodes = sc.bag_nodes_world()
+        soi = nodes[sc.mesh.rim]
+        mask, pix = perception.visible_points(soi, depth, view, proj)
+        heat = perception.soi_heatmap(pix, mask, n, n)
+        cube_px = perception.count_pixels(seg, sc.cube_id)
+        image = np.stack([perception.quantize_depth(depth, *cfg.depth_range), heat])
+        obs = {
+            "image": image,
+            "ee": self._normalized_ee(),
+            "camera": np.clip(cam.normalized_pose(), -1.0, 1.0),
+        }
+        vis = Visibility(
+            cube_fraction=cube_px / float(n * n),
+            ring_visible=int(mask.sum()),
+            ring_total=len(mask),
+            camera_cube_distance=float(np.linalg.norm(cam.position_world - sc.cube_world())),
+        )
+        self._timing["perception"] += time.perf_counter() - t0
+        return _Frame(obs, vis, mask, pix, cube_px, soi)
+
+    def _normalized_ee(self) -> np.ndarray:
+        sc = self._scene
+        x = 2.0 * (sc.ee_world() - sc.ee_low) / (sc.ee_high - sc.ee_low) - 1.0
+        return np.clip(x, -1.0, 1.0).astype(np.float32)
+
+    def _info(self, frame: _Frame) -> dict[str, Any]:
+        cfg = self.config
+        cam = self._camera
+        return {
+            "success": is_success(frame.vis, cfg.success_cube_fraction, cfg.success_ring_fraction),
+            "cube_pixels": frame.cube_pixels,
+            "cube_fraction": frame.vis.cube_fraction,
+            "ring_visible": frame.vis.ring_visible,
+            "ring_fraction": frame.vis.ring_fraction,
+            "ring_visible_mask": frame.ring_mask.copy(),
+            "ring_pixels": np.nan_to_num(frame.ring_pixels, nan=-1.0),
+            "soi_world": frame.soi_world.copy(),
+            "camera_world": cam.position_world,
+            "focus_world": cam.focus_world.copy(),
+            "sphere_radius": cam.radius,
+            "camera_pitch_yaw": np.array([cam.pitch_rad, cam.yaw_rad]),
+            "pitch_limits": np.array(cam.pitch_limits_rad),
+            "yaw_limits": np.array(cam.yaw_limits_rad),
+            "camera_max_step": cam.max_step_rad,
+            "ee_world": self._scene.ee_world(),
+            "cube_world": self._scene.cube_world(),
+            "t": self._t,
+            **{k: (dict(v) if isinstance(v, dict) else v) for k, v in self._episode_info.items()},
+        }
+
+    # ------------------------------------------------------------------ gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        rng = self.np_random
+        cfg = self.config
+        t0 = time.perf_counter()
+        last_exc: Exception | None = None
+        for attempt in range(3):
+            try:
+                built = self._build(rng)
+                break
+            except SimFailure as exc:  # a rare bad drop: draw the scene again
+                last_exc = exc
+                log.warning("reset attempt %d failed (%s); redrawing the scene", attempt, exc)
+        else:
+            raise RuntimeError(f"could not build a valid scene: {last_exc}")
+        plim = tuple(math.radians(x) for x in cfg.pitch_limits_deg)
+        ylim = tuple(math.radians(x) for x in cfg.yaw_limits_deg)
+        self._camera = SphereCamera(
+            focus_world=built["focus"],
+            radius=cfg.sphere_radius,
+            pitch_rad=math.radians(cfg.camera_fixed_deg[0]),
+            yaw_rad=math.radians(cfg.camera_fixed_deg[1]),
+            pitch_limits_rad=plim,
+            yaw_limits_rad=ylim,
+            max_step_rad=math.radians(cfg.camera_max_step_deg),
+            fov_deg=cfg.fov_deg,
+        )
+        self._t = 0
+        tries = 0
+        frame = None
+        if cfg.camera_birth == "fixed":
+            frame = self._observe()
+        else:
+            for tries in range(1, _MAX_BIRTH_TRIES + 1):  # noqa: B007 - reported in info
+                self._camera.pitch_rad = float(rng.uniform(*plim))
+                self._camera.yaw_rad = float(rng.uniform(*ylim))
+                frame = self._observe()
+                ok = is_success(frame.vis, cfg.success_cube_fraction, cfg.success_ring_fraction)
+                if not ok:
+                    break
+        self._frame = frame
+        self._done = False
+        self._episode_info = {
+            "shape": built["shape"],
+            "elastic_stiffness": built["params"].elastic_stiffness,
+            "damping_stiffness": built["params"].damping_stiffness,
+            "settle_steps": built["settle_steps"],
+        }
+        info = self._info(frame)
+        self.last_reset_seconds = time.perf_counter() - t0
+        info["camera_birth_tries"] = tries
+        return self._copy_obs(frame.obs), info
+
+    @staticmethod
+    def _copy_obs(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {k: v.copy() for k, v in obs.items()}
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        if self._frame is None:
+            raise RuntimeError("call reset() before step()")
+        if self._done:
+            raise RuntimeError("the episode has ended; call reset()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (5,):
+            raise ValueError(f"action must have shape (5,), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        a = np.clip(a, -1.0, 1.0)
+        cfg = self.config
+        sc = self._scene
+        self._t += 1
+        t0 = time.perf_counter()
+        failure: str | None = None
+        prev = self._frame
+        phys0 = sc.time_physics
+        try:
+            self._camera.move(float(a[3]), float(a[4]))
+            sc.step(a[:3] * cfg.ee_max_speed)
+            sc.check(sc.bag_nodes_world(), cfg.max_stretch, bag_box_margin=0.3)
+            if sc.time_physics - phys0 > cfg.max_step_seconds:
+                raise SimFailure(
+                    f"runaway step time {sc.time_physics - phys0:.2f} s "
+                    f"> {cfg.max_step_seconds:.2f} s"
+                )
+            frame = self._observe()
+            for v in frame.obs.values():
+                if not np.all(np.isfinite(v)):
+                    raise SimFailure("non-finite observation")
+        except SimFailure as exc:
+            failure = str(exc)
+        if failure is not None:
+            # End cleanly: keep the last valid observation, no reward, report why.
+            self._done = True
+            info = self._info(prev)
+            info.update(
+                sim_failure=failure,
+                success=False,
+                reward_terms={"rigid": 0.0, "ring": 0.0, "final": 0.0},
+            )
+            log.warning("simulation failure at t=%d: %s", self._t, failure)
+            return self._copy_obs(prev.obs), 0.0, False, True, info
+        t1 = time.perf_counter()
+        r, terms = reward(
+            prev.vis,
+            frame.vis,
+            self._t,
+            t_max=cfg.max_steps,
+            radius=cfg.sphere_radius,
+            cube_threshold=cfg.success_cube_fraction,
+            ring_threshold=cfg.success_ring_fraction,
+            shaping_rigid=cfg.shaping_rigid,
+            shaping_ring=cfg.shaping_ring,
+            final_scale=cfg.final_scale,
+        )
+        self._timing["reward"] += time.perf_counter() - t1
+        self._frame = frame
+        info = self._info(frame)
+        info["reward_terms"] = terms
+        info["sim_failure"] = None
+        self.last_step_seconds = time.perf_counter() - t0
+        terminated = bool(info["success"])
+        truncated = (not terminated) and self._t >= cfg.max_steps
+        self._done = terminated or truncated
+        return self._copy_obs(frame.obs), float(r), terminated, truncated, info
+
+    # ------------------------------------------------------------------ extras
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: the camera's colour view beside a third-person view, (H, 2H, 3)."""
+        if self.render_mode != "rgb_array" or self._camera is None:
+            return None
+        return np.concatenate([self.camera_rgb(160), self.third_person_rgb(160)], axis=1)
+
+    def camera_rgb(self, size: int = 160) -> np.ndarray:
+        """``(size, size, 3)`` uint8 colour image from the perceiver's pose."""
+        cam = self._camera
+        _, _, rgb = self._scene.render(
+            cam.view_matrix(), cam.projection_matrix(), size, size, cam.near, cam.far, rgb=True
+        )
+        return rgb
+
+    def third_person_rgb(self, size: int = 160) -> np.ndarray:
+        """``(size, size, 3)`` uint8 view of the whole scene from a fixed pose (+x, above)."""
+        focus = self._camera.focus_world + np.array([0.0, 0.3, 0.6])
+        eye = focus + np.array([4.2, -2.4, 2.6])
+        view = perception.look_at(eye, focus, np.array([0.0, 0.0, 1.0]))
+        proj = perception.perspective(50.0, 1.0, 0.1, 20.0)
+        _, _, rgb = self._scene.render(view, proj, size, size, 0.1, 20.0, rgb=True)
+        return rgb
+
+    def timing(self) -> dict[str, float]:
+        """Cumulative wall time (s) by part: physics, render, perception, reward."""
+        return {
+            **self._timing,
+            "physics": self._scene.time_physics,
+            "render": self._scene.time_render,
+        }
+
+    @property
+    def scene(self) -> BagScene:
+        return self._scene
+
+    @property
+    def camera(self) -> SphereCamera:
+        return self._camera
+
+    def close(self) -> None:
+        self._scene.close()
+        super().close()
+
+
+class CubeBagCleanEnv(CubeBagEnv):
+    """CubeBagClean-v0: open a hanging cloth tote with one arm, find the cube inside with a camera.
+
+    **Scene.** A mass-spring tote (2 x 1 x 1 units at the bottom, its mouth pinched to a
+    slit: rim 0.6 x 0.2 of the bottom) hangs from two handle loops. The left handle is pinned
+    in the air; the right handle is held by the end-effector (EE). A cube (0.28 units) is
+    dropped into the bag at reset. The camera lives on the hemisphere of radius
+    ``sphere_radius`` (3) around V0, the centre of the settled bag's bottom, looking at V0.
+
+    **Actions** ``Box(-1, 1, (5,), float32)``; out-of-range values are clipped, NaN/inf
+    raise ``ValueError``. EE and camera move simultaneously.
+
+    ====  ==========  ================================================================
+    idx   name        meaning (unit)
+    ====  ==========  ================================================================
+    0-2   ee_v        EE velocity, x ``ee_max_speed`` (2 units/s) per axis, world frame;
+                      held for one action (8 physics steps of 2 ms), force-limited
+                      (20 N), stopped at the EE box faces
+    3     cam_up      camera tangent move toward higher elevation
+    4     cam_side    camera tangent move toward increasing yaw
+    ====  ==========  ================================================================
+
+    The camera vector ``(cam_up, cam_side)`` is capped at norm 1, scaled by
+    ``camera_max_step_deg`` (5 deg of arc), followed along the geodesic (exp map) and clipped
+    to pitch in ``pitch_limits_deg`` ([-89, -30]) and yaw in ``yaw_limits_deg`` ([45, 135]).
+
+    **Observations** ``Dict``:
+
+    * ``image`` uint8 ``(2, H, W)``: linear depth quantised over ``depth_range``
+      ([0.5, 6.5] units -> 0..255) and the SOI heatmap (Gaussian blobs, sigma 1.5 px, at the
+      pixels of the visible rim vertices); ``H = W = image_size`` (64).
+    * ``ee`` float32 ``(3,)``: EE position normalised to its box, [-1, 1].
+    * ``camera`` float32 ``(2,)``: pitch and yaw normalised to their limits, [-1, 1].
+
+    **Birth modes.** ``camera_birth="fixed"``: pitch -35 deg, yaw 60 deg, a side view from
+    which the cube is hidden (A_rigid = 0); ``"random"``: uniform within the limits,
+    redrawn while it would already succeed. ``ee_birth="fixed"``: the handle's rest pose
+    (bag pinched); ``"random"``: uniform in the box ``ee_random_low..ee_random_high``
+    around it. ``dynamics="seen"|"new"``, ``shape="train"|"unseen"``, ``bag_mesh=PATH``.
+    Every draw (shape, dynamics, cube drop, births) comes from the ``reset`` seed.
+
+    **Reward** (paper Eq. 6), terms in ``info["reward_terms"]``, summing to the reward:
+    ``rigid`` (potential-based change of the distance-compensated cube pixel fraction),
+    ``ring`` (``5 / N`` per newly visible rim vertex) and ``final``
+    (``100 (T_max - t)`` on success). Shaping adds up to about 10 per episode.
+
+    **Success / termination.** Success when the cube covers at least
+    ``success_cube_fraction`` (2.2 %) of the image and at least ``success_ring_fraction``
+    (50 %) of the rim vertices are visible: ``terminated=True``. ``T_max = max_steps``
+    (200) steps: ``truncated=True``. A simulation failure (edge stretch above
+    ``max_stretch``, cube out of the bag, runaway step time) ends the episode with
+    ``truncated=True``, reward 0 and ``info["sim_failure"]`` naming the cause.
+
+    **Version history.** v0: initial release.
+    """
+
+    _OBSTACLE = False
+
+
+class CubeBagObstEnv(CubeBagEnv):
+    """CubeBagObst-v0: CubeBagClean-v0 plus a circular obstacle above the bag.
+
+    A static disc of radius ``SceneParams.obstacle_radius`` (0.45 units) and thickness 0.04,
+    centred 0.6 units above the rim's mean height over the bag's centre, hides the cube
+    from top-down views near the opening's centre, so the camera must find an oblique view
+    around it. Everything else (actions, observations, births, reward, success) is as in
+    :class:`CubeBagCleanEnv`, whose task sheet applies.
+
+    **Version history.** v0: initial release.
+    """
+
+    _OBSTACLE = True

@@ -1,0 +1,1 @@
+"""PyBullet simulation (the only package that imports pybullet)."""

@@ -1,0 +1,498 @@
+"""Cloth tote meshes: a parametric generator and an OBJ loader that finds rim and handles.
+
+Bag frame (before placement in the scene): x across the bag's width, y across its depth,
+z up; the bottom is the rectangle ``[-W/2, W/2] x [-D/2, D/2]`` at ``z = 0`` and the opening
+rim is at ``z = H``. The two handles are loops rising above the rim from the middle of the
+two long walls, the *left* one on the ``-y`` wall and the *right* one on the ``+y`` wall.
+
+The generator knows by construction which vertices form the opening rim (the structure of
+interest, SOI) and the handles. For an external OBJ, :func:`load_bag_obj` finds them with
+the documented rule of :func:`find_rim_and_handles`.
+
+This module is numpy only (no pybullet): meshes are built and analysed as arrays and written
+as OBJ text, which :mod:`davs.sim.scene` then loads as a PyBullet soft body.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "BagMesh",
+    "BagShape",
+    "MAX_NODES",
+    "UNSEEN_SCALES",
+    "training_shape",
+    "unseen_shapes",
+    "find_rim_and_handles",
+    "generate_bag",
+    "load_bag_obj",
+    "write_obj",
+]
+
+#: Meshes with more nodes than this are refused: at 500 Hz x 8 substeps a 1300-node bag
+#: costs ~50 ms per action, far from the env's speed target.
+MAX_NODES = 1200
+
+
+@dataclass(frozen=True)
+class BagShape:
+    """Parametric tote shape, in simulation units (the bag is ~2 units wide, see scene).
+
+    Attributes:
+        width: extent along x of the bottom and opening.
+        depth: extent along y.
+        height: wall height (bottom to rim).
+        handle_width: horizontal span of each handle loop's inner edge.
+        handle_height: how far the handle loop rises above the rim.
+        opening: rim depth as a fraction of the bottom's depth: the long walls lean inwards
+            so that at rest the opening is a slit of depth ``opening * depth`` which hides
+            the bag's inside; pulling the handles apart opens it.
+        opening_width: rim width as a fraction of the bottom's width: the end walls lean in
+            too, so that the slit cannot be looked along from the camera's side.
+        spacing: target edge length of the cloth grid; sets the resolution.
+    """
+
+    width: float = 2.0
+    depth: float = 1.0
+    height: float = 1.0
+    handle_width: float = 0.67
+    handle_height: float = 0.5
+    opening: float = 0.2
+    opening_width: float = 0.6
+    spacing: float = 1.0 / 6.0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "width", "depth", "height", "handle_width", "handle_height", "opening",
+            "opening_width", "spacing",
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"BagShape.{name} must be a positive finite number, got {v!r}")
+        if self.opening > 1.0 or self.opening_width > 1.0:
+            raise ValueError("BagShape.opening and opening_width must be in (0, 1]")
+        if self.handle_width >= self.opening_width * self.width - 2 * self.spacing:
+            raise ValueError("BagShape.handle_width must leave room on the wall for its feet")
+
+
+@dataclass(frozen=True)
+class BagMesh:
+    """A triangle mesh of a tote with its structure of interest.
+
+    Attributes:
+        vertices: ``(V, 3)`` rest positions, bag frame.
+        faces: ``(F, 3)`` vertex indices (0-based), counter-clockwise seen from outside.
+        rim: ``(N,)`` vertex indices of the opening rim, ordered around the loop (the SOI).
+        left_handle: vertex indices anchored to the world (the pinned handle's top).
+        right_handle: vertex indices anchored to the end-effector.
+        source: ``"generated"`` or the OBJ path.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    rim: np.ndarray
+    left_handle: np.ndarray
+    right_handle: np.ndarray
+    source: str = "generated"
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def num_nodes(self) -> int:
+        return int(self.vertices.shape[0])
+
+    def edges(self) -> np.ndarray:
+        """``(E, 2)`` unique undirected edges of the triangles."""
+        return _unique_edges(self.faces)
+
+
+def _unique_edges(faces: np.ndarray) -> np.ndarray:
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
+    e = np.sort(e, axis=1)
+    return np.unique(e, axis=0)
+
+
+def generate_bag(shape: BagShape | None = None) -> BagMesh:
+    """Generate a tote: a rectangular bottom, four walls and two handle loops.
+
+    The walls are a band of ``nu`` vertices around the perimeter and ``nv`` rows up; the top
+    row is the rim. Each handle is a strip of quads whose two edges are arches from the rim
+    on the middle of a long wall; the three top vertices of each arch's outer edge and
+    inner edge form the handle's anchor set.
+
+    Args:
+        shape: the parametric shape (defaults to :class:`BagShape`'s training shape).
+
+    Returns:
+        The mesh, with rim and handle vertex indices.
+    """
+    shape = shape or BagShape()
+    s = shape.spacing
+    nx = max(2, round(shape.width / s))  # intervals along x
+    ny = max(2, round(shape.depth / s))
+    nz = max(2, round(shape.height / s))
+    W, D, H = shape.width, shape.depth, shape.height
+    xs = np.linspace(-W / 2, W / 2, nx + 1)
+    ys = np.linspace(-D / 2, D / 2, ny + 1)
+    zs = np.linspace(0.0, H, nz + 1)
+
+    verts: list[tuple[float, float, float]] = []
+    faces: list[tuple[int, int, int]] = []
+
+    # Bottom grid (nx+1) x (ny+1); index b(i, j).
+    bottom = np.empty((nx + 1, ny + 1), dtype=int)
+    for i in range(nx + 1):
+        for j in range(ny + 1):
+            bottom[i, j] = len(verts)
+            verts.append((xs[i], ys[j], 0.0))
+    for i in range(nx):
+        for j in range(ny):
+            a, b, c, d = bottom[i, j], bottom[i + 1, j], bottom[i + 1, j + 1], bottom[i, j + 1]
+            # Bottom faces point down (outside is -z): clockwise seen from above.
+            if (i + j) % 2 == 0:
+                faces += [(a, c, b), (a, d, c)]
+            else:
+                faces += [(a, d, b), (b, d, c)]
+
+    # Perimeter loop of the bottom, counter-clockwise seen from above, starting at (-W/2,-D/2).
+    perim: list[tuple[int, int]] = []
+    perim += [(i, 0) for i in range(nx)]
+    perim += [(nx, j) for j in range(ny)]
+    perim += [(i, ny) for i in range(nx, 0, -1)]
+    perim += [(0, j) for j in range(ny, 0, -1)]
+    nu = len(perim)
+    wall = np.empty((nz + 1, nu), dtype=int)
+    for k, (i, j) in enumerate(perim):
+        wall[0, k] = bottom[i, j]
+    for r in range(1, nz + 1):
+        for k, (i, j) in enumerate(perim):
+            wall[r, k] = len(verts)
+            # The long walls lean in linearly from depth D at the bottom to opening * D.
+            taper = 1.0 - (1.0 - shape.opening) * zs[r] / H
+            taper_x = 1.0 - (1.0 - shape.opening_width) * zs[r] / H
+            verts.append((xs[i] * taper_x, ys[j] * taper, zs[r]))
+    for r in range(nz):
+        for k in range(nu):
+            k2 = (k + 1) % nu
+            a, b, c, d = wall[r, k], wall[r, k2], wall[r + 1, k2], wall[r + 1, k]
+            # Outward normals: perimeter runs CCW from above, so (a, b, c) faces outwards.
+            if (r + k) % 2 == 0:
+                faces += [(a, b, c), (a, c, d)]
+            else:
+                faces += [(a, b, d), (b, c, d)]
+    rim = wall[nz].copy()
+
+    # Handles on the long walls (y = -D/2: left, y = +D/2: right), centred at x = 0.
+    handles = []
+    for side in (-1, +1):
+        y = side * D * shape.opening / 2
+        row = [k for k, (i, j) in enumerate(perim) if j == (0 if side < 0 else ny)]
+        # Rim vertices on this wall, sorted by x.
+        row = sorted(row, key=lambda k: xs[perim[k][0]])
+        rx = np.array([xs[perim[k][0]] for k in row]) * shape.opening_width
+        hw = shape.handle_width / 2
+        inner_l = row[int(np.argmin(np.abs(rx + hw)))]
+        inner_r = row[int(np.argmin(np.abs(rx - hw)))]
+        outer_l = row[row.index(inner_l) - 1]
+        outer_r = row[row.index(inner_r) + 1]
+        x_il, x_ir = (xs[perim[k][0]] * shape.opening_width for k in (inner_l, inner_r))
+        x_ol, x_or = (xs[perim[k][0]] * shape.opening_width for k in (outer_l, outer_r))
+        # perimeter positions -> rim vertex ids
+        inner_l, inner_r, outer_l, outer_r = (int(wall[nz, k]) for k in (inner_l, inner_r, outer_l, outer_r))
+        # Arch samples: half-ellipse, enough points that edges are ~spacing long.
+        n_arch = max(5, round(math.pi * (shape.handle_width / 2 + shape.handle_height) / 2 / s))
+        t = np.linspace(math.pi, 0.0, n_arch + 1)[1:-1]  # interior points, left to right
+        inner_pts = [
+            (0.5 * (x_il + x_ir) + 0.5 * (x_ir - x_il) * math.cos(a),
+             y,
+             H + shape.handle_height * math.sin(a))
+            for a in t
+        ]
+        outer_pts = [
+            (0.5 * (x_ol + x_or) + 0.5 * (x_or - x_ol) * math.cos(a),
+             y,
+             H + (shape.handle_height + s) * math.sin(a))
+            for a in t
+        ]
+        inner_idx = [inner_l] + [len(verts) + q for q in range(len(inner_pts))] + [inner_r]
+        verts += inner_pts
+        outer_idx = [outer_l] + [len(verts) + q for q in range(len(outer_pts))] + [outer_r]
+        verts += outer_pts
+        for q in range(len(inner_idx) - 1):
+            a, b = outer_idx[q], outer_idx[q + 1]
+            c, d = inner_idx[q + 1], inner_idx[q]
+            if side > 0:
+                faces += [(a, b, c), (a, c, d)]
+            else:
+                faces += [(a, c, b), (a, d, c)]
+        mid = len(inner_idx) // 2
+        top = [inner_idx[mid - 1], inner_idx[mid], inner_idx[mid + 1],
+               outer_idx[mid - 1], outer_idx[mid], outer_idx[mid + 1]]
+        handles.append(np.array(sorted(set(top)), dtype=int))
+
+    return BagMesh(
+        vertices=np.asarray(verts, dtype=float),
+        faces=np.asarray(faces, dtype=int),
+        rim=rim,
+        left_handle=handles[0],
+        right_handle=handles[1],
+        source="generated",
+        meta={"shape": shape},
+    )
+
+
+def write_obj(mesh: BagMesh, path: str | os.PathLike) -> None:
+    """Write ``mesh`` as a Wavefront OBJ (vertex order preserved, 1-based faces)."""
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in mesh.vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in mesh.faces]
+    with open(path, "w") as fh:
+        fh.write("# davs generated tote\n" + "\n".join(lines) + "\n")
+
+
+def _read_obj(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        with open(path) as fh:
+            text = fh.read()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"bag mesh {str(path)!r} is unreadable: {exc}") from exc
+    verts: list[list[float]] = []
+    faces: list[list[int]] = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        parts = line.split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        try:
+            if parts[0] == "v":
+                verts.append([float(v) for v in parts[1:4]])
+                if len(verts[-1]) != 3:
+                    raise ValueError("vertex needs 3 coordinates")
+            elif parts[0] == "f":
+                idx = [int(p.split("/")[0]) for p in parts[1:]]
+                if len(idx) < 3:
+                    raise ValueError("face needs at least 3 vertices")
+                idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
+                for q in range(1, len(idx) - 1):  # fan-triangulate polygons
+                    faces.append([idx[0], idx[q], idx[q + 1]])
+        except ValueError as exc:
+            raise ValueError(f"bag mesh {str(path)!r} line {lineno} is malformed: {exc}") from exc
+    if not verts:
+        raise ValueError(f"bag mesh {str(path)!r} has no vertices")
+    if not faces:
+        raise ValueError(f"bag mesh {str(path)!r} has no faces")
+    v = np.asarray(verts, dtype=float)
+    f = np.asarray(faces, dtype=int)
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"bag mesh {str(path)!r} has non-finite vertex coordinates")
+    if f.min() < 0 or f.max() >= len(v):
+        raise ValueError(f"bag mesh {str(path)!r} has a face index out of range")
+    return v, f
+
+
+def _boundary_loops(faces: np.ndarray) -> list[list[int]]:
+    """Boundary loops (edges used by exactly one triangle), each as an ordered vertex list."""
+    count: dict[tuple[int, int], int] = defaultdict(int)
+    for a, b, c in faces:
+        for u, w in ((a, b), (b, c), (c, a)):
+            count[(min(u, w), max(u, w))] += 1
+    adj: dict[int, list[int]] = defaultdict(list)
+    for (u, w), n in count.items():
+        if n == 1:
+            adj[u].append(w)
+            adj[w].append(u)
+    loops: list[list[int]] = []
+    seen: set[int] = set()
+    for start in sorted(adj):
+        if start in seen:
+            continue
+        loop = [start]
+        seen.add(start)
+        prev, cur = -1, start
+        while True:
+            nxt = [n for n in adj[cur] if n != prev and (n not in seen or n == start)]
+            if not nxt:
+                break
+            n = nxt[0]
+            if n == start:
+                break
+            loop.append(n)
+            seen.add(n)
+            prev, cur = cur, n
+        if len(loop) >= 3:
+            loops.append(loop)
+    return loops
+
+
+def _bridge_gaps(
+    loop: list[int], low: np.ndarray, vertices: np.ndarray, faces: np.ndarray
+) -> np.ndarray:
+    """Drop loop vertices not in ``low`` and bridge each gap by a shortest low path."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    keep = [i for i in loop if low[i]]
+    if len(keep) == len(loop) or len(keep) < 2:
+        return np.array(keep, dtype=int)
+    e = _unique_edges(faces)
+    e = e[low[e[:, 0]] & low[e[:, 1]]]
+    # Edge length plus a penalty on dropping below the rim: the bridge follows the rim
+    # height rather than cutting across a short, tapered wall.
+    z_rim = float(np.quantile(vertices[loop, 2], 0.2))
+    drop = np.maximum(0.0, z_rim - 0.5 * (vertices[e[:, 0], 2] + vertices[e[:, 1], 2]))
+    w = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1) + 10.0 * drop + 1e-12
+    n = len(vertices)
+    graph = coo_matrix((np.r_[w, w], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                       shape=(n, n)).tocsr()
+    out: list[int] = []
+    m = len(loop)
+    for k in range(m):
+        a = loop[k]
+        if not low[a]:
+            continue
+        out.append(a)
+        if low[loop[(k + 1) % m]]:
+            continue
+        # find the next kept vertex after the gap
+        j = (k + 1) % m
+        while not low[loop[j]]:
+            j = (j + 1) % m
+        b = loop[j]
+        _, pred = dijkstra(graph, indices=a, return_predecessors=True)
+        if pred[b] < 0:
+            continue  # no low path: leave the gap
+        path = []
+        v = pred[b]
+        while v != a and v >= 0:
+            path.append(int(v))
+            v = pred[v]
+        out.extend(reversed(path))
+    # a vertex may appear twice if paths touch the loop; keep first occurrences
+    seen: set[int] = set()
+    uniq = [v for v in out if not (v in seen or seen.add(v))]
+    return np.array(uniq, dtype=int)
+
+
+def find_rim_and_handles(
+    vertices: np.ndarray, faces: np.ndarray, handle_margin: float = 0.1
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Find the opening rim and the two handles of a tote mesh (z up).
+
+    Rule (documented in the README):
+      1. Take the boundary loops of the mesh (edges used by one triangle); the opening is the
+         loop of greatest length.
+      2. Handle flaps: with ``z_rim`` the 20 % quantile of that loop's vertex heights and ``h`` the
+         mesh's height, loop vertices higher than ``z_rim + handle_margin * h`` belong to
+         handle flaps and are removed. Each gap this leaves is bridged by the shortest mesh
+         path between its two ends through vertices below that height (edge weight: length
+         plus 10 x its drop below ``z_rim``) - on a tote, the stretch of rim under the handle. The result, in loop
+         order, is the rim.
+      3. Handles: all mesh vertices higher than that threshold, split by the sign of their
+         coordinate along the mesh's horizontal axis of least extent (the depth axis, through
+         the mesh's horizontal centre); in each group the vertices within 10 % of ``h`` of
+         the group's top form the anchor set. Negative side = left handle.
+
+    Args:
+        vertices: ``(V, 3)`` mesh vertices, bag frame (z up).
+        faces: ``(F, 3)`` triangles.
+        handle_margin: fraction of mesh height above the rim's median that marks a handle.
+
+    Returns:
+        ``(rim, left_handle, right_handle)`` vertex index arrays.
+
+    Raises:
+        ValueError: no boundary loop, a rim of fewer than 8 vertices, or no handles on both
+            sides.
+    """
+    loops = _boundary_loops(faces)
+    if not loops:
+        raise ValueError("bag mesh has no boundary loop (a closed surface has no opening)")
+
+    def loop_len(loop: list[int]) -> float:
+        p = vertices[loop]
+        return float(np.sum(np.linalg.norm(p - np.roll(p, -1, axis=0), axis=1)))
+
+    opening = max(loops, key=loop_len)
+    h = float(np.ptp(vertices[:, 2]))
+    if h <= 0:
+        raise ValueError("bag mesh is flat (zero height)")
+    # A low quantile, not the median: on small totes the handle arches can hold most of
+    # the loop's vertices.
+    z_rim = float(np.quantile(vertices[opening, 2], 0.2))
+    thresh = z_rim + handle_margin * h
+    low = vertices[:, 2] <= thresh
+    rim = _bridge_gaps(opening, low, vertices, faces)
+    if len(rim) < 8:
+        raise ValueError(f"bag mesh opening rim has only {len(rim)} vertices (need >= 8)")
+    high = np.flatnonzero(vertices[:, 2] > thresh)
+    centre = 0.5 * (vertices[:, :2].min(axis=0) + vertices[:, :2].max(axis=0))
+    extent = np.ptp(vertices[:, :2], axis=0)
+    axis = int(np.argmin(extent))
+    groups = []
+    for sign in (-1, 1):
+        g = high[sign * (vertices[high, axis] - centre[axis]) > 0]
+        if len(g) == 0:
+            raise ValueError(
+                "bag mesh has no handle on the "
+                + ("left (-)" if sign < 0 else "right (+)")
+                + f" side of its depth axis (no vertices above z = {thresh:.3f})"
+            )
+        top = vertices[g, 2].max()
+        groups.append(g[vertices[g, 2] >= top - 0.1 * h])
+    return rim, groups[0], groups[1]
+
+
+def load_bag_obj(path: str | os.PathLike, max_nodes: int = MAX_NODES) -> BagMesh:
+    """Load an OBJ tote and find its rim and handles (see :func:`find_rim_and_handles`).
+
+    Raises:
+        ValueError: unreadable or malformed file, too many nodes, no usable opening/handles.
+    """
+    v, f = _read_obj(path)
+    if len(v) > max_nodes:
+        raise ValueError(
+            f"bag mesh {str(path)!r} has {len(v)} nodes, more than the limit of {max_nodes}"
+        )
+    try:
+        rim, left, right = find_rim_and_handles(v, f)
+    except ValueError as exc:
+        raise ValueError(f"bag mesh {str(path)!r}: {exc}") from exc
+    return BagMesh(v, f, rim, left, right, source=str(path))
+
+
+#: height and depth scale factors of the unseen-shape grid (6 x 6 = 36 shapes; 1.0 left out)
+UNSEEN_SCALES = (0.5, 0.64, 0.78, 0.92, 1.06, 1.2)
+
+
+def training_shape() -> BagShape:
+    """The one shape used for training."""
+    return BagShape()
+
+
+def unseen_shapes() -> list[BagShape]:
+    """The 36 held-out shapes: a 6 x 6 grid of height and depth scales of the training tote.
+
+    Scales are :data:`UNSEEN_SCALES` (none is 1.0). As further variation, the opening
+    fraction alternates between 0.15 and 0.28 over the grid and the width between 1.8 and
+    2.2 (by row), so no unseen shape equals the training shape in any single dimension pair.
+    """
+    base = training_shape()
+    out = []
+    for i, hs in enumerate(UNSEEN_SCALES):
+        for j, ds in enumerate(UNSEEN_SCALES):
+            out.append(
+                BagShape(
+                    width=base.width * (0.9 if i % 2 == 0 else 1.1),
+                    depth=base.depth * ds,
+                    height=base.height * hs,
+                    handle_width=base.handle_width,
+                    handle_height=base.handle_height,
+                    opening=0.15 if (i + j) % 2 == 0 else 0.28,
+                    opening_width=base.opening_width,
+                    spacing=base.spacing,
+                )
+            )
+    return out

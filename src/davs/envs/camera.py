@@ -79,7 +79,6 @@ class SphereCamera:
     def normalized_pose(self) -> np.ndarray:
         """``(2,)`` float32 pitch and yaw mapped from their limits to [-1, 1]."""
         (plo, phi), (ylo, yhi) = self.pitch_limits_rad, self.yaw_limits_rad
-        return np.array(
-            [2 * (self.pitch_rad - plo) / (phi - plo) - 1, 2 * (self.yaw_rad - ylo) / (yhi - ylo) - 1],
-            dtype=np.float32,
-        )
+        pitch = 2 * (self.pitch_rad - plo) / (phi - plo) - 1
+        yaw = 2 * (self.yaw_rad - ylo) / (yhi - ylo) - 1
+        return np.array([pitch, yaw], dtype=np.float32)

@@ -383,7 +383,7 @@ class CubeBagEnv(gym.Env):
     def third_person_rgb(self, size: int = 160) -> np.ndarray:
         """``(size, size, 3)`` uint8 view of the whole scene from a fixed pose (+x, above)."""
         focus = self._camera.focus_world + np.array([0.0, 0.3, 0.6])
-        eye = focus + np.array([4.2, -2.4, 2.6])
+        eye = focus + np.array([3.2, -1.9, 2.0])
         view = perception.look_at(eye, focus, np.array([0.0, 0.0, 1.0]))
         proj = perception.perspective(50.0, 1.0, 0.1, 20.0)
         _, _, rgb = self._scene.render(view, proj, size, size, 0.1, 20.0, rgb=True)

@@ -203,7 +203,9 @@ def generate_bag(shape: BagShape | None = None) -> BagMesh:
         x_il, x_ir = (xs[perim[k][0]] * shape.opening_width for k in (inner_l, inner_r))
         x_ol, x_or = (xs[perim[k][0]] * shape.opening_width for k in (outer_l, outer_r))
         # perimeter positions -> rim vertex ids
-        inner_l, inner_r, outer_l, outer_r = (int(wall[nz, k]) for k in (inner_l, inner_r, outer_l, outer_r))
+        inner_l, inner_r, outer_l, outer_r = (
+            int(wall[nz, k]) for k in (inner_l, inner_r, outer_l, outer_r)
+        )
         # Arch samples: half-ellipse, enough points that edges are ~spacing long.
         n_arch = max(5, round(math.pi * (shape.handle_width / 2 + shape.handle_height) / 2 / s))
         t = np.linspace(math.pi, 0.0, n_arch + 1)[1:-1]  # interior points, left to right
@@ -387,9 +389,9 @@ def find_rim_and_handles(
       2. Handle flaps: with ``z_rim`` the 20 % quantile of that loop's vertex heights and ``h`` the
          mesh's height, loop vertices higher than ``z_rim + handle_margin * h`` belong to
          handle flaps and are removed. Each gap this leaves is bridged by the shortest mesh
-         path between its two ends through vertices below that height (edge weight: length
-         plus 10 x its drop below ``z_rim``) - on a tote, the stretch of rim under the handle. The result, in loop
-         order, is the rim.
+         path between its two ends through vertices below that height (edge weight:
+         length plus 10 x its drop below ``z_rim``) - on a tote, the stretch of rim under
+         the handle. The result, in loop order, is the rim.
       3. Handles: all mesh vertices higher than that threshold, split by the sign of their
          coordinate along the mesh's horizontal axis of least extent (the depth axis, through
          the mesh's horizontal centre); in each group the vertices within 10 % of ``h`` of

@@ -1,0 +1,1 @@
+"""Benchmarks: functions that return timing results (the CLI prints them)."""

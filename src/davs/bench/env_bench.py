@@ -1,0 +1,116 @@
+"""Env speed benchmark: steps/s and where the time goes (physics, render, perception, reward).
+
+Run by ``davs bench env``. Returns a result dataclass; only the CLI prints.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+__all__ = ["EnvBenchResult", "bench_env"]
+
+
+@dataclass(frozen=True)
+class EnvBenchResult:
+    env_id: str
+    steps_per_s_no_reset: float
+    parts_ms_per_step: dict[str, float]
+    reset_s_median: float
+    reset_s_max: float
+    steps_per_s_episode: dict[int, float]
+    parallel_steps_per_s: list[float]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "env_id": self.env_id,
+            "steps_per_s_no_reset": self.steps_per_s_no_reset,
+            "parts_ms_per_step": self.parts_ms_per_step,
+            "reset_s_median": self.reset_s_median,
+            "reset_s_max": self.reset_s_max,
+            "steps_per_s_episode": self.steps_per_s_episode,
+            "parallel_steps_per_s": self.parallel_steps_per_s,
+        }
+
+
+def _no_reset_run(env_id: str, steps: int, seed: int) -> tuple[float, dict[str, float]]:
+    import davs  # noqa: F401
+
+    env = gym.make(env_id, max_steps=10**6).unwrapped
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    t_before = dict(env.timing())
+    t0 = time.perf_counter()
+    done, reset_time = 0, 0.0
+    while done < steps:
+        _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 5).astype(np.float32))
+        done += 1
+        if term or trunc:  # rare with random actions; keep going on a new scene
+            t_r = time.perf_counter()
+            env.reset(seed=seed + done)
+            reset_time += time.perf_counter() - t_r
+    wall = time.perf_counter() - t0 - reset_time
+    t_after = env.timing()
+    parts = {k: 1000.0 * (t_after[k] - t_before[k]) / steps for k in t_after}
+    env.close()
+    return steps / wall, parts
+
+
+def _worker(args: tuple[str, int, int]) -> float:
+    return _no_reset_run(*args)[0]
+
+
+def bench_env(
+    env_id: str = "CubeBagClean-v0", steps: int = 300, resets: int = 5, seed: int = 0
+) -> EnvBenchResult:
+    """Measure the env (random actions; rendering and reward included).
+
+    Args:
+        env_id: env to measure.
+        steps: steps per measurement.
+        resets: resets timed.
+        seed: first seed.
+    """
+    import davs  # noqa: F401
+
+    sps, parts = _no_reset_run(env_id, steps, seed)
+    env = gym.make(env_id).unwrapped
+    times = []
+    for k in range(resets):
+        t0 = time.perf_counter()
+        env.reset(seed=seed + k)
+        times.append(time.perf_counter() - t0)
+    env.close()
+    episode = {}
+    rng = np.random.default_rng(seed)
+    for length in (40, 200):
+        env = gym.make(env_id, max_steps=length).unwrapped
+        n_eps = max(1, steps // length)
+        t0 = time.perf_counter()
+        total = 0
+        for k in range(n_eps):
+            env.reset(seed=seed + k)
+            while True:
+                _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 5).astype(np.float32))
+                total += 1
+                if term or trunc:
+                    break
+        episode[length] = total / (time.perf_counter() - t0)
+        env.close()
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(2) as pool:
+        par = pool.map(_worker, [(env_id, steps, seed), (env_id, steps, seed + 1)])
+    return EnvBenchResult(
+        env_id=env_id,
+        steps_per_s_no_reset=sps,
+        parts_ms_per_step=parts,
+        reset_s_median=float(np.median(times)),
+        reset_s_max=float(np.max(times)),
+        steps_per_s_episode=episode,
+        parallel_steps_per_s=[float(x) for x in par],
+    )

@@ -1,0 +1,32 @@
+"""The ``davs`` command line: the only place in the package that prints."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from davs.cli import env_cmds, geometry_cmds, rl_cmds
+
+    parser = argparse.ArgumentParser(
+        prog="davs",
+        description="Interactive perception with deformable objects (DAVS).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    bench = sub.add_parser("bench", help="benchmarks that print timings")
+    bench_sub = bench.add_subparsers(dest="bench_target", required=True)
+    env_cmds.register(sub, bench_sub)
+    geometry_cmds.register(sub, bench_sub)
+    rl_cmds.register(sub, bench_sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,5 @@
+import sys
+
+from davs.cli import main
+
+sys.exit(main())

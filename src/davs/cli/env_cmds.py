@@ -1,0 +1,85 @@
+"""CLI commands of the bag environments: ``davs demo`` and ``davs bench env``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+from davs import ENV_IDS
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from davs.demo import run_demo
+
+    kwargs = {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth}
+    if args.dynamics:
+        kwargs["dynamics"] = args.dynamics
+    if args.shape:
+        kwargs["shape"] = args.shape
+    if args.bag_mesh:
+        kwargs["bag_mesh"] = args.bag_mesh
+    res = run_demo(
+        env_id=args.env,
+        policy=args.policy,
+        episodes=args.episodes,
+        seed=args.seed,
+        out_dir=args.out,
+        video=not args.no_video,
+        env_kwargs=kwargs,
+    )
+    for e in res.episodes:
+        print(
+            f"seed {e.seed:4d}  success {int(e.success)}  length {e.length:3d}  "
+            f"reward {e.reward:9.1f}" + (f"  failure: {e.sim_failure}" if e.sim_failure else "")
+        )
+    for name, path in res.files.items():
+        print(f"wrote {name}: {path}")
+    print(json.dumps(res.summary()))
+    return 0
+
+
+def _bench_env(args: argparse.Namespace) -> int:
+    from davs.bench.env_bench import bench_env
+
+    r = bench_env(args.env, steps=args.steps, resets=args.resets, seed=args.seed)
+    print(f"env {r.env_id}, random actions, rendering and reward included")
+    print(f"  one process, resets excluded : {r.steps_per_s_no_reset:7.1f} steps/s")
+    parts = ", ".join(f"{k} {v:.2f}" for k, v in r.parts_ms_per_step.items())
+    print(f"  time per step (ms)           : {parts}")
+    print(f"  reset                        : median {r.reset_s_median:.3f} s, "
+          f"max {r.reset_s_max:.3f} s")
+    for length, sps in r.steps_per_s_episode.items():
+        print(f"  whole episodes of {length:3d} steps : {sps:7.1f} steps/s (resets included)")
+    par = r.parallel_steps_per_s
+    print(f"  two processes in parallel    : {par[0]:.1f} + {par[1]:.1f} = "
+          f"{sum(par):.1f} steps/s")
+    print(json.dumps(r.as_dict()))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
+    d = sub.add_parser("demo", help="run a scripted policy, write video, filmstrip, results")
+    d.add_argument("--env", default="CubeBagClean-v0", choices=ENV_IDS)
+    d.add_argument("--policy", default="oracle", choices=["oracle", "random"])
+    d.add_argument("--episodes", type=int, default=20)
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--out", default="runs/demo")
+    d.add_argument("--no-video", action="store_true", help="skip the video and filmstrip")
+    d.add_argument("--camera-birth", default="fixed", choices=["fixed", "random"])
+    d.add_argument("--ee-birth", default="fixed", choices=["fixed", "random"])
+    d.add_argument("--dynamics", choices=["seen", "new"])
+    d.add_argument("--shape", choices=["train", "unseen"])
+    d.add_argument("--bag-mesh", help="OBJ tote to use instead of the generated one")
+    d.add_argument("-v", "--verbose", action="store_true")
+    d.set_defaults(func=_demo)
+
+    b = bench_sub.add_parser("env", help="env steps/s and time per part")
+    b.add_argument("--env", default="CubeBagClean-v0", choices=ENV_IDS)
+    b.add_argument("--steps", type=int, default=400)
+    b.add_argument("--resets", type=int, default=8)
+    b.add_argument("--seed", type=int, default=0)
+    b.set_defaults(func=_bench_env)
+
+
+logging.getLogger("davs").addHandler(logging.NullHandler())

@@ -1,0 +1,167 @@
+"""Run scripted episodes in a bag env and write what a person would look at.
+
+:func:`run_demo` rolls out a scripted policy (``oracle`` or ``random``) on seeds
+``seed .. seed + episodes - 1``, records the first episode as a video of the camera view
+(MP4 through imageio-ffmpeg, GIF if that fails) and a third-person filmstrip PNG, and
+returns per-episode results. It never prints; the CLI does.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import davs  # noqa: F401 - registers the envs
+from davs.agents.scripted import make_scripted
+
+__all__ = ["DemoResult", "EpisodeResult", "run_demo", "summarize"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    seed: int
+    success: bool
+    length: int
+    reward: float
+    sim_failure: str | None
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    episodes: list[EpisodeResult]
+    files: dict[str, str] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        return summarize(self.episodes)
+
+
+def summarize(episodes: list[EpisodeResult]) -> dict[str, Any]:
+    """``episodes``, ``success_rate``, ``mean_length``, ``mean_reward``."""
+    n = len(episodes)
+    return {
+        "episodes": n,
+        "success_rate": float(np.mean([e.success for e in episodes])) if n else 0.0,
+        "mean_length": float(np.mean([e.length for e in episodes])) if n else 0.0,
+        "mean_reward": float(np.mean([e.reward for e in episodes])) if n else 0.0,
+    }
+
+
+def _write_video(frames: list[np.ndarray], out_dir: str, fps: int) -> str:
+    import imageio.v2 as imageio
+
+    path = os.path.join(out_dir, "episode0_camera.mp4")
+    try:
+        imageio.mimwrite(path, frames, fps=fps, macro_block_size=1)
+        return path
+    except Exception as exc:  # noqa: BLE001 - no ffmpeg backend: fall back to GIF
+        log.warning("MP4 writing failed (%s); writing a GIF instead", exc)
+        path = os.path.join(out_dir, "episode0_camera.gif")
+        imageio.mimwrite(path, frames, duration=1.0 / fps)
+        return path
+
+
+def _write_filmstrip(frames: list[np.ndarray], out_dir: str, n: int = 6) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    idx = np.unique(np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int))
+    fig, axes = plt.subplots(2, len(idx), figsize=(2.2 * len(idx), 4.6), squeeze=False)
+    for j, i in enumerate(idx):
+        cam, third = frames[i]
+        axes[0, j].imshow(third)
+        axes[1, j].imshow(cam)
+        axes[0, j].set_title(f"t = {i}", fontsize=9)
+        for ax in axes[:, j]:
+            ax.set_xticks([])
+            ax.set_yticks([])
+    axes[0, 0].set_ylabel("third person")
+    axes[1, 0].set_ylabel("camera")
+    fig.tight_layout()
+    path = os.path.join(out_dir, "episode0_filmstrip.png")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def run_demo(
+    env_id: str = "CubeBagClean-v0",
+    policy: str = "oracle",
+    episodes: int = 20,
+    seed: int = 0,
+    out_dir: str | None = "runs/demo",
+    video: bool = True,
+    env_kwargs: dict[str, Any] | None = None,
+    fps: int = 10,
+) -> DemoResult:
+    """Roll out ``policy`` for ``episodes`` episodes; see the module docstring.
+
+    Args:
+        env_id: a registered env id.
+        policy: ``"oracle"`` or ``"random"``.
+        episodes: number of episodes (seeds ``seed .. seed + episodes - 1``).
+        seed: first scene seed (the random policy's own generator is seeded with it too).
+        out_dir: where to write ``episodes.json`` and media (None: write nothing).
+        video: record episode 0 (camera video and filmstrip).
+        env_kwargs: passed to ``gym.make``.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    env = gym.make(env_id, **(env_kwargs or {})).unwrapped
+    pol = make_scripted(policy, seed=seed)
+    results: list[EpisodeResult] = []
+    cam_frames: list[np.ndarray] = []
+    strip: list[tuple[np.ndarray, np.ndarray]] = []
+    try:
+        for k in range(episodes):
+            obs, info = env.reset(seed=seed + k)
+            pol.reset(info)
+            record = video and out_dir is not None and k == 0
+            if record:
+                strip.append((env.camera_rgb(160), env.third_person_rgb(160)))
+                cam_frames.append(np.concatenate(strip[-1], axis=1))
+            total, length, term, failure = 0.0, 0, False, None
+            while True:
+                obs, r, term, trunc, info = env.step(pol(obs, info))
+                total += r
+                length += 1
+                if record:
+                    strip.append((env.camera_rgb(160), env.third_person_rgb(160)))
+                    cam_frames.append(np.concatenate(strip[-1], axis=1))
+                if term or trunc:
+                    failure = info.get("sim_failure")
+                    break
+            results.append(EpisodeResult(seed + k, bool(term), length, float(total), failure))
+            log.info("episode %d: success=%s length=%d reward=%.1f", k, term, length, total)
+    finally:
+        env.close()
+    files: dict[str, str] = {}
+    if out_dir is not None:
+        os.makedirs(out_dir, exist_ok=True)
+        if cam_frames:
+            files["video"] = _write_video(cam_frames, out_dir, fps)
+            files["filmstrip"] = _write_filmstrip(strip, out_dir)
+        path = os.path.join(out_dir, "episodes.json")
+        with open(path, "w") as fh:
+            json.dump(
+                {
+                    "env": env_id,
+                    "policy": policy,
+                    "env_kwargs": env_kwargs or {},
+                    "summary": summarize(results),
+                    "episodes": [asdict(e) for e in results],
+                },
+                fh,
+                indent=1,
+            )
+        files["episodes"] = path
+    return DemoResult(results, files)

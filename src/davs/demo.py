@@ -117,7 +117,7 @@ def run_demo(
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     env = gym.make(env_id, **(env_kwargs or {})).unwrapped
-    pol = make_scripted(policy, seed=seed)
+    pol = make_scripted(policy, seed=seed, obstacle=bool(env.config.obstacle))
     results: list[EpisodeResult] = []
     cam_frames: list[np.ndarray] = []
     strip: list[tuple[np.ndarray, np.ndarray]] = []

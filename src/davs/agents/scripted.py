@@ -5,10 +5,11 @@ Both act on the env's own 5-D action ``(v_x, v_y, v_z, a_up, a_side)`` and read 
 
 Oracle law
 ----------
-1. Open the bag: pull the right handle away from the pinned one (``+y``) and up, for
-   ``open_steps`` actions, then hold the end-effector still.
-2. Look in: move the camera along the geodesic towards a viewpoint above the bag on the
-   ``+y`` side (``look_pitch_yaw_deg``), where the opened mouth faces the camera.
+1. Open the bag: pull the near (right) handle away from the pinned far one, towards the
+   camera (``+x``) and down, for ``open_steps`` actions, then hold the end-effector still.
+2. Look in: move the camera along the geodesic towards a viewpoint high above the bag
+   (``look_pitch_yaw_deg``), from which the opened mouth shows the bottom; with the
+   obstacle, an oblique viewpoint beside the disc (:data:`OBSTACLE_LOOK_PITCH_YAW_DEG`).
 3. If it arrives without success, search locally: step in the camera direction that
    increased the cube's visible pixels last time, turning 90 degrees when it did not.
 """
@@ -30,9 +31,9 @@ __all__ = ["OraclePolicy", "RandomPolicy", "make_scripted"]
 class OraclePolicy:
     """Privileged scripted policy (see module docstring)."""
 
-    open_steps: int = 22
-    open_velocity: tuple[float, float, float] = (0.0, 1.0, 0.35)
-    look_pitch_yaw_deg: tuple[float, float] = (-70.0, 115.0)
+    open_steps: int = 25
+    open_velocity: tuple[float, float, float] = (1.0, 0.0, -0.4)
+    look_pitch_yaw_deg: tuple[float, float] = (-82.0, 90.0)
     _t: int = field(default=0, init=False)
     _search_dir: float = field(default=0.0, init=False)
     _last_px: int = field(default=-1, init=False)
@@ -85,9 +86,17 @@ class RandomPolicy:
         return self._rng.uniform(-1.0, 1.0, size=5).astype(np.float32)
 
 
-def make_scripted(name: str, seed: int | None = None) -> OraclePolicy | RandomPolicy:
-    """``"oracle"`` or ``"random"``."""
+#: the oracle's viewpoint when a disc hides the top-down views (CubeBagObst)
+OBSTACLE_LOOK_PITCH_YAW_DEG = (-74.0, 128.0)
+
+
+def make_scripted(
+    name: str, seed: int | None = None, obstacle: bool = False
+) -> OraclePolicy | RandomPolicy:
+    """``"oracle"`` or ``"random"``; ``obstacle`` aims the oracle around CubeBagObst's disc."""
     if name == "oracle":
+        if obstacle:
+            return OraclePolicy(look_pitch_yaw_deg=OBSTACLE_LOOK_PITCH_YAW_DEG)
         return OraclePolicy()
     if name == "random":
         return RandomPolicy(seed=seed)

@@ -86,12 +86,12 @@ class CubeBagConfig:
     camera_max_step_deg: float = 5.0
     depth_range: tuple[float, float] = (0.5, 6.5)
     ee_max_speed: float = 2.0
-    ee_box_low: tuple[float, float, float] = (-0.4, -0.1, -0.6)
-    ee_box_high: tuple[float, float, float] = (0.4, 1.4, 0.4)
+    ee_box_low: tuple[float, float, float] = (-0.1, -0.4, -0.8)
+    ee_box_high: tuple[float, float, float] = (1.4, 0.4, 0.4)
     ee_fixed_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    ee_random_low: tuple[float, float, float] = (-0.25, -0.1, -0.5)
-    ee_random_high: tuple[float, float, float] = (0.25, 0.5, 0.1)
-    success_cube_fraction: float = 0.022
+    ee_random_low: tuple[float, float, float] = (-0.1, -0.25, -0.5)
+    ee_random_high: tuple[float, float, float] = (0.5, 0.25, 0.1)
+    success_cube_fraction: float = 0.016
     success_ring_fraction: float = 0.5
     shaping_rigid: float = 5.0
     shaping_ring: float = 5.0

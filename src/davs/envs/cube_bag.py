@@ -22,7 +22,14 @@ from davs import perception
 from davs.envs.camera import SphereCamera
 from davs.envs.config import CubeBagConfig
 from davs.envs.reward import Visibility, is_success, reward
-from davs.sim.bag_mesh import BagMesh, generate_bag, load_bag_obj, training_shape, unseen_shapes
+from davs.sim.bag_mesh import (
+    BagMesh,
+    generate_bag,
+    load_bag_obj,
+    rotate_z_quarter,
+    training_shape,
+    unseen_shapes,
+)
 from davs.sim.scene import BagScene, SceneParams, SimFailure
 
 __all__ = ["CubeBagCleanEnv", "CubeBagEnv", "CubeBagObstEnv"]
@@ -121,13 +128,15 @@ class CubeBagEnv(gym.Env):
         """Load the scene, drop the cube, move the EE to its birth pose and settle."""
         cfg = self.config
         mesh, params, shape_desc = self._draw_scene(rng)
+        # World layout: mouth along y, pinned handle on the near (+x) wall, EE on the far one.
+        mesh = rotate_z_quarter(mesh)
         rest_handle = mesh.vertices[mesh.right_handle].mean(axis=0) + [0, 0, params.bag_base_z]
         low = rest_handle + np.asarray(cfg.ee_box_low)
         high = rest_handle + np.asarray(cfg.ee_box_high)
         # Draws in a fixed order: cube (x, y, height, yaw), EE random offset.
         extent = np.ptp(mesh.vertices[mesh.rim], axis=0)
         rim_z = params.bag_base_z + float(mesh.vertices[mesh.rim, 2].mean())
-        cube_xy = rng.uniform(-1.0, 1.0, size=2) * np.array([0.25 * extent[0], 0.02])
+        cube_xy = rng.uniform(-1.0, 1.0, size=2) * np.array([0.02, 0.25 * extent[1]])
         cube_h = float(rng.uniform(0.1, 0.4))
         cube_yaw = float(rng.uniform(0.0, math.pi / 2))
         ee_rand = rng.uniform(cfg.ee_random_low, cfg.ee_random_high)

@@ -32,6 +32,7 @@ __all__ = [
     "find_rim_and_handles",
     "generate_bag",
     "load_bag_obj",
+    "rotate_z_quarter",
     "write_obj",
 ]
 
@@ -246,6 +247,19 @@ def generate_bag(shape: BagShape | None = None) -> BagMesh:
         source="generated",
         meta={"shape": shape},
     )
+
+
+def rotate_z_quarter(mesh: BagMesh) -> BagMesh:
+    """The mesh turned by -90 deg about z: bag-frame ``(x, y)`` becomes world ``(y, -x)``.
+
+    The scene uses this so that the slit-shaped mouth runs along world y, across the
+    camera's line of sight from the +x side, with the right (EE) handle on the near (+x)
+    wall and the left (pinned) handle on the far (-x) wall.
+    """
+    v = mesh.vertices
+    rotated = np.stack([v[:, 1], -v[:, 0], v[:, 2]], axis=1)
+    return BagMesh(rotated, mesh.faces, mesh.rim, mesh.left_handle, mesh.right_handle,
+                   mesh.source, dict(mesh.meta))
 
 
 def write_obj(mesh: BagMesh, path: str | os.PathLike) -> None:

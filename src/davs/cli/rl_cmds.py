@@ -1,5 +1,246 @@
-"""CLI commands of the learning agents (train, evaluate, report, record): being written."""
+"""CLI commands of the learning agents: ``davs train``, ``evaluate``, ``report``, ``record``.
+
+Exit codes: 0 success, 2 bad arguments or an unusable checkpoint (with a one-line message on
+stderr, no traceback), 130 training interrupted (a checkpoint was saved; ``--resume``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+
+from davs import ENV_IDS
+
+_BIRTHS = ["fixed", "random"]
 
 
-def register(sub, bench_sub) -> None:  # replaced by the issue-4 implementation
-    return None
+def _setup_logging(verbose: bool) -> None:
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+
+
+def _fail(msg: str) -> int:
+    print(f"davs: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _print_throughput(res) -> None:
+    print(f"steps this session : {res.session_steps} (model now at {res.num_timesteps})")
+    print(f"wall time          : {res.wall_seconds:.1f} s")
+    print(f"throughput         : {res.steps_per_second:.1f} env steps/s (PPO updates included)")
+    if res.session_steps:
+        tot = res.rollout_seconds + res.update_seconds
+        print(f"learner split      : rollouts {res.rollout_seconds:.1f} s, PPO updates "
+              f"{res.update_seconds:.1f} s ({100 * res.update_seconds / max(tot, 1e-9):.0f} %)")
+    ts = res.time_split()
+    if "step" in ts:
+        print(
+            "per env step (ms, per worker): "
+            f"step {ts['step']:.2f} [physics {ts['physics']:.2f}, render {ts['render']:.2f}, "
+            f"perception {ts['perception']:.2f}, DAVS {ts['davs']:.2f}], "
+            f"reset (amortised) {ts['reset']:.2f}"
+        )
+        print("  (physics/render/perception include the resets' settling; DAVS includes the "
+              "action mapping)")
+
+
+def _train(args: argparse.Namespace) -> int:
+    _setup_logging(args.verbose)
+    import torch
+
+    torch.set_num_threads(1)
+    from davs.agents.checkpoint import CheckpointError
+    from davs.agents.config import PPOConfig, TrainConfig
+    from davs.agents.train import read_config, train
+    from davs.envs.config import CubeBagConfig
+
+    try:
+        if args.resume and os.path.exists(os.path.join(args.out, "config.json")):
+            saved = read_config(args.out)
+            changes = {"n_envs": args.n_envs, "checkpoint_minutes": args.checkpoint_minutes}
+            if args.steps is not None:
+                changes["total_steps"] = args.steps
+            cfg = saved.replace(**changes)
+        else:
+            env_kwargs = {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth,
+                          "dynamics": args.dynamics, "shape": args.shape,
+                          "image_size": args.image_size}
+            ppo = PPOConfig(**({"n_steps": args.n_steps} if args.n_steps else {}))
+            cfg = TrainConfig(
+                env_id=args.env,
+                env=CubeBagConfig(obstacle=args.env == "CubeBagObst-v0", **env_kwargs),
+                method=args.method,
+                omega=args.omega,
+                seed=args.seed,
+                total_steps=args.steps if args.steps is not None else 300_000,
+                n_envs=args.n_envs,
+                checkpoint_minutes=args.checkpoint_minutes,
+                ppo=ppo,
+            )
+        print(f"training {cfg.method}" + (f" (omega={cfg.omega:g})" if cfg.omega is not None
+                                          else "")
+              + f" on {cfg.env_id} [{cfg.env.camera_birth} camera, {cfg.env.ee_birth} EE, "
+              f"{cfg.env.dynamics} dynamics, {cfg.env.shape} shape] seed {cfg.seed} for "
+              f"{cfg.total_steps} steps with {cfg.n_envs} worker(s) -> {args.out}")
+        res = train(cfg, args.out, resume=args.resume, init_from=args.init_from,
+                    progress=not args.no_progress)
+    except (ValueError, CheckpointError) as exc:
+        return _fail(str(exc))
+    _print_throughput(res)
+    print(f"checkpoint: {res.final_checkpoint}")
+    print(f"TensorBoard: tensorboard --logdir {os.path.join(args.out, 'tb')}")
+    if res.interrupted:
+        print("interrupted: continue with --resume")
+        return 130
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    _setup_logging(args.verbose)
+    import torch
+
+    torch.set_num_threads(1)
+    from davs.agents.checkpoint import CheckpointError
+    from davs.agents.evaluate import evaluate
+
+    if (args.checkpoint is None) == (args.policy is None):
+        return _fail("give exactly one of --checkpoint or --policy")
+    overrides = {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth,
+                 "dynamics": args.dynamics, "shape": args.shape}
+
+    def show(ep) -> None:
+        if args.verbose:
+            print(f"seed {ep.seed:5d}  success {int(ep.success)}  length {ep.length:3d}  "
+                  f"reward {ep.reward:9.1f}" + (f"  failure: {ep.sim_failure}"
+                                                if ep.sim_failure else ""))
+
+    try:
+        res = evaluate(args.checkpoint, policy=args.policy, env_id=args.env,
+                       episodes=args.episodes, seed_start=args.seed_start, overrides=overrides,
+                       out=args.out, on_episode=show)
+    except (ValueError, CheckpointError) as exc:
+        return _fail(str(exc))
+    m, s = res["meta"], res["summary"]
+    lo, hi = s["success_rate_ci95"]
+    print(f"{m['method']} on {m['env_id']} [{m['camera_birth']} camera, {m['ee_birth']} EE, "
+          f"{m['dynamics']} dynamics, {m['shape']} shape], seeds {m['seed_start']}.."
+          f"{m['seed_start'] + m['episodes'] - 1}")
+    print(f"  success rate {100 * s['success_rate']:.1f} % (95 % CI {100 * lo:.1f}-"
+          f"{100 * hi:.1f}), mean length {s['mean_length']:.1f}, mean reward "
+          f"{s['mean_reward']:.1f}, sim failures {s['sim_failures']}")
+    if args.out:
+        print(f"wrote {args.out}")
+    print(json.dumps(s))
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    _setup_logging(args.verbose)
+    from davs.agents.report import build_report
+
+    try:
+        res = build_report(args.runs, args.out, smooth=args.smooth)
+    except ValueError as exc:
+        return _fail(str(exc))
+    for kind, path in res.items():
+        print(f"wrote {kind}: {path}")
+    return 0
+
+
+def _record(args: argparse.Namespace) -> int:
+    _setup_logging(args.verbose)
+    import torch
+
+    torch.set_num_threads(1)
+    from davs.agents.checkpoint import CheckpointError
+    from davs.agents.record import record_episode
+
+    if (args.checkpoint is None) == (args.policy is None):
+        return _fail("give exactly one of --checkpoint or --policy")
+    overrides = {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth,
+                 "dynamics": args.dynamics, "shape": args.shape}
+    try:
+        res = record_episode(args.checkpoint, policy=args.policy, env_id=args.env,
+                             seed=args.seed, out_dir=args.out, overrides=overrides,
+                             davs_view=args.davs_view, frames=args.frames, size=args.size)
+    except (ValueError, CheckpointError) as exc:
+        return _fail(str(exc))
+    ep = res["episode"]
+    print(f"seed {ep['seed']}: success {int(ep['success'])}, length {ep['length']}, "
+          f"reward {ep['reward']:.1f}")
+    for kind, path in res["files"].items():
+        print(f"wrote {kind}: {path}")
+    return 0
+
+
+def _add_env_options(p: argparse.ArgumentParser, default_none: bool) -> None:
+    p.add_argument("--camera-birth", choices=_BIRTHS, default=None if default_none else "fixed")
+    p.add_argument("--ee-birth", choices=_BIRTHS, default=None if default_none else "fixed")
+    p.add_argument("--dynamics", choices=["seen", "new"], default=None if default_none
+                   else "seen")
+    p.add_argument("--shape", choices=["train", "unseen"], default=None if default_none
+                   else "train")
+
+
+def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
+    from davs.agents.config import METHODS, SCRIPTED_POLICIES
+
+    t = sub.add_parser("train", help="train a method with PPO (checkpoints, TensorBoard, CSV)")
+    t.add_argument("--env", default="CubeBagClean-v0", choices=ENV_IDS)
+    _add_env_options(t, default_none=False)
+    t.add_argument("--method", default="davs", choices=METHODS)
+    t.add_argument("--omega", type=float, default=1.0, help="DAVS sector parameter in [0, 1]")
+    t.add_argument("--steps", type=int, default=None,
+                   help="total env-step budget (default 300000; with --resume: the saved one)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", required=True, help="run directory")
+    t.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    t.add_argument("--init-from", help="checkpoint whose policy initialises this run")
+    t.add_argument("--n-envs", type=int, default=2, help="env worker processes")
+    t.add_argument("--checkpoint-minutes", type=float, default=3.0)
+    t.add_argument("--image-size", type=int, default=64)
+    t.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per worker")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("-v", "--verbose", action="store_true")
+    t.set_defaults(func=_train)
+
+    e = sub.add_parser("evaluate", help="evaluate a checkpoint or scripted policy on fixed "
+                                        "scenes")
+    e.add_argument("--checkpoint", help="run dir, checkpoint dir or model.zip")
+    e.add_argument("--policy", choices=SCRIPTED_POLICIES, help="scripted policy instead")
+    e.add_argument("--env", choices=ENV_IDS, default=None,
+                   help="env id (default: the checkpoint's; CubeBagClean-v0 for --policy)")
+    e.add_argument("--episodes", type=int, default=100)
+    e.add_argument("--seed-start", type=int, default=0)
+    _add_env_options(e, default_none=True)
+    e.add_argument("--out", help="JSON file for per-episode rows and summary")
+    e.add_argument("-v", "--verbose", action="store_true")
+    e.set_defaults(func=_evaluate)
+
+    r = sub.add_parser("report", help="Markdown tables and learning curves from runs")
+    r.add_argument("--runs", required=True, help="directory searched for eval JSONs and runs")
+    r.add_argument("--out", required=True, help="output directory")
+    r.add_argument("--smooth", type=int, default=50, help="episodes in the smoothing window")
+    r.add_argument("-v", "--verbose", action="store_true")
+    r.set_defaults(func=_report)
+
+    c = sub.add_parser("record", help="video and filmstrip of one episode")
+    c.add_argument("--checkpoint", help="run dir, checkpoint dir or model.zip")
+    c.add_argument("--policy", choices=SCRIPTED_POLICIES, help="scripted policy instead")
+    c.add_argument("--env", choices=ENV_IDS, default=None)
+    c.add_argument("--seed", type=int, default=0)
+    _add_env_options(c, default_none=True)
+    c.add_argument("--out", required=True, help="output directory")
+    c.add_argument("--davs-view", action="store_true", help="add the DAVS 3-D view per frame")
+    c.add_argument("--frames", type=int, default=6, help="filmstrip frames")
+    c.add_argument("--size", type=int, default=160, help="video frame size (px)")
+    c.add_argument("-v", "--verbose", action="store_true")
+    c.set_defaults(func=_record)
+
+
+logging.getLogger("davs").addHandler(logging.NullHandler())

@@ -185,7 +185,7 @@ class CubeBagEnv(gym.Env):
         }
 
     # ------------------------------------------------------------------ observation
-    def _observe(self) -> _Frame:
+    def _observe(self, nodes: np.ndarray | None = None) -> _Frame:
         cfg = self.config
         cam = self._camera
         sc = self._scene
@@ -194,7 +194,8 @@ class CubeBagEnv(gym.Env):
         proj = cam.projection_matrix()
         depth, seg, _ = sc.render(view, proj, n, n, cam.near, cam.far)
         t0 = time.perf_counter()
-        nodes = sc.bag_nodes_world()
+        if nodes is None:
+            nodes = sc.bag_nodes_world()
         soi = nodes[sc.mesh.rim]
         mask, pix = perception.visible_points(soi, depth, view, proj)
         heat = perception.soi_heatmap(pix, mask, n, n)
@@ -327,13 +328,14 @@ class CubeBagEnv(gym.Env):
         try:
             self._camera.move(float(a[3]), float(a[4]))
             sc.step(a[:3] * cfg.ee_max_speed)
-            sc.check(sc.bag_nodes_world(), cfg.max_stretch, bag_box_margin=0.3)
+            nodes = sc.bag_nodes_world()
+            sc.check(nodes, cfg.max_stretch, bag_box_margin=0.3)
             if sc.time_physics - phys0 > cfg.max_step_seconds:
                 raise SimFailure(
                     f"runaway step time {sc.time_physics - phys0:.2f} s "
                     f"> {cfg.max_step_seconds:.2f} s"
                 )
-            frame = self._observe()
+            frame = self._observe(nodes)
             for v in frame.obs.values():
                 if not np.all(np.isfinite(v)):
                     raise SimFailure("non-finite observation")
@@ -423,9 +425,10 @@ class CubeBagCleanEnv(CubeBagEnv):
     """CubeBagClean-v0: open a hanging cloth tote with one arm, find the cube inside with a camera.
 
     **Scene.** A mass-spring tote (2 x 1 x 1 units at the bottom, its mouth pinched to a
-    slit: rim 0.6 x 0.2 of the bottom) hangs from two handle loops. The left handle is pinned
-    in the air; the right handle is held by the end-effector (EE). A cube (0.28 units) is
-    dropped into the bag at reset. The camera lives on the hemisphere of radius
+    slit: rim 0.6 x 0.2 of the bottom, running along world y) hangs from two handle loops.
+    The left handle, on the far (-x) wall, is pinned in the air; the right handle, on the
+    near (+x) wall, is held by the end-effector (EE). Pulling it towards the camera and down
+    opens the mouth. A cube (0.28 units) is dropped into the bag at reset. The camera lives on the hemisphere of radius
     ``sphere_radius`` (3) around V0, the centre of the settled bag's bottom, looking at V0.
 
     **Actions** ``Box(-1, 1, (5,), float32)``; out-of-range values are clipped, NaN/inf
@@ -466,7 +469,7 @@ class CubeBagCleanEnv(CubeBagEnv):
     (``100 (T_max - t)`` on success). Shaping adds up to about 10 per episode.
 
     **Success / termination.** Success when the cube covers at least
-    ``success_cube_fraction`` (2.2 %) of the image and at least ``success_ring_fraction``
+    ``success_cube_fraction`` (1.6 %) of the image and at least ``success_ring_fraction``
     (50 %) of the rim vertices are visible: ``terminated=True``. ``T_max = max_steps``
     (200) steps: ``truncated=True``. A simulation failure (edge stretch above
     ``max_stretch``, cube out of the bag, runaway step time) ends the episode with

@@ -22,6 +22,7 @@ Only this package imports pybullet.
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 import time
@@ -235,27 +236,34 @@ class BagScene:
         c = self._client
         prm = self.params
         dt = prm.time_step
-        v_des_in = np.asarray(ee_velocity_world, dtype=float)
+        mass, fmax = prm.ee_mass, prm.ee_max_force
+        v_in = [float(v) for v in ee_velocity_world]
+        lo = [float(v) for v in self.ee_low]
+        hi = [float(v) for v in self.ee_high]
+        gain = 1.0 / (4 * dt)
+        ee = self.ee_id
         t0 = time.perf_counter()
+        # Plain floats, not numpy: this loop runs 8x per action and numpy's per-call overhead
+        # on 3-vectors cost ~1 ms per action (measured).
         for _ in range(prm.substeps if n_steps is None else n_steps):
-            pos, _ = p.getBasePositionAndOrientation(self.ee_id, physicsClientId=c)
-            vel, _ = p.getBaseVelocity(self.ee_id, physicsClientId=c)
-            pos = np.asarray(pos)
-            v_des = v_des_in.copy()
-            # Box: no motion outward at a face, and a proportional pull back if outside.
-            nxt = pos + v_des * dt
-            over = nxt > self.ee_high
-            under = nxt < self.ee_low
-            v_des[over] = np.minimum(v_des[over], (self.ee_high[over] - pos[over]) / (4 * dt))
-            v_des[under] = np.maximum(v_des[under], (self.ee_low[under] - pos[under]) / (4 * dt))
-            force = prm.ee_mass * (v_des - np.asarray(vel)) / dt
-            force[2] += prm.ee_mass * 9.8
-            norm = float(np.linalg.norm(force))
-            if norm > prm.ee_max_force:
-                force *= prm.ee_max_force / norm
-            p.applyExternalForce(
-                self.ee_id, -1, force.tolist(), pos.tolist(), p.WORLD_FRAME, physicsClientId=c
-            )
+            pos, _ = p.getBasePositionAndOrientation(ee, physicsClientId=c)
+            vel, _ = p.getBaseVelocity(ee, physicsClientId=c)
+            force = [0.0, 0.0, 0.0]
+            for k in range(3):
+                v = v_in[k]
+                # Box: no motion outward at a face, and a proportional pull back if outside.
+                nxt = pos[k] + v * dt
+                if nxt > hi[k]:
+                    v = min(v, (hi[k] - pos[k]) * gain)
+                elif nxt < lo[k]:
+                    v = max(v, (lo[k] - pos[k]) * gain)
+                force[k] = mass * (v - vel[k]) / dt
+            force[2] += mass * 9.8
+            norm = math.sqrt(force[0] ** 2 + force[1] ** 2 + force[2] ** 2)
+            if norm > fmax:
+                scale = fmax / norm
+                force = [f * scale for f in force]
+            p.applyExternalForce(ee, -1, force, pos, p.WORLD_FRAME, physicsClientId=c)
             p.stepSimulation(physicsClientId=c)
         self.time_physics += time.perf_counter() - t0
 

@@ -18,6 +18,9 @@
 monitor CSV truncated to that step and appended to). ``init_from`` starts a new run from
 another run's policy weights (and its normalisation statistics) for fine-tuning under another
 env configuration (the paper's transfer step).
+
+Workers start with the ``forkserver`` method, so a script calling :func:`train` with
+``n_envs > 1`` needs the usual ``if __name__ == "__main__":`` guard (the ``davs`` CLI has it).
 """
 
 from __future__ import annotations

@@ -70,7 +70,10 @@ def _train(args: argparse.Namespace) -> int:
             env_kwargs = {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth,
                           "dynamics": args.dynamics, "shape": args.shape,
                           "image_size": args.image_size}
-            ppo = PPOConfig(**({"n_steps": args.n_steps} if args.n_steps else {}))
+            ppo = PPOConfig()
+            if args.n_steps:
+                ppo = PPOConfig(n_steps=args.n_steps,
+                                batch_size=min(ppo.batch_size, args.n_steps * args.n_envs))
             cfg = TrainConfig(
                 env_id=args.env,
                 env=CubeBagConfig(obstacle=args.env == "CubeBagObst-v0", **env_kwargs),

@@ -1,0 +1,203 @@
+"""Smoke tests of training, checkpoints, resume, evaluation, recording and their CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from davs.agents.checkpoint import CheckpointError, find_latest, read_checkpoint
+from davs.agents.config import PPOConfig, TrainConfig
+from davs.agents.evaluate import evaluate, mean_ci, wilson_interval
+from davs.agents.monitor import MONITOR_COLUMNS, read_monitor
+from davs.agents.train import train
+from davs.cli import main
+from davs.envs.config import CubeBagConfig
+
+TINY_PPO = PPOConfig(n_steps=64, batch_size=32, n_epochs=1)
+# short episodes so that a few hundred steps finish some of them
+TINY_ENV = CubeBagConfig(image_size=36, max_steps=30)
+
+
+def tiny_cfg(method: str, steps: int = 128, **kw) -> TrainConfig:
+    return TrainConfig(env=kw.pop("env", TINY_ENV), method=method, total_steps=steps,
+                       n_envs=1, ppo=TINY_PPO, **kw)
+
+
+@pytest.fixture(scope="module")
+def davs_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "davs"
+    res = train(tiny_cfg("davs", steps=192), out)
+    return out, res
+
+
+def test_davs_run_layout(davs_run):
+    out, res = davs_run
+    assert res.num_timesteps == 192 and not res.interrupted
+    assert res.steps_per_second > 0
+    for f in ("config.json", "monitor.csv", "final/model.zip", "final/vecnormalize.pkl",
+              "final/meta.json"):
+        assert (out / f).exists(), f
+    assert any((out / "tb").rglob("events.out.tfevents.*"))
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["method"] == "davs" and cfg["omega"] == 1.0 and cfg["ppo"]["n_steps"] == 64
+    assert cfg["env"]["image_size"] == 36 and "version" in cfg
+    rows = read_monitor(out / "monitor.csv")
+    assert rows, "30-step episodes must finish within 192 steps"
+    header = (out / "monitor.csv").read_text().splitlines()[0].split(",")
+    assert tuple(header) == MONITOR_COLUMNS
+    r = rows[0]
+    assert r["length"] <= 30 and r["discounted_return"] <= r["return"] + 1e-6 or r["return"] < 0
+    timing = res.time_split()
+    assert timing["davs"] > 0 and timing["physics"] > 0
+
+
+@pytest.mark.parametrize("method", ["ppo", "vs", "static"])
+def test_smoke_methods_train_and_evaluate(tmp_path, method):
+    out = tmp_path / method
+    res = train(tiny_cfg(method), out)
+    assert read_checkpoint(out / "final").num_timesteps == res.num_timesteps == 128
+    ev = evaluate(out, episodes=1, seed_start=5, out=tmp_path / "eval.json")
+    assert ev["meta"]["method"] == method and ev["meta"]["num_timesteps"] == 128
+    assert ev["episodes"][0]["seed"] == 5
+    assert (tmp_path / "eval.json").exists()
+
+
+def test_evaluate_davs_checkpoint_and_overrides(davs_run, tmp_path):
+    out, _ = davs_run
+    ev = evaluate(out / "final", episodes=2, seed_start=0, overrides={"dynamics": "new"})
+    m, s = ev["meta"], ev["summary"]
+    assert m["dynamics"] == "new" and m["omega"] == 1.0 and m["train_seed"] == 0
+    assert s["episodes"] == 2 and 0 <= s["success_rate"] <= 1
+    assert len(s["success_rate_ci95"]) == 2
+    for e in ev["episodes"]:
+        assert 1 <= e["length"] <= 30
+    # deterministic: the same scene gives the same episode
+    ev2 = evaluate(out / "final" / "model.zip", episodes=1, seed_start=0,
+                   overrides={"dynamics": "new"})
+    assert ev2["episodes"][0] == ev["episodes"][0]
+
+
+def test_resume_continues_step_count(tmp_path):
+    out = tmp_path / "run"
+    train(tiny_cfg("davs", steps=64), out)
+    rows1 = read_monitor(out / "monitor.csv")
+    with pytest.raises(ValueError, match="--resume"):
+        train(tiny_cfg("davs", steps=128), out)
+    with pytest.raises(ValueError, match="differs"):
+        train(tiny_cfg("davs", steps=128, seed=3), out, resume=True)
+    res = train(tiny_cfg("davs", steps=192), out, resume=True)
+    assert res.num_timesteps == 192 and res.session_steps == 128
+    assert read_checkpoint(out / "final").num_timesteps == 192
+    rows2 = read_monitor(out / "monitor.csv")
+    assert rows2[: len(rows1)] == rows1 and len(rows2) > len(rows1)
+    assert all(r["timesteps"] > 64 for r in rows2[len(rows1):])
+    assert [r["episode"] for r in rows2] == list(range(len(rows2)))
+    lines = (out / "throughput.jsonl").read_text().splitlines()
+    assert [json.loads(x)["num_timesteps"] for x in lines] == [64, 192]
+
+
+def test_init_from_other_env_config(davs_run, tmp_path):
+    src, _ = davs_run
+    env = TINY_ENV.replace(ee_birth="random", camera_birth="random")
+    res = train(tiny_cfg("davs", steps=64, env=env), tmp_path / "ft", init_from=src)
+    assert res.num_timesteps == 64
+    cfg = json.loads((tmp_path / "ft" / "config.json").read_text())
+    assert cfg["init_from"] == str(src) and cfg["env"]["ee_birth"] == "random"
+    # a different method's policy does not fit
+    with pytest.raises(CheckpointError, match="observation space"):
+        train(tiny_cfg("ppo", steps=64), tmp_path / "bad", init_from=src)
+
+
+def test_cli_errors_on_bad_checkpoints(davs_run, tmp_path, capsys):
+    out, _ = davs_run
+    # missing
+    assert main(["evaluate", "--checkpoint", str(tmp_path / "nope"), "--episodes", "1"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    # corrupt model.zip
+    bad = tmp_path / "corrupt"
+    bad.mkdir()
+    (bad / "model.zip").write_bytes(b"not a zip")
+    (bad / "meta.json").write_text((out / "final" / "meta.json").read_text())
+    assert main(["evaluate", "--checkpoint", str(bad), "--episodes", "1"]) == 2
+    assert "cannot load the model" in capsys.readouterr().err
+    # corrupt metadata
+    (bad / "meta.json").write_text("{")
+    assert main(["evaluate", "--checkpoint", str(bad), "--episodes", "1"]) == 2
+    assert "corrupt checkpoint metadata" in capsys.readouterr().err
+    # mismatched: a davs policy claimed to be ppo (no "davs" observation key)
+    mis = tmp_path / "mismatch"
+    mis.mkdir()
+    for f in ("model.zip", "vecnormalize.pkl"):
+        (mis / f).write_bytes((out / "final" / f).read_bytes())
+    meta = json.loads((out / "final" / "meta.json").read_text())
+    meta["config"]["method"] = "ppo"
+    (mis / "meta.json").write_text(json.dumps(meta))
+    assert main(["evaluate", "--checkpoint", str(mis), "--episodes", "1"]) == 2
+    assert "observation space" in capsys.readouterr().err
+    # neither / both sources
+    assert main(["evaluate", "--episodes", "1"]) == 2
+
+
+def test_cli_evaluate_scripted_policy(tmp_path, capsys):
+    out = tmp_path / "oracle.json"
+    assert main(["evaluate", "--policy", "oracle", "--episodes", "1", "--seed-start", "0",
+                 "--out", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["meta"]["method"] == "oracle" and d["meta"]["env_id"] == "CubeBagClean-v0"
+    assert d["meta"]["camera_birth"] == "fixed"
+    assert "success rate" in capsys.readouterr().out
+
+
+def test_cli_train_and_record(davs_run, tmp_path, capsys):
+    out = tmp_path / "cli_run"
+    rc = main(["train", "--method", "static", "--steps", "64", "--n-steps", "64",
+               "--n-envs", "1", "--image-size", "36", "--out", str(out), "--no-progress"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "env steps/s" in text and "per env step" in text
+    assert find_latest(out).num_timesteps == 64
+    rec = tmp_path / "rec"
+    src, _ = davs_run
+    assert main(["record", "--checkpoint", str(src), "--seed", "0", "--out", str(rec),
+                 "--frames", "3", "--size", "64"]) == 0
+    assert (rec / "filmstrip_seed0.png").read_bytes()[:4] == b"\x89PNG"
+    assert any(rec.glob("episode_seed0.*")) and (rec / "episode_seed0.json").exists()
+
+
+def test_confidence_intervals():
+    lo, hi = wilson_interval(50, 100)
+    assert lo == pytest.approx(0.4038, abs=1e-3) and hi == pytest.approx(0.5962, abs=1e-3)
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == 1.0
+    m, lo, hi = mean_ci([1.0, 2.0, 3.0])
+    assert m == 2.0 and lo == pytest.approx(2 - 2.4843, abs=1e-3)
+    assert mean_ci([5.0])[1] is None
+
+
+@pytest.mark.slow
+def test_subproc_training_sigterm_then_resume(tmp_path):
+    """Two workers; SIGTERM mid-run saves an 'interrupt' checkpoint; --resume finishes."""
+    out = tmp_path / "sub"
+    cmd = [sys.executable, "-m", "davs.cli", "train", "--method", "davs", "--steps", "4000",
+           "--n-steps", "64", "--n-envs", "2", "--image-size", "36", "--out", str(out),
+           "--no-progress"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / "monitor.csv").exists():
+        time.sleep(0.5)
+    time.sleep(8)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    ck = find_latest(out)
+    assert ck is not None and ck.kind == "interrupt" and 0 < ck.num_timesteps < 4000
+    rc = subprocess.run(cmd[:-1] + ["--resume", "--steps", str(ck.num_timesteps + 256),
+                                    "--no-progress"], capture_output=True, text=True,
+                        env={**os.environ}, timeout=300)
+    assert rc.returncode == 0, rc.stderr
+    assert read_checkpoint(out / "final").num_timesteps >= ck.num_timesteps + 256

@@ -1,0 +1,218 @@
+"""Tests of the method wrappers: DAVS action mapping, visual servoing, static camera."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from davs.agents.config import PPOConfig, TrainConfig, check_method, check_omega
+from davs.agents.servo import ServoLaw
+from davs.agents.wrappers import DavsActionWrapper, make_env
+from davs.geometry import sphere
+
+SMALL = {"image_size": 36}
+
+
+def _unit_cam(info):
+    return sphere.unit_from_pitch_yaw(*info["camera_pitch_yaw"])
+
+
+def _unit(p, info):
+    return sphere.to_unit(np.asarray(p), info["focus_world"])
+
+
+def _dist(a, b) -> float:
+    return float(sphere.distance(a, b))
+
+
+@pytest.fixture(scope="module")
+def davs_env0():
+    env = make_env("CubeBagClean-v0", SMALL, "davs", omega=0.0)
+    yield env
+    env.close()
+
+
+def _davs_wrapper(env) -> DavsActionWrapper:
+    e = env
+    while not isinstance(e, DavsActionWrapper):
+        e = e.env
+    return e
+
+
+def test_spaces_and_obs(davs_env0):
+    env = davs_env0
+    assert env.action_space.shape == (5,)
+    assert env.observation_space["davs"].shape == (9,)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    f = obs["davs"]
+    assert np.all(np.isfinite(f)) and f[2] == 0.0
+    for k in (3, 5, 7):  # unit directions in the (up, side) frame
+        assert math.hypot(f[k], f[k + 1]) == pytest.approx(1.0, abs=1e-5)
+    assert info["davs_fallback"] == 0
+
+
+def test_omega0_moves_along_geodesic_to_centroid(davs_env0):
+    """omega = 0: every u_direction gives v0; the distance to O0 drops by the step exactly and
+    the camera lands where the exp map says."""
+    env = davs_env0
+    w = _davs_wrapper(env)
+    _, info = env.reset(seed=0)
+    max_step = info["camera_max_step"]
+    for u_dir, u_step in ((0.7, 1.0), (-1.0, 0.0), (0.0, -0.5)):
+        d = w.davs
+        o0 = _unit(d.centroid, info)
+        c0 = _unit_cam(info)
+        before = _dist(c0, o0)
+        step = (u_step + 1) / 2 * max_step
+        assert before > step  # far from the centroid: no overshoot
+        direction = d.direction(u_dir, 0.0)
+        expected = sphere.exp(c0, step * direction)
+        _, _, _, _, info = env.step(np.array([0, 0, 0, u_dir, u_step], dtype=np.float32))
+        c1 = _unit_cam(info)
+        assert _dist(c1, expected) < 1e-6
+        assert before - _dist(c1, o0) == pytest.approx(step, abs=1e-6)
+        a_up, a_side = info["camera_action_env"]
+        assert math.hypot(a_up, a_side) == pytest.approx((u_step + 1) / 2, abs=1e-9)
+
+
+def test_omega1_direction_stays_in_sector_and_on_hemisphere():
+    env = make_env("CubeBagClean-v0", SMALL, "davs", omega=1.0)
+    w = _davs_wrapper(env)
+    rng = np.random.default_rng(0)
+    try:
+        _, info = env.reset(seed=3)
+        plim, ylim = info["pitch_limits"], info["yaw_limits"]
+        for _ in range(25):
+            d = w.davs
+            assert d is not None
+            u = float(rng.uniform(-1, 1))
+            direction = d.direction(u, 1.0)
+            # inside the sector spanned by v1 and v2 (theta1 + theta2 < pi): a non-negative
+            # combination of their directions
+            e1 = d.v1 / np.linalg.norm(d.v1)
+            e2 = d.v2 / np.linalg.norm(d.v2)
+            coef, *_ = np.linalg.lstsq(np.stack([e1, e2], axis=1), direction, rcond=None)
+            assert np.all(coef >= -1e-9), coef
+            assert np.allclose(np.stack([e1, e2], axis=1) @ coef, direction, atol=1e-9)
+            a = np.concatenate([rng.uniform(-1, 1, 3), [u, rng.uniform(-1, 1)]])
+            _, _, term, trunc, info = env.step(a.astype(np.float32))
+            pitch, yaw = info["camera_pitch_yaw"]
+            assert plim[0] - 1e-9 <= pitch <= plim[1] + 1e-9
+            assert ylim[0] - 1e-9 <= yaw <= ylim[1] + 1e-9
+            assert info["camera_world"][2] >= info["focus_world"][2]
+            if term or trunc:
+                break
+    finally:
+        env.close()
+
+
+def test_fallback_on_degenerate_ring(davs_env0):
+    env = davs_env0
+    w = _davs_wrapper(env)
+    _, info = env.reset(seed=0)
+    bad = dict(info)
+    bad["soi_world"] = np.repeat(info["soi_world"][:1], len(info["soi_world"]), axis=0)
+    w._build(bad)  # what step() does with the new info
+    assert w.davs is None and w._fallback_reason
+    f = w.davs_features()
+    assert np.all(np.isfinite(f)) and f[0] == 0 and f[1] == 0
+    a_up, a_side = w.camera_action(0.3, 1.0)
+    assert math.isfinite(a_up) and math.hypot(a_up, a_side) == pytest.approx(1.0)
+    # the fallback moves towards the SOI's mean direction
+    t = w._mean_direction(bad)
+    target = _unit(bad["soi_world"][0], bad)
+    assert float(t @ sphere.log(_unit_cam(bad), target)) > 0
+    # camera at the target: no move, no NaN
+    bad2 = dict(bad)
+    bad2["camera_world"] = bad["focus_world"] + bad["sphere_radius"] * target
+    w._build(bad2)
+    assert w.camera_action(0.0, 1.0) == (0.0, 0.0)
+    assert np.all(np.isfinite(w.davs_features()))
+    # a real step after a fallback still works and reports the count
+    w._build(bad)
+    _, _, _, _, info = env.step(np.zeros(5, dtype=np.float32))
+    assert info["davs_fallback"] >= 2 and np.isfinite(info["davs_ms"])
+
+
+def test_bad_actions_raise(davs_env0):
+    env = davs_env0
+    env.reset(seed=0)
+    with pytest.raises(ValueError):
+        env.step(np.array([0, 0, 0, np.nan, 0]))
+    with pytest.raises(ValueError):
+        env.step(np.zeros(3))
+
+
+def test_static_camera_does_not_move():
+    env = make_env("CubeBagClean-v0", SMALL, "static")
+    try:
+        assert env.action_space.shape == (3,)
+        _, info = env.reset(seed=0)
+        p0 = info["camera_pitch_yaw"].copy()
+        for _ in range(3):
+            _, _, _, _, info = env.step(np.array([0.5, 0.5, 0.0], dtype=np.float32))
+        assert np.allclose(info["camera_pitch_yaw"], p0)
+    finally:
+        env.close()
+
+
+def test_servo_signs_and_sweep():
+    law = ServoLaw()
+    s = 64
+    base = {"camera_pitch_yaw": np.radians([-40.0, 90.0]), "yaw_limits": np.radians([45, 135]),
+            "pitch_limits": np.radians([-89, -30])}
+    # ring above the image centre (small rows) -> move up; right of it -> move to +side
+    info = {**base, "ring_pixels": np.array([[5.0, 31.5], [8.0, 31.5]]),
+            "ring_visible_mask": np.array([True, True])}
+    a_up, a_side = law(info, s)
+    assert a_up > 0.5 and abs(a_side) < 1e-9
+    law.reset()
+    info = {**base, "ring_pixels": np.array([[31.5, 60.0]]), "ring_visible_mask": np.array([1],
+                                                                                        bool)}
+    a_up, a_side = law(info, s)
+    assert a_side > 0.5 and abs(a_up) < 1e-9
+    # nothing visible: sweep upwards and sideways, turning at the yaw limit
+    law.reset()
+    none = {**base, "ring_pixels": -np.ones((2, 2)), "ring_visible_mask": np.zeros(2, bool)}
+    a_up, a_side = law(none, s)
+    assert a_up > 0 and a_side > 0 and math.hypot(a_up, a_side) <= 1 + 1e-9
+    at_limit = {**none, "camera_pitch_yaw": np.radians([-40.0, 135.0])}
+    assert law(at_limit, s)[1] < 0
+
+
+def test_servo_increases_ring_visibility_from_side_view():
+    env = make_env("CubeBagClean-v0", {"camera_fixed_deg": (-30.0, 45.0)}, "vs")
+    try:
+        assert env.action_space.shape == (3,)
+        _, info = env.reset(seed=1)
+        n0 = info["ring_visible"]
+        counts = []
+        for _ in range(20):
+            _, _, term, trunc, info = env.step(np.zeros(3, dtype=np.float32))
+            counts.append(info["ring_visible"])
+            if term or trunc:
+                break
+        assert np.mean(counts[-5:]) > n0
+        assert info["camera_pitch_yaw"][0] < np.radians(-60)  # it climbed
+    finally:
+        env.close()
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="omega"):
+        check_omega(1.5)
+    with pytest.raises(ValueError, match=r"\['ppo', 'davs', 'vs', 'static'\]"):
+        check_method("sac")
+    with pytest.raises(ValueError, match="omega"):
+        TrainConfig(method="davs", omega=-0.1)
+    assert TrainConfig(method="ppo", omega=0.5).omega is None
+    with pytest.raises(ValueError, match="n_steps"):
+        PPOConfig(n_steps=0)
+    cfg = TrainConfig(env_id="CubeBagObst-v0", method="davs", omega=0.5)
+    assert cfg.env.obstacle and "obstacle" not in cfg.env_kwargs
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="unknown"):
+        TrainConfig.from_dict({**cfg.to_dict(), "bogus": 1})

@@ -1,4 +1,4 @@
-"""`davs demo` end to end (one oracle episode) and the env benchmark's result type."""
+"""`davs demo` end to end (one oracle episode, one random episode)."""
 
 import json
 

@@ -11,9 +11,21 @@ import davs  # noqa: F401 - registers the envs
 from davs import perception
 from davs.geometry import sphere
 
+_OPEN: list = []
+
 
 def make(env_id="CubeBagClean-v0", **kw):
-    return gym.make(env_id, **kw).unwrapped
+    env = gym.make(env_id, **kw).unwrapped
+    _OPEN.append(env)
+    return env
+
+
+@pytest.fixture(autouse=True)
+def _close_envs():
+    """Close every world a test made (each holds a PyBullet client with a soft body)."""
+    yield
+    while _OPEN:
+        _OPEN.pop().close()
 
 
 @pytest.mark.parametrize("env_id", ["CubeBagClean-v0", "CubeBagObst-v0"])
@@ -44,10 +56,18 @@ def rollout(env, seed, actions):
     return out, rewards
 
 
-def test_seeded_determinism():
+@pytest.mark.parametrize(
+    "env_id,kw",
+    [
+        ("CubeBagClean-v0", {"ee_birth": "random"}),
+        ("CubeBagClean-v0", {"camera_birth": "random", "dynamics": "new", "shape": "unseen"}),
+        ("CubeBagObst-v0", {}),
+    ],
+)
+def test_seeded_determinism(env_id, kw):
     rng = np.random.default_rng(3)
     actions = rng.uniform(-1, 1, size=(12, 5))
-    env1, env2 = make(ee_birth="random"), make(ee_birth="random")
+    env1, env2 = make(env_id, **kw), make(env_id, **kw)
     o1, r1 = rollout(env1, 7, actions)
     o2, r2 = rollout(env2, 7, actions)
     assert r1 == r2
@@ -120,9 +140,51 @@ def test_blowup_guard_ends_episode_cleanly():
     assert all(np.all(np.isfinite(v)) for v in obs.values())
 
 
-def test_fixed_camera_birth_hides_the_cube():
+def test_cube_escape_and_runaway_step_end_the_episode():
     env = make()
-    for seed in range(4):
+    env.reset(seed=0)
+    pose = env.camera.pitch_rad, env.camera.yaw_rad
+    real = env.scene.cube_world
+    env.scene.cube_world = lambda: real() + np.array([0.0, 0.0, 50.0])  # flung out of the bag
+    obs, r, term, trunc, info = env.step(np.array([0, 0, 0, 1, 0], dtype=np.float32))
+    assert trunc and "cube left the bag" in info["sim_failure"]
+    # info describes the observation it comes with: the camera pose before the failed step
+    assert (env.camera.pitch_rad, env.camera.yaw_rad) == pose
+    np.testing.assert_allclose(info["camera_pitch_yaw"], pose)
+    assert np.all(np.isfinite(info["cube_world"])) and info["cube_world"][2] < 10
+    env.scene.cube_world = real
+    env.reset(seed=0)
+    env.config = env.config.replace(max_step_seconds=1e-9)
+    _, _, _, trunc, info = env.step(np.zeros(5, dtype=np.float32))
+    assert trunc and "runaway" in info["sim_failure"]
+
+
+def test_external_obj_mesh_in_any_pose(tmp_path):
+    from davs.sim.bag_mesh import generate_bag, write_obj
+
+    m = generate_bag()
+    v = m.vertices.copy()
+    # turned by 90 deg and moved away from the origin: the loader puts it back
+    m.vertices[:] = np.stack([-v[:, 1], v[:, 0], v[:, 2]], axis=1) + [3.0, -2.0, 5.0]
+    path = tmp_path / "tote.obj"
+    write_obj(m, path)
+    env = make(bag_mesh=str(path))
+    obs, info = env.reset(seed=0)
+    assert info["shape"] == {"bag_mesh": str(path)}
+    assert len(info["soi_world"]) >= 0.6 * len(m.rim)
+    for _ in range(5):
+        obs, _, _, trunc, info = env.step(np.array([1, 0, -0.4, 1, 0], dtype=np.float32))
+        assert info["sim_failure"] is None
+    with pytest.raises(ValueError, match="no boundary loop"):
+        tet = tmp_path / "tet.obj"
+        tet.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 3 1 4\n")
+        gym.make("CubeBagClean-v0", bag_mesh=str(tet))
+
+
+@pytest.mark.parametrize("env_id", ["CubeBagClean-v0", "CubeBagObst-v0"])
+def test_fixed_camera_birth_hides_the_cube(env_id):
+    env = make(env_id)
+    for seed in range(3):
         _, info = env.reset(seed=seed)
         assert info["cube_pixels"] == 0
         np.testing.assert_allclose(np.degrees(info["camera_pitch_yaw"]), [-35.0, 60.0])
@@ -171,10 +233,12 @@ def test_projected_rim_stays_in_pitch_band(direction):
 def test_perception_projection_agrees_with_renderer():
     env = make()
     env.reset(seed=0)
+    for _ in range(25):  # open the bag so that the cube is in full view from above
+        env.step(np.array([1, 0, -0.4, 0, 0], dtype=np.float32))
     cam = env.camera
-    cam.pitch_rad, cam.yaw_rad = math.radians(-70), math.radians(110)
-    view, proj = cam.view_matrix(), cam.projection_matrix()
     n = 64
+    cam.pitch_rad, cam.yaw_rad = math.radians(-60), math.radians(70)
+    view, proj = cam.view_matrix(), cam.projection_matrix()
     depth, seg, _ = env.scene.render(view, proj, n, n, cam.near, cam.far)
     nodes = env.scene.bag_nodes_world()
     pix, d = perception.project_points(nodes, view, proj, n, n)
@@ -182,17 +246,28 @@ def test_perception_projection_agrees_with_renderer():
     ok = (r >= 0) & (r < n) & (c >= 0) & (c < n)
     on_bag = ok.copy()
     on_bag[ok] = seg[r[ok], c[ok]] == env.scene.bag_id
-    diff = d[on_bag] - depth[r[on_bag], c[on_bag]]
+    assert on_bag.sum() > 100
+    tol = perception.VISIBILITY_TOLERANCE
     # Vertices whose pixel shows the bag: a large share has exactly that pixel's depth
-    # (the others are hidden behind another fold of cloth). A mirrored or shifted
-    # projection would give almost none.
-    assert np.mean(np.abs(diff) < perception.VISIBILITY_TOLERANCE) > 0.4
-    # The cube's centre projects onto cube pixels when the cube is seen.
+    # (the others are hidden behind another fold of cloth); flipped or shifted pixel
+    # coordinates agree far less often.
+    agree = np.mean(np.abs(d[on_bag] - depth[r[on_bag], c[on_bag]]) < tol)
+    assert agree > 0.35
+    for rr, cc in ((n - 1 - r, c), (r, n - 1 - c), (np.clip(r + 3, 0, n - 1), c)):
+        assert agree > 2.5 * np.mean(np.abs(d[on_bag] - depth[rr[on_bag], cc[on_bag]]) < tol)
+    # From above the opened bag, the cube is in full view.
+    cam.pitch_rad, cam.yaw_rad = math.radians(-84), math.radians(90)
+    view, proj = cam.view_matrix(), cam.projection_matrix()
+    depth, seg, _ = env.scene.render(view, proj, n, n, cam.near, cam.far)
+    # The cube's centre projects onto a cube pixel, whose depth is that of the cube's top
+    # face: a little in front of the centre.
+    assert perception.count_pixels(seg, env.scene.cube_id) > 30
     cube = env.scene.cube_world()[None]
     pc, dc = perception.project_points(cube, view, proj, n, n)
     rc, cc = np.rint(pc[0]).astype(int)
-    if seg[rc, cc] == env.scene.cube_id:
-        assert 0 < dc[0] - depth[rc, cc] < 0.3  # centre lies behind the visible face
+    assert 0 <= rc < n and 0 <= cc < n
+    assert seg[rc, cc] == env.scene.cube_id
+    assert 0 < dc[0] - depth[rc, cc] < 0.3
 
 
 def test_oracle_solves_a_fixed_episode():

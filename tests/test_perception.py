@@ -55,3 +55,18 @@ def test_quantize_depth_range_and_nan():
 def test_count_pixels():
     seg = np.array([[1, 2], [2, -1]])
     assert P.count_pixels(seg, 2) == 2 and P.count_pixels(seg, 7) == 0
+
+
+@pytest.mark.parametrize("pitch_deg,yaw_deg", [(-35, 60), (-82, 90), (-30, 45), (-60, 135)])
+def test_sphere_convention_is_pybullets_yaw_pitch(pitch_deg, yaw_deg):
+    from davs.geometry import sphere
+
+    target, r = np.array([0.2, -0.1, 0.4]), 3.0
+    pitch, yaw = np.radians(pitch_deg), np.radians(yaw_deg)
+    eye = sphere.camera_position(target, r, pitch, yaw)
+    up, _ = sphere.tangent_frame(pitch, yaw)
+    ours = P.look_at(eye, target, up)
+    ref = np.asarray(
+        p.computeViewMatrixFromYawPitchRoll(target.tolist(), r, yaw_deg, pitch_deg, 0.0, 2)
+    ).reshape(4, 4).T
+    np.testing.assert_allclose(ours, ref, atol=1e-5)

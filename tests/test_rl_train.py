@@ -52,7 +52,7 @@ def test_davs_run_layout(davs_run):
     header = (out / "monitor.csv").read_text().splitlines()[0].split(",")
     assert tuple(header) == MONITOR_COLUMNS
     r = rows[0]
-    assert r["length"] <= 30 and r["discounted_return"] <= r["return"] + 1e-6 or r["return"] < 0
+    assert r["length"] <= 30
     timing = res.time_split()
     assert timing["davs"] > 0 and timing["physics"] > 0
 

@@ -69,13 +69,12 @@ def _write_video(frames: list[np.ndarray], out_dir: str, fps: int) -> str:
 
 
 def _write_filmstrip(frames: list[np.ndarray], out_dir: str, n: int = 6) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # A bare Figure (no pyplot): library code must not switch the global backend.
+    from matplotlib.figure import Figure
 
     idx = np.unique(np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int))
-    fig, axes = plt.subplots(2, len(idx), figsize=(2.2 * len(idx), 4.6), squeeze=False)
+    fig = Figure(figsize=(2.2 * len(idx), 4.6))
+    axes = fig.subplots(2, len(idx), squeeze=False)
     for j, i in enumerate(idx):
         cam, third = frames[i]
         axes[0, j].imshow(third)
@@ -89,7 +88,6 @@ def _write_filmstrip(frames: list[np.ndarray], out_dir: str, n: int = 6) -> str:
     fig.tight_layout()
     path = os.path.join(out_dir, "episode0_filmstrip.png")
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
 
 
@@ -116,12 +114,13 @@ def run_demo(
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    make_scripted(policy)  # validate the name before building a world
     env = gym.make(env_id, **(env_kwargs or {})).unwrapped
-    pol = make_scripted(policy, seed=seed, obstacle=bool(env.config.obstacle))
     results: list[EpisodeResult] = []
     cam_frames: list[np.ndarray] = []
     strip: list[tuple[np.ndarray, np.ndarray]] = []
     try:
+        pol = make_scripted(policy, seed=seed, obstacle=bool(env.config.obstacle))
         for k in range(episodes):
             obs, info = env.reset(seed=seed + k)
             pol.reset(info)

@@ -191,7 +191,7 @@ def load_agent(
             raise ValueError(f"unknown policy {policy!r}; choose one of {list(SCRIPTED_POLICIES)}")
         env_id = env_id or "CubeBagClean-v0"
         cfg = _env_config(CubeBagConfig(), env_id, overrides or {})
-        pol = make_scripted(policy, seed=seed)
+        pol = make_scripted(policy, seed=seed, obstacle=bool(cfg.obstacle))
         return Agent(policy, env_id, cfg, None, pol, pol.reset)
 
     from davs.agents.train import check_compatible, load_ppo, load_vecnormalize

@@ -90,9 +90,9 @@ class TrainResult:
     def time_split(self) -> dict[str, float]:
         """Milliseconds per env step (averaged over workers) by part, and learner split.
 
-        Keys: ``physics``, ``render``, ``perception``, ``davs``, ``other_env`` (rest of an
-        env step incl. reward and wrappers), ``reset`` (amortised per step), per worker; and
-        ``rollout``, ``update`` of the learner per env step (all workers).
+        Keys: ``physics``, ``render``, ``perception``, ``davs``, ``step`` (the whole env
+        step, wrappers included), ``reset`` (amortised per step), per worker; and
+        ``learner_rollout``, ``learner_update`` of the learner per env step (all workers).
         """
         out: dict[str, float] = {}
         if self.env_timing:
@@ -102,8 +102,7 @@ class TrainResult:
             if n > 0:
                 for k in ("physics", "render", "perception", "davs"):
                     out[k] = 1e3 * tot[k] / n
-                # physics/render/perception of resets are counted in the env's totals too;
-                # "other_env" is what remains of the step time.
+                # physics/render/perception of resets are counted in the env's totals too.
                 out["step"] = 1e3 * tot["step"] / n
                 out["reset"] = 1e3 * tot["reset"] / n
         if self.session_steps > 0:

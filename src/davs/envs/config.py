@@ -40,8 +40,8 @@ class CubeBagConfig:
         obstacle: add the circular obstacle (CubeBagObst).
         camera_birth: ``"fixed"`` (the side pose ``camera_fixed_deg``, cube hidden) or
             ``"random"`` (uniform pitch/yaw within the limits, redrawn if already solved).
-        ee_birth: ``"fixed"`` (handle lowered ``ee_fixed_offset`` from its rest pose, bag
-            pinched) or ``"random"`` (uniform in ``ee_random_low..ee_random_high`` offsets).
+        ee_birth: ``"fixed"`` (the handle's rest pose plus ``ee_fixed_offset``, by default
+            zero: the bag pinched) or ``"random"`` (uniform in ``ee_random_low..ee_random_high`` offsets).
         dynamics: ``"seen"`` (default stiffness) or ``"new"`` (stiffness and damping drawn
             from ``new_elastic_range`` and ``new_damping_range``).
         shape: ``"train"`` or ``"unseen"`` (one of 36 held-out shapes, drawn from the seed).
@@ -123,7 +123,10 @@ class CubeBagConfig:
         if len(cam) != 2 or not (lo <= cam[0] <= hi) or not (
             self.yaw_limits_deg[0] <= cam[1] <= self.yaw_limits_deg[1]
         ):
-            raise ValueError(f"camera_fixed_deg {cam} must lie within the camera limits")
+            raise ValueError(
+                f"camera_fixed_deg {cam} must lie within the camera limits: pitch "
+                f"{self.pitch_limits_deg}, yaw {self.yaw_limits_deg}"
+            )
         object.__setattr__(self, "camera_fixed_deg", cam)
         for name in ("ee_box_low", "ee_box_high", "ee_fixed_offset", "ee_random_low",
                      "ee_random_high"):
@@ -142,7 +145,10 @@ class CubeBagConfig:
                         (self.ee_random_high, "ee_random_high")):
             if any(x < lo_ or x > hi_ for x, lo_, hi_ in zip(v, self.ee_box_low,
                                                              self.ee_box_high, strict=True)):
-                raise ValueError(f"{name} must lie inside the EE box")
+                raise ValueError(
+                    f"{name} {v} must lie inside the EE box {self.ee_box_low} .. "
+                    f"{self.ee_box_high}"
+                )
         positive = ("sphere_radius", "fov_deg", "camera_max_step_deg", "ee_max_speed",
                     "success_cube_fraction", "success_ring_fraction", "final_scale",
                     "max_stretch", "max_step_seconds")

@@ -54,6 +54,8 @@ class _Frame:
     ring_pixels: np.ndarray
     cube_pixels: int
     soi_world: np.ndarray
+    ee_world: np.ndarray
+    cube_world: np.ndarray
 
 
 class CubeBagEnv(gym.Env):
@@ -128,7 +130,7 @@ class CubeBagEnv(gym.Env):
         """Load the scene, drop the cube, move the EE to its birth pose and settle."""
         cfg = self.config
         mesh, params, shape_desc = self._draw_scene(rng)
-        # World layout: mouth along y, pinned handle on the near (+x) wall, EE on the far one.
+        # World layout: mouth along y, pinned handle on the far (-x) wall, EE on the near one.
         mesh = rotate_z_quarter(mesh)
         rest_handle = mesh.vertices[mesh.right_handle].mean(axis=0) + [0, 0, params.bag_base_z]
         low = rest_handle + np.asarray(cfg.ee_box_low)
@@ -148,7 +150,8 @@ class CubeBagEnv(gym.Env):
         height = float(np.ptp(mesh.vertices[:, 2]))
         sc.spawn_cube(np.array([cube_xy[0], cube_xy[1], rim_z + cube_h]), cube_yaw)
         # The cube passes the (pinched) opening without contact, as if it had been dropped
-        # into an open bag; contact is enabled once it is inside the lower half of the bag.
+        # into an open bag; contact is enabled once its centre is below 35 % of the mesh's
+        # height (handles included) above the bag's base.
         sc.set_cube_collisions(False)
         sc.set_cube_velocity(np.array([0.0, 0.0, -_CUBE_DROP_SPEED]))
         n, colliding = 0, False
@@ -206,14 +209,15 @@ class CubeBagEnv(gym.Env):
             "ee": self._normalized_ee(),
             "camera": np.clip(cam.normalized_pose(), -1.0, 1.0),
         }
+        cube = sc.cube_world()
         vis = Visibility(
             cube_fraction=cube_px / float(n * n),
             ring_visible=int(mask.sum()),
             ring_total=len(mask),
-            camera_cube_distance=float(np.linalg.norm(cam.position_world - sc.cube_world())),
+            camera_cube_distance=float(np.linalg.norm(cam.position_world - cube)),
         )
         self._timing["perception"] += time.perf_counter() - t0
-        return _Frame(obs, vis, mask, pix, cube_px, soi)
+        return _Frame(obs, vis, mask, pix, cube_px, soi, sc.ee_world(), cube)
 
     def _normalized_ee(self) -> np.ndarray:
         sc = self._scene
@@ -239,8 +243,8 @@ class CubeBagEnv(gym.Env):
             "pitch_limits": np.array(cam.pitch_limits_rad),
             "yaw_limits": np.array(cam.yaw_limits_rad),
             "camera_max_step": cam.max_step_rad,
-            "ee_world": self._scene.ee_world(),
-            "cube_world": self._scene.cube_world(),
+            "ee_world": frame.ee_world.copy(),
+            "cube_world": frame.cube_world.copy(),
             "t": self._t,
             **{k: (dict(v) if isinstance(v, dict) else v) for k, v in self._episode_info.items()},
         }
@@ -288,6 +292,12 @@ class CubeBagEnv(gym.Env):
                 ok = is_success(frame.vis, cfg.success_cube_fraction, cfg.success_ring_fraction)
                 if not ok:
                     break
+            else:  # every draw was already solved: fall back to the (hiding) fixed pose
+                log.warning("no unsolved random camera birth in %d draws; using the fixed "
+                            "pose", _MAX_BIRTH_TRIES)
+                self._camera.pitch_rad = math.radians(cfg.camera_fixed_deg[0])
+                self._camera.yaw_rad = math.radians(cfg.camera_fixed_deg[1])
+                frame = self._observe()
         self._frame = frame
         self._done = False
         self._episode_info = {
@@ -325,6 +335,7 @@ class CubeBagEnv(gym.Env):
         failure: str | None = None
         prev = self._frame
         phys0 = sc.time_physics
+        pose0 = (self._camera.pitch_rad, self._camera.yaw_rad)
         try:
             self._camera.move(float(a[3]), float(a[4]))
             sc.step(a[:3] * cfg.ee_max_speed)
@@ -342,7 +353,9 @@ class CubeBagEnv(gym.Env):
         except SimFailure as exc:
             failure = str(exc)
         if failure is not None:
-            # End cleanly: keep the last valid observation, no reward, report why.
+            # End cleanly: keep the last valid observation (and the camera pose it was taken
+            # from, so that info matches it), no reward, report why.
+            self._camera.pitch_rad, self._camera.yaw_rad = pose0
             self._done = True
             info = self._info(prev)
             info.update(
@@ -428,8 +441,9 @@ class CubeBagCleanEnv(CubeBagEnv):
     slit: rim 0.6 x 0.2 of the bottom, running along world y) hangs from two handle loops.
     The left handle, on the far (-x) wall, is pinned in the air; the right handle, on the
     near (+x) wall, is held by the end-effector (EE). Pulling it towards the camera and down
-    opens the mouth. A cube (0.28 units) is dropped into the bag at reset. The camera lives on the hemisphere of radius
-    ``sphere_radius`` (3) around V0, the centre of the settled bag's bottom, looking at V0.
+    opens the mouth. A cube (0.28 units) is dropped into the bag at reset. The camera lives
+    on the hemisphere of radius ``sphere_radius`` (3) around V0, the centre of the settled
+    bag's bottom, looking at V0.
 
     **Actions** ``Box(-1, 1, (5,), float32)``; out-of-range values are clipped, NaN/inf
     raise ``ValueError``. EE and camera move simultaneously.

@@ -32,6 +32,7 @@ __all__ = [
     "find_rim_and_handles",
     "generate_bag",
     "load_bag_obj",
+    "normalize_pose",
     "rotate_z_quarter",
     "write_obj",
 ]
@@ -414,7 +415,7 @@ def find_rim_and_handles(
     Args:
         vertices: ``(V, 3)`` mesh vertices, bag frame (z up).
         faces: ``(F, 3)`` triangles.
-        handle_margin: fraction of mesh height above the rim's median that marks a handle.
+        handle_margin: fraction of mesh height above the rim's 20 % height quantile that marks a handle.
 
     Returns:
         ``(rim, left_handle, right_handle)`` vertex index arrays.
@@ -461,13 +462,38 @@ def find_rim_and_handles(
     return rim, groups[0], groups[1]
 
 
+def normalize_pose(vertices: np.ndarray) -> np.ndarray:
+    """Put a tote into the bag frame: depth along y, centred on the z axis, bottom at z = 0.
+
+    Args:
+        vertices: ``(V, 3)`` mesh vertices, z up, any horizontal orientation and offset.
+
+    Returns:
+        ``(V, 3)`` vertices turned by 90 deg about z if the mesh's x extent is the smaller
+        one (so that the handles, on the long walls, face -y and +y), with the horizontal
+        bounding-box centre at the origin and the lowest vertex at z = 0. The scale is kept.
+    """
+    v = np.asarray(vertices, dtype=float).copy()
+    ext = np.ptp(v[:, :2], axis=0)
+    if ext[0] < ext[1]:
+        v = np.stack([v[:, 1], -v[:, 0], v[:, 2]], axis=1)
+    centre = 0.5 * (v[:, :2].min(axis=0) + v[:, :2].max(axis=0))
+    v[:, :2] -= centre
+    v[:, 2] -= v[:, 2].min()
+    return v
+
+
 def load_bag_obj(path: str | os.PathLike, max_nodes: int = MAX_NODES) -> BagMesh:
     """Load an OBJ tote and find its rim and handles (see :func:`find_rim_and_handles`).
+
+    The mesh is first put into the bag frame by :func:`normalize_pose` (z must be up; the
+    scale is kept, so a tote should be about 2 units wide like the DEDO totes).
 
     Raises:
         ValueError: unreadable or malformed file, too many nodes, no usable opening/handles.
     """
     v, f = _read_obj(path)
+    v = normalize_pose(v)
     if len(v) > max_nodes:
         raise ValueError(
             f"bag mesh {str(path)!r} has {len(v)} nodes, more than the limit of {max_nodes}"

@@ -3,9 +3,10 @@
 Layout (world frame, z up, simulation units; the tote is 2 units wide like the DEDO totes)
 ------------------------------------------------------------------------------------------
 * The tote hangs in the air from its two handles, opening up; its bottom starts at
-  ``z = bag_base_z``. The **left** handle (on the ``-y`` wall) is anchored to the world; the
-  **right** handle (``+y`` wall) is anchored to the end-effector. The camera works on the
-  ``+x`` side (yaw 45..135 deg), which sees the ``+y`` handle on its right.
+  ``z = bag_base_z``. The env hands over the mesh turned so that its slit-shaped mouth runs
+  along y (:func:`davs.sim.bag_mesh.rotate_z_quarter`): the **left** handle, on the far
+  (``-x``) wall, is anchored to the world; the **right** handle, on the near (``+x``) wall,
+  is anchored to the end-effector. The camera works on the ``+x`` side (yaw 45..135 deg).
 * The bag does not touch anything but the cube: soft-body contact with a ground plane costs
   ~45 ms per action in PyBullet 3.2.7 (measured: 3 ms without it), so the floor is visual only.
 * The end-effector is a small rigid sphere without collision shape, driven by a force-limited
@@ -120,7 +121,14 @@ class BagScene:
         ee_low: np.ndarray,
         ee_high: np.ndarray,
     ) -> None:
-        """Build a fresh world: floor (visual), bag, anchors, end-effector, optional obstacle."""
+        """Build a fresh world: floor (visual), bag, anchors, end-effector, optional obstacle.
+
+        Args:
+            mesh: the tote, in world orientation (its vertices are lifted by
+                ``params.bag_base_z``).
+            params: physical parameters.
+            ee_low, ee_high: ``(3,)`` corners of the end-effector box, world frame.
+        """
         c = self._client
         self.mesh, self.params = mesh, params
         p.resetSimulation(p.RESET_USE_DEFORMABLE_WORLD, physicsClientId=c)
@@ -215,6 +223,7 @@ class BagScene:
         p.setCollisionFilterGroupMask(self.cube_id, -1, g, g, physicsClientId=self._client)
 
     def set_cube_velocity(self, velocity_world: np.ndarray) -> None:
+        """Set the cube's linear velocity ``(3,)`` (units/s, world frame); no spin."""
         p.resetBaseVelocity(
             self.cube_id, list(map(float, velocity_world)), [0, 0, 0], physicsClientId=self._client
         )
@@ -300,13 +309,24 @@ class BagScene:
         return np.asarray(pos, dtype=float)
 
     def max_stretch(self, nodes_world: np.ndarray) -> float:
-        """Largest ratio of current to rest edge length (blow-ups show as huge stretch)."""
+        """Largest ratio of current to rest edge length (blow-ups show as huge stretch).
+
+        Args:
+            nodes_world: ``(V, 3)`` cloth node positions, world frame, OBJ vertex order.
+        """
         e = self._edges
         lengths = np.linalg.norm(nodes_world[e[:, 0]] - nodes_world[e[:, 1]], axis=1)
         return float(np.max(lengths / self._rest_len))
 
     def check(self, nodes_world: np.ndarray, max_stretch: float, bag_box_margin: float) -> None:
-        """Raise :class:`SimFailure` if the cloth blew up or the cube left the bag."""
+        """Raise :class:`SimFailure` if the cloth blew up or the cube left the bag.
+
+        Args:
+            nodes_world: ``(V, 3)`` cloth node positions, world frame.
+            max_stretch: edge stretch ratio that counts as a blow-up.
+            bag_box_margin: the cube must stay within the nodes' bounding box grown by this
+                margin (units).
+        """
         if not np.all(np.isfinite(nodes_world)):
             raise SimFailure("non-finite cloth node positions")
         s = self.max_stretch(nodes_world)

@@ -41,7 +41,8 @@ class CubeBagConfig:
         camera_birth: ``"fixed"`` (the side pose ``camera_fixed_deg``, cube hidden) or
             ``"random"`` (uniform pitch/yaw within the limits, redrawn if already solved).
         ee_birth: ``"fixed"`` (the handle's rest pose plus ``ee_fixed_offset``, by default
-            zero: the bag pinched) or ``"random"`` (uniform in ``ee_random_low..ee_random_high`` offsets).
+            zero: the bag pinched) or ``"random"`` (uniform in the offsets
+            ``ee_random_low..ee_random_high``).
         dynamics: ``"seen"`` (default stiffness) or ``"new"`` (stiffness and damping drawn
             from ``new_elastic_range`` and ``new_damping_range``).
         shape: ``"train"`` or ``"unseen"`` (one of 36 held-out shapes, drawn from the seed).

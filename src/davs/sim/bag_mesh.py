@@ -415,7 +415,8 @@ def find_rim_and_handles(
     Args:
         vertices: ``(V, 3)`` mesh vertices, bag frame (z up).
         faces: ``(F, 3)`` triangles.
-        handle_margin: fraction of mesh height above the rim's 20 % height quantile that marks a handle.
+        handle_margin: fraction of the mesh height above the rim's 20 % height quantile
+            that marks a handle.
 
     Returns:
         ``(rim, left_handle, right_handle)`` vertex index arrays.

@@ -342,9 +342,18 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, smooth: int = 50) ->
     p.write_text("\n".join(md))
     files["tables"] = str(p)
     s = out / "summary.json"
+    def _clean(x):  # NaN (e.g. a CI of one seed) is not JSON: write null
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: _clean(v) for k, v in x.items()}
+        if isinstance(x, list | tuple):
+            return [_clean(v) for v in x]
+        return x
+
     with open(s, "w") as fh:
-        json.dump([{k: v for k, v in a.items()} for a in agg.values()], fh, indent=1,
-                  default=lambda x: None if isinstance(x, float) and math.isnan(x) else x)
+        json.dump([_clean(dict(a)) for a in agg.values()], fh, indent=1, allow_nan=False,
+                  default=str)
     files["summary"] = str(s)
     for i, c in enumerate(learning_curves(runs, out, smooth)):
         files[f"curves{i}"] = str(c)

@@ -12,6 +12,8 @@ from davs import ENV_IDS
 def _demo(args: argparse.Namespace) -> int:
     from davs.demo import run_demo
 
+    if args.verbose:
+        logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     kwargs = {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth}
     if args.dynamics:
         kwargs["dynamics"] = args.dynamics

@@ -103,18 +103,26 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _evaluate(args: argparse.Namespace) -> int:
+def _policy_prelude(args: argparse.Namespace) -> dict | None:
+    """Shared start of ``evaluate`` and ``record``: logging, one torch thread, the env
+    overrides; None if the policy source is ambiguous."""
     _setup_logging(args.verbose)
     import torch
 
     torch.set_num_threads(1)
+    if (args.checkpoint is None) == (args.policy is None):
+        return None
+    return {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth,
+            "dynamics": args.dynamics, "shape": args.shape}
+
+
+def _evaluate(args: argparse.Namespace) -> int:
     from davs.agents.checkpoint import CheckpointError
     from davs.agents.evaluate import evaluate
 
-    if (args.checkpoint is None) == (args.policy is None):
+    overrides = _policy_prelude(args)
+    if overrides is None:
         return _fail("give exactly one of --checkpoint or --policy")
-    overrides = {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth,
-                 "dynamics": args.dynamics, "shape": args.shape}
 
     def show(ep) -> None:
         if args.verbose:
@@ -156,17 +164,12 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    _setup_logging(args.verbose)
-    import torch
-
-    torch.set_num_threads(1)
     from davs.agents.checkpoint import CheckpointError
     from davs.agents.record import record_episode
 
-    if (args.checkpoint is None) == (args.policy is None):
+    overrides = _policy_prelude(args)
+    if overrides is None:
         return _fail("give exactly one of --checkpoint or --policy")
-    overrides = {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth,
-                 "dynamics": args.dynamics, "shape": args.shape}
     try:
         res = record_episode(args.checkpoint, policy=args.policy, env_id=args.env,
                              seed=args.seed, out_dir=args.out, overrides=overrides,

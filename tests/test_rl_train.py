@@ -44,6 +44,12 @@ def test_davs_run_layout(davs_run):
               "final/meta.json"):
         assert (out / f).exists(), f
     assert any((out / "tb").rglob("events.out.tfevents.*"))
+    # the final checkpoint carries no Adam moments (a few MB to commit)
+    import zipfile
+
+    with zipfile.ZipFile(out / "final" / "model.zip") as z:
+        sizes = {i.filename: i.file_size for i in z.infolist()}
+    assert sizes["policy.optimizer.pth"] < 0.1 * sizes["policy.pth"]
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["method"] == "davs" and cfg["omega"] == 1.0 and cfg["ppo"]["n_steps"] == 64
     assert cfg["env"]["image_size"] == 36 and "version" in cfg

@@ -10,7 +10,8 @@ Layout of a run directory ``OUT``::
 
 Each checkpoint directory is self-contained (it can be copied elsewhere and evaluated):
 
-* ``model.zip``: the Stable-Baselines3 PPO (policy, value function, optimizer state);
+* ``model.zip``: the Stable-Baselines3 PPO (policy, value function, optimizer state; the
+  ``final`` checkpoint without Adam's moments, see :func:`slim_model_zip`);
 * ``vecnormalize.pkl``: the ``VecNormalize`` statistics (observation and return running
   mean/std), without the wrapped env;
 * ``meta.json``: ``num_timesteps``, ``kind`` (``periodic``, ``final`` or ``interrupt``),
@@ -73,6 +74,38 @@ class CheckpointInfo:
         return self.path / VECNORM_FILE
 
 
+def slim_model_zip(path: str | Path) -> int:
+    """Drop Adam's moment estimates from an SB3 ``model.zip`` in place (about 2/3 of it).
+
+    The optimizer's ``param_groups`` (learning rate etc.) stay, so the file still loads with
+    ``PPO.load``; training from it restarts Adam's moments. Final checkpoints are slimmed
+    so that a trained policy is a few MB to commit; the rotating checkpoints that
+    ``--resume`` uses keep the full state.
+
+    Returns:
+        The new file size in bytes.
+    """
+    import io
+    import zipfile
+
+    import torch
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".slim")
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            if item.filename == "policy.optimizer.pth":
+                state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=False)
+                state = {"state": {}, "param_groups": state["param_groups"]}
+                buf = io.BytesIO()
+                torch.save(state, buf)
+                data = buf.getvalue()
+            dst.writestr(item, data)
+    os.replace(tmp, path)
+    return path.stat().st_size
+
+
 def save_checkpoint(
     model: Any,
     vecnorm: Any,
@@ -93,6 +126,8 @@ def save_checkpoint(
         shutil.rmtree(tmp)
     tmp.mkdir()
     model.save(tmp / MODEL_FILE)
+    if kind == "final":
+        slim_model_zip(tmp / MODEL_FILE)
     if vecnorm is not None:
         vecnorm.save(str(tmp / VECNORM_FILE))
     meta = {

@@ -35,7 +35,7 @@ Construction (:func:`build_davs`)
    is at positive angle along G from O0 towards ``b = O0 x t``.
 6. **DAVS M**: the geodesic triangle P0, P1, P2 (:meth:`Davs.contains`).
 7. **Tangent sector at P0**: ``v0 = log_P0(O0)``, ``v1 = log_P0(P1)``, ``v2 = log_P0(P2)``
-   (tangent vectors on S²(r), world frame, their norms are arc lengths in metres);
+   (tangent vectors on S²(r), world frame, their norms are arc lengths in world units);
    ``theta1 = angle(v1, v0)``, ``theta2 = angle(v2, v0)``, both in ``(0, pi)`` with
    ``theta1 + theta2 < pi`` (the angle of the spherical triangle at P0; ``= pi`` only in the
    at-centroid limit below). Measured from v2
@@ -359,7 +359,7 @@ class Davs:
         camera: ``(3,)`` P0, the camera projected radially onto S²(r).
         normal: ``(3,)`` ``n_P0``, outward unit normal of the sphere at P0.
         v0, v1, v2: ``(3,)`` tangent vectors at P0 (world frame, on S²(r): norms are arc
-            lengths in m) towards O0, P1, P2. ``v0`` is zero when ``at_centroid``.
+            lengths in world units) towards O0, P1, P2. ``v0`` is zero when ``at_centroid``.
         forward: ``(3,)`` unit tangent at P0 that :meth:`direction` returns for ``u = 0``:
             the direction of ``v0`` (the reference ``up`` tangent when ``at_centroid``).
         cut_normal: ``(3,)`` unit normal ``t`` of the great circle G through O0, P1, P2.

@@ -136,9 +136,9 @@ def plot_davs(
     ax.set_ylim(c[1] - r, c[1] + r)
     ax.set_zlim(c[2], c[2] + r)
     ax.set_box_aspect((2.0, 2.0, 1.0))
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
+    ax.set_xlabel("x (world units)")
+    ax.set_ylabel("y (world units)")
+    ax.set_zlabel("z (world units)")
     azim = math.degrees(math.atan2(float(x0[1]), float(x0[0]))) - 40.0
     ax.view_init(elev=28.0, azim=azim)
     if title is None:

@@ -43,3 +43,21 @@ def test_returns_and_discounted_returns(success):
     env.reset()
     _, _, _, _, info = env.step(np.zeros(1))
     assert "episode_stats" not in info
+
+
+def test_sim_failure_counts_as_failure_of_full_length():
+    """An episode ended by a simulation failure is a failure of length T_max (200)."""
+    import dataclasses
+
+    from davs.agents.evaluate import load_agent, run_episode
+
+    agent = load_agent(policy="oracle")
+    # every step now counts as a runaway: the episode ends at t = 1 with a failure
+    agent = dataclasses.replace(agent, env_config=agent.env_config.replace(max_step_seconds=1e-9))
+    env = agent.make_env()
+    try:
+        ep = run_episode(agent, env, seed=0)
+    finally:
+        env.close()
+    assert ep.sim_failure and "runaway" in ep.sim_failure
+    assert not ep.success and ep.length == 200

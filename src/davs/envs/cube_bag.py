@@ -204,9 +204,10 @@ class CubeBagEnv(gym.Env):
         heat = perception.soi_heatmap(pix, mask, n, n)
         cube_px = perception.count_pixels(seg, sc.cube_id)
         image = np.stack([perception.quantize_depth(depth, *cfg.depth_range), heat])
+        ee = sc.ee_world()
         obs = {
             "image": image,
-            "ee": self._normalized_ee(),
+            "ee": self._normalized_ee(ee),
             "camera": np.clip(cam.normalized_pose(), -1.0, 1.0),
         }
         cube = sc.cube_world()
@@ -217,11 +218,12 @@ class CubeBagEnv(gym.Env):
             camera_cube_distance=float(np.linalg.norm(cam.position_world - cube)),
         )
         self._timing["perception"] += time.perf_counter() - t0
-        return _Frame(obs, vis, mask, pix, cube_px, soi, sc.ee_world(), cube)
+        return _Frame(obs, vis, mask, pix, cube_px, soi, ee, cube)
 
-    def _normalized_ee(self) -> np.ndarray:
+    def _normalized_ee(self, ee_world: np.ndarray) -> np.ndarray:
+        """``(3,)`` float32 EE position (world frame) mapped from its box to [-1, 1]."""
         sc = self._scene
-        x = 2.0 * (sc.ee_world() - sc.ee_low) / (sc.ee_high - sc.ee_low) - 1.0
+        x = 2.0 * (ee_world - sc.ee_low) / (sc.ee_high - sc.ee_low) - 1.0
         return np.clip(x, -1.0, 1.0).astype(np.float32)
 
     def _info(self, frame: _Frame) -> dict[str, Any]:

@@ -205,14 +205,13 @@ def _mean_frame(dirs: np.ndarray, max_spread_deg: float) -> tuple[np.ndarray, np
     Raises if the directions are not all within ``max_spread_deg`` of their mean (V0 inside or
     level with the ring: Eq. 3's projection is then ill-posed).
     """
-    s = dirs.sum(axis=0)
-    ns = math.sqrt(float(s @ s))
-    if ns <= 1e-9 * dirs.shape[0]:
+    mean = sphere.extrinsic_mean(dirs)
+    if mean is None:
         raise ValueError(
             "the projected SOI directions have no mean direction: V0 is inside the ring; "
             "the focus point must lie well below the rim"
         )
-    m = (float(s[0]) / ns, float(s[1]) / ns, float(s[2]) / ns)
+    m = (float(mean[0]), float(mean[1]), float(mean[2]))
     e1 = _unit3(_cross3(m, _least_aligned_axis(m)))
     e2 = _cross3(m, e1)
     frame = np.array(((m[0], e1[0], e2[0]), (m[1], e1[1], e2[1]), (m[2], e1[2], e2[2])))

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from davs.geometry import sphere
+
 __all__ = ["KarcherResult", "karcher_mean", "frechet_gradient"]
 
 # Below this angle (rad) ratios such as t / sin(t) use their Taylor series.
@@ -280,14 +282,12 @@ def karcher_mean(
     else:
         x = points
     if initial is None:
-        s = x.sum(axis=0)
-        ns = math.sqrt(float(s @ s))
-        if ns <= 1e-9 * x.shape[0]:
+        p = sphere.extrinsic_mean(x)
+        if p is None:
             raise ValueError(
                 "the points' extrinsic mean vanishes (they surround the origin, e.g. a ring "
                 "on a great circle); their Karcher mean is ill-posed"
             )
-        p = s / ns
     else:
         p = np.asarray(initial, dtype=float)
         if p.shape != (3,) or not np.isfinite(p).all():

@@ -45,6 +45,7 @@ __all__ = [
     "cross",
     "distance",
     "exp",
+    "extrinsic_mean",
     "from_unit",
     "geodesic",
     "log",
@@ -183,6 +184,19 @@ def geodesic(x: np.ndarray, y: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     t = np.asarray(t, dtype=float)
     v = log(x, y)
     return exp(np.broadcast_to(x, t.shape + (3,)), t[..., None] * v)
+
+
+def extrinsic_mean(units: np.ndarray) -> np.ndarray | None:
+    """Normalised sum of ``(N, 3)`` unit vectors, or None when the sum (nearly) vanishes.
+
+    The sum vanishes when the points surround the origin (e.g. spread around a great
+    circle); the threshold is ``1e-9 * N``.
+    """
+    s = np.asarray(units, dtype=float).sum(axis=0)
+    ns = math.sqrt(float(s @ s))
+    if ns <= 1e-9 * len(units):
+        return None
+    return s / ns
 
 
 def project_tangent(x: np.ndarray, v: np.ndarray) -> np.ndarray:

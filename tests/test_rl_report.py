@@ -13,7 +13,7 @@ from davs.cli import main
 
 
 def _eval(path, method, omega, seed, rate, length, reward, cam="fixed", ee="fixed",
-          env="CubeBagClean-v0", dynamics="seen"):
+          env="CubeBagClean-v1", dynamics="seen"):
     path.parent.mkdir(parents=True, exist_ok=True)
     d = {
         "meta": {"env_id": env, "camera_birth": cam, "ee_birth": ee, "dynamics": dynamics,
@@ -27,7 +27,7 @@ def _eval(path, method, omega, seed, rate, length, reward, cam="fixed", ee="fixe
 
 def _run(dirpath, method, omega, seed, n=60):
     dirpath.mkdir(parents=True, exist_ok=True)
-    cfg = {"env_id": "CubeBagClean-v0", "method": method, "omega": omega, "seed": seed,
+    cfg = {"env_id": "CubeBagClean-v1", "method": method, "omega": omega, "seed": seed,
            "env": {"camera_birth": "fixed", "ee_birth": "fixed", "dynamics": "seen",
                    "shape": "train"}}
     (dirpath / "config.json").write_text(json.dumps(cfg))
@@ -48,7 +48,7 @@ def test_report_tables_and_curves(tmp_path, capsys):
     _eval(runs / "t2" / "vs.json", "vs", None, 0, 0.5, 100.0, 9000.0, cam="random",
           ee="random")
     _eval(runs / "t2" / "vs_obst.json", "vs", None, 0, 0.3, 150.0, 5000.0, cam="random",
-          ee="random", env="CubeBagObst-v0")
+          ee="random", env="CubeBagObst-v1")
     _run(runs / "davs_seed0", "davs", 1.0, 0)
     _run(runs / "davs_seed1", "davs", 1.0, 1, n=50)
     _run(runs / "ppo_seed0", "ppo", None, 0)

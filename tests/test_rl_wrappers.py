@@ -29,7 +29,7 @@ def _dist(a, b) -> float:
 
 @pytest.fixture(scope="module")
 def davs_env0():
-    env = make_env("CubeBagClean-v0", SMALL, "davs", omega=0.0)
+    env = make_env("CubeBagClean-v1", SMALL, "davs", omega=0.0)
     yield env
     env.close()
 
@@ -79,7 +79,7 @@ def test_omega0_moves_along_geodesic_to_centroid(davs_env0):
 
 
 def test_omega1_direction_stays_in_sector_and_on_hemisphere():
-    env = make_env("CubeBagClean-v0", SMALL, "davs", omega=1.0)
+    env = make_env("CubeBagClean-v1", SMALL, "davs", omega=1.0)
     w = _davs_wrapper(env)
     rng = np.random.default_rng(0)
     try:
@@ -147,7 +147,7 @@ def test_bad_actions_raise(davs_env0):
 
 
 def test_static_camera_does_not_move():
-    env = make_env("CubeBagClean-v0", SMALL, "static")
+    env = make_env("CubeBagClean-v1", SMALL, "static")
     try:
         assert env.action_space.shape == (3,)
         _, info = env.reset(seed=0)
@@ -184,7 +184,7 @@ def test_servo_signs_and_sweep():
 
 
 def test_servo_increases_ring_visibility_from_side_view():
-    env = make_env("CubeBagClean-v0", {"camera_fixed_deg": (-30.0, 45.0)}, "vs")
+    env = make_env("CubeBagClean-v1", {"camera_fixed_deg": (-30.0, 45.0)}, "vs")
     try:
         assert env.action_space.shape == (3,)
         _, info = env.reset(seed=1)
@@ -211,7 +211,7 @@ def test_config_validation():
     assert TrainConfig(method="ppo", omega=0.5).omega is None
     with pytest.raises(ValueError, match="n_steps"):
         PPOConfig(n_steps=0)
-    cfg = TrainConfig(env_id="CubeBagObst-v0", method="davs", omega=0.5)
+    cfg = TrainConfig(env_id="CubeBagObst-v1", method="davs", omega=0.5)
     assert cfg.env.obstacle and "obstacle" not in cfg.env_kwargs
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ValueError, match="unknown"):

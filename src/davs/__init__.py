@@ -1,19 +1,20 @@
 """davs: interactive perception with deformable objects (Dynamic Active Vision Space).
 
-Importing the package registers the Gymnasium environments ``CubeBagClean-v0`` and
-``CubeBagObst-v0``.
+Importing the package registers the Gymnasium environments ``CubeBagClean-v1`` and
+``CubeBagObst-v1``, and the deprecated ``CubeBagClean-v0`` and ``CubeBagObst-v0``
+(:mod:`davs.env_specs`).
 """
 
 from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
-__version__ = "0.1.0"
+from davs.env_specs import ALL_ENV_IDS, ENV_IDS, SPECS
 
-ENV_IDS = ("CubeBagClean-v0", "CubeBagObst-v0")
+__version__ = "0.2.0"
 
-for _id, _cls in zip(ENV_IDS, ("CubeBagCleanEnv", "CubeBagObstEnv"), strict=True):
-    if _id not in registry:
-        register(id=_id, entry_point=f"davs.envs.cube_bag:{_cls}", max_episode_steps=None)
+for _spec in SPECS.values():
+    if _spec.env_id not in registry:
+        register(id=_spec.env_id, entry_point=_spec.entry_point, max_episode_steps=None)
 
-__all__ = ["ENV_IDS", "__version__"]
+__all__ = ["ALL_ENV_IDS", "ENV_IDS", "__version__"]

@@ -19,6 +19,7 @@ import numpy as np
 
 import davs  # noqa: F401 - registers the envs
 from davs.agents.scripted import make_scripted
+from davs.env_specs import ENV_IDS
 
 __all__ = ["DemoResult", "EpisodeResult", "run_demo", "summarize"]
 
@@ -92,7 +93,7 @@ def _write_filmstrip(frames: list[np.ndarray], out_dir: str, n: int = 6) -> str:
 
 
 def run_demo(
-    env_id: str = "CubeBagClean-v0",
+    env_id: str = ENV_IDS[0],
     policy: str = "oracle",
     episodes: int = 20,
     seed: int = 0,
@@ -120,7 +121,8 @@ def run_demo(
     cam_frames: list[np.ndarray] = []
     strip: list[tuple[np.ndarray, np.ndarray]] = []
     try:
-        pol = make_scripted(policy, seed=seed, obstacle=bool(env.config.obstacle))
+        pol = make_scripted(policy, seed=seed, obstacle=bool(env.config.obstacle),
+                            task_version=env.config.task_version)
         for k in range(episodes):
             obs, info = env.reset(seed=seed + k)
             pol.reset(info)

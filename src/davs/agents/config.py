@@ -14,7 +14,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from davs import ENV_IDS, __version__
+from davs import __version__
+from davs.env_specs import ALL_ENV_IDS, ENV_IDS, env_spec
 from davs.envs.config import CubeBagConfig
 
 __all__ = [
@@ -148,8 +149,9 @@ class TrainConfig:
     """One training run (``config.json``).
 
     Attributes:
-        env_id: a registered env id (``CubeBagClean-v0`` or ``CubeBagObst-v0``).
-        env: the env's full configuration; ``obstacle`` must match ``env_id``.
+        env_id: a registered env id (:data:`davs.env_specs.ALL_ENV_IDS`).
+        env: the env's full configuration; its ``task_version`` must be ``env_id``'s, and
+            ``obstacle`` is set from ``env_id``.
         method: one of :data:`METHODS`.
         omega: DAVS sector parameter in [0, 1] (used by ``davs`` only; None otherwise).
         seed: training seed (torch, PPO and the workers' first scene seeds).
@@ -161,7 +163,7 @@ class TrainConfig:
         version: ``davs.__version__`` that wrote the config.
     """
 
-    env_id: str = "CubeBagClean-v0"
+    env_id: str = ENV_IDS[0]
     env: CubeBagConfig = field(default_factory=CubeBagConfig)
     method: str = "davs"
     omega: float | None = 1.0
@@ -174,16 +176,23 @@ class TrainConfig:
     version: str = __version__
 
     def __post_init__(self) -> None:
-        if self.env_id not in ENV_IDS:
-            raise ValueError(f"unknown env id {self.env_id!r}; choose one of {list(ENV_IDS)}")
+        if self.env_id not in ALL_ENV_IDS:
+            raise ValueError(
+                f"unknown env id {self.env_id!r}; choose one of {list(ALL_ENV_IDS)}"
+            )
+        spec = env_spec(self.env_id)
         check_method(self.method)
         if isinstance(self.env, dict):
             object.__setattr__(self, "env", CubeBagConfig.from_dict(self.env))
         if isinstance(self.ppo, dict):
             object.__setattr__(self, "ppo", PPOConfig.from_dict(self.ppo))
-        want_obstacle = self.env_id == "CubeBagObst-v0"
-        if self.env.obstacle != want_obstacle:
-            object.__setattr__(self, "env", self.env.replace(obstacle=want_obstacle))
+        if self.env.task_version != spec.version:
+            raise ValueError(
+                f"env config is task v{self.env.task_version} but {self.env_id} is task "
+                f"v{spec.version}; build it with CubeBagConfig.for_env({self.env_id!r}, ...)"
+            )
+        if self.env.obstacle != spec.obstacle:
+            object.__setattr__(self, "env", self.env.replace(obstacle=spec.obstacle))
         if self.method == "davs":
             object.__setattr__(self, "omega", check_omega(1.0 if self.omega is None else
                                                           self.omega))
@@ -203,15 +212,16 @@ class TrainConfig:
 
     @property
     def env_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of ``gym.make(env_id, ...)`` (``obstacle`` is set by the id)."""
-        d = self.env.to_dict()
-        d.pop("obstacle")
-        return d
+        """Keyword arguments of ``gym.make(env_id, ...)`` (the id sets the rest)."""
+        return self.env.gym_kwargs()
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "env_id": self.env_id,
             "env": self.env.to_dict(),
+            # Derived, for the reader: which task the run trained on.
+            "env_version": self.env.task_version,
+            "task_hash": self.env.task_hash(),
             "method": self.method,
             "omega": self.omega,
             "seed": self.seed,
@@ -225,6 +235,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        d = {k: v for k, v in d.items() if k not in _DERIVED_KEYS} if isinstance(d, dict) else d
         _check_keys(cls, d)
         d = dict(d)
         if "env" in d:
@@ -235,6 +246,10 @@ class TrainConfig:
 
     def replace(self, **changes: Any) -> TrainConfig:
         return dataclasses.replace(self, **changes)
+
+
+#: keys that :meth:`TrainConfig.to_dict` writes for readers and ``from_dict`` ignores
+_DERIVED_KEYS = ("env_version", "task_hash")
 
 
 def _check_keys(cls: type, d: dict[str, Any]) -> None:

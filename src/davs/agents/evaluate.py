@@ -34,6 +34,7 @@ import numpy as np
 from davs import __version__
 from davs.agents.checkpoint import CheckpointError, CheckpointInfo, resolve_checkpoint
 from davs.agents.config import SCRIPTED_POLICIES, TrainConfig
+from davs.env_specs import ENV_IDS, env_spec
 from davs.envs.config import CubeBagConfig
 
 __all__ = [
@@ -141,9 +142,7 @@ class Agent:
 
     @property
     def env_kwargs(self) -> dict[str, Any]:
-        d = self.env_config.to_dict()
-        d.pop("obstacle")
-        return d
+        return self.env_config.gym_kwargs()
 
     def make_env(self):
         from davs.agents.wrappers import make_env
@@ -158,7 +157,11 @@ def _env_config(base: CubeBagConfig, env_id: str, overrides: dict[str, Any]) -> 
     bad = sorted(set(ov) - set(OVERRIDABLE))
     if bad:
         raise ValueError(f"cannot override {bad}; allowed: {list(OVERRIDABLE)}")
-    return base.replace(obstacle=env_id == "CubeBagObst-v0", **ov)
+    spec = env_spec(env_id)
+    if spec.version != base.task_version:
+        # Another task version: its own defaults, with the base's births etc. on top.
+        base = CubeBagConfig.for_env(env_id)
+    return base.replace(obstacle=spec.obstacle, **ov)
 
 
 def load_agent(
@@ -189,9 +192,10 @@ def load_agent(
 
         if policy not in SCRIPTED_POLICIES:
             raise ValueError(f"unknown policy {policy!r}; choose one of {list(SCRIPTED_POLICIES)}")
-        env_id = env_id or "CubeBagClean-v0"
-        cfg = _env_config(CubeBagConfig(), env_id, overrides or {})
-        pol = make_scripted(policy, seed=seed, obstacle=bool(cfg.obstacle))
+        env_id = env_id or ENV_IDS[0]
+        cfg = _env_config(CubeBagConfig.for_env(env_id), env_id, overrides or {})
+        pol = make_scripted(policy, seed=seed, obstacle=bool(cfg.obstacle),
+                            task_version=cfg.task_version)
         return Agent(policy, env_id, cfg, None, pol, pol.reset)
 
     from davs.agents.train import check_compatible, load_ppo, load_vecnormalize

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from davs.agents.config import method_label
+from davs.env_specs import ALL_ENV_IDS, LATEST_VERSION, env_id_for, env_spec
 
 __all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "build_report", "find_evals", "find_runs"]
 
@@ -73,6 +74,9 @@ PAPER_TABLE2: dict[str, tuple[tuple[float, float, float], tuple[float, float, fl
 
 
 # ---------------------------------------------------------------------------- discovery
+_KNOWN_IDS = frozenset(ALL_ENV_IDS)
+
+
 def _is_eval(d: Any) -> bool:
     return (isinstance(d, dict) and isinstance(d.get("meta"), dict)
             and isinstance(d.get("summary"), dict) and "env_id" in d["meta"]
@@ -164,12 +168,13 @@ def _methods_present(agg: dict[tuple, dict], pred) -> list[tuple[str, float | No
                                      else 99, m[0], -1.0 if m[1] is None else m[1]))
 
 
-def table1(agg: dict[tuple, dict]) -> str:
-    """Table 1 layout (CubeBagClean): rows dynamics x method, columns birth modes."""
-    env = "CubeBagClean-v0"
+def table1(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
+    """Table 1 layout (CubeBagClean at task ``version``): rows dynamics x method, columns
+    birth modes."""
+    env = env_id_for(False, version)
     methods = _methods_present(agg, lambda a: a["env_id"] == env)
     lines = [
-        "**Table 1 layout: CubeBagClean-v0.** Episode Length ↓ / Reward ↑ / Success % ↑ "
+        f"**Table 1 layout: {env}.** Episode Length ↓ / Reward ↑ / Success % ↑ "
         "[training seeds averaged]; evaluation scenes as recorded in each JSON.",
         "",
         "| Dynamics | Method | " + " | ".join(BIRTH_LABELS) + " |",
@@ -196,18 +201,19 @@ def table1(agg: dict[tuple, dict]) -> str:
     return "\n".join(lines)
 
 
-def table2(agg: dict[tuple, dict]) -> str:
-    """Table 2 layout: methods x envs, random camera + random EE, seen dynamics, train shape."""
-    envs = ("CubeBagClean-v0", "CubeBagObst-v0")
+def table2(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
+    """Table 2 layout: methods x envs (task ``version``), random camera + random EE, seen
+    dynamics, train shape."""
+    envs = (env_id_for(False, version), env_id_for(True, version))
 
     def pred(a):
-        return (a["camera_birth"], a["ee_birth"], a["dynamics"], a["shape"]) == \
-            ("random", "random", "seen", "train")
+        return a["env_id"] in envs and (a["camera_birth"], a["ee_birth"], a["dynamics"],
+                                        a["shape"]) == ("random", "random", "seen", "train")
 
     methods = _methods_present(agg, pred)
     lines = [
-        "**Table 2 layout.** Episode Length ↓ / Reward ↑ / Success % ↑ [training seeds "
-        "averaged]. The paper does not state Table 2's birth mode: these cells use a **random "
+        f"**Table 2 layout: {envs[0]}, {envs[1]}.** Episode Length ↓ / Reward ↑ / "
+        "Success % ↑ [training seeds averaged]. The paper does not state Table 2's birth mode: these cells use a **random "
         "camera and a random end-effector** birth (seen dynamics, training shape). Total is "
         "the mean of the two success rates.",
         "",
@@ -306,7 +312,7 @@ def learning_curves(runs: list[tuple[dict, Path]], out_dir: Path, smooth: int) -
                      f"(moving average over {smooth} episodes, mean ± std over seeds)",
                      fontsize=9)
         fig.tight_layout()
-        name = f"curves_{env.split('-')[0]}_{cam}cam_{ee}ee"
+        name = f"curves_{env}_{cam}cam_{ee}ee"
         if (dyn, shape) != ("seen", "train"):
             name += f"_{dyn}_{shape}"
         p = out_dir / f"{name}.png"
@@ -335,9 +341,15 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, smooth: int = 50) ->
                          f"under {root}")
     agg = aggregate(evals)
     files: dict[str, str] = {}
+    # One pair of tables per task version found (newest first; the latest if none).
+    versions = sorted({env_spec(a["env_id"]).version for a in agg.values()
+                       if a["env_id"] in _KNOWN_IDS} or {LATEST_VERSION}, reverse=True)
     md = ["# DAVS reproduction: results", "",
           f"Built from {len(evals)} evaluation file(s) and {len(runs)} run(s) under `{root}`.",
-          "", table1(agg), "", table2(agg), "", all_groups_table(agg), ""]
+          ""]
+    for v in versions:
+        md += [table1(agg, v), "", table2(agg, v), ""]
+    md += [all_groups_table(agg), ""]
     p = out / "tables.md"
     p.write_text("\n".join(md))
     files["tables"] = str(p)

@@ -13,6 +13,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from davs.env_specs import ENV_IDS
+
 __all__ = ["EnvBenchResult", "bench_env"]
 
 
@@ -66,7 +68,7 @@ def _worker(args: tuple[str, int, int]) -> float:
 
 
 def bench_env(
-    env_id: str = "CubeBagClean-v0", steps: int = 300, resets: int = 5, seed: int = 0
+    env_id: str = ENV_IDS[0], steps: int = 300, resets: int = 5, seed: int = 0
 ) -> EnvBenchResult:
     """Measure the env (random actions; rendering and reward included).
 

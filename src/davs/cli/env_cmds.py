@@ -6,7 +6,8 @@ import argparse
 import json
 import logging
 
-from davs import ENV_IDS
+from davs.env_specs import ALL_ENV_IDS, ENV_IDS
+from davs.envs.config import ALLOWED
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -60,9 +61,34 @@ def _bench_env(args: argparse.Namespace) -> int:
     return 0
 
 
+def _probe_task(args: argparse.Namespace) -> int:
+    import sys
+
+    from davs.probe import probe_task
+
+    if args.verbose:
+        logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.episodes < 1:
+        print(f"davs probe-task: error: --episodes must be >= 1, got {args.episodes}",
+              file=sys.stderr)
+        return 2
+    if args.seed < 0:
+        print(f"davs probe-task: error: --seed must be >= 0, got {args.seed}", file=sys.stderr)
+        return 2
+    kwargs = {k: v for k, v in (("dynamics", args.dynamics), ("shape", args.shape)) if v}
+    res = probe_task(args.env, episodes=args.episodes, seed=args.seed, env_kwargs=kwargs,
+                     on_progress=print)
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump({"summary": res.summary(), "per_scene": res.per_scene}, fh, indent=1)
+        print(f"wrote {args.out}")
+    print(json.dumps(res.summary()))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
     d = sub.add_parser("demo", help="run a scripted policy, write video, filmstrip, results")
-    d.add_argument("--env", default="CubeBagClean-v0", choices=ENV_IDS)
+    d.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
     d.add_argument("--policy", default="oracle", choices=["oracle", "random"])
     d.add_argument("--episodes", type=int, default=20)
     d.add_argument("--seed", type=int, default=0)
@@ -76,8 +102,18 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     d.add_argument("-v", "--verbose", action="store_true")
     d.set_defaults(func=_demo)
 
+    pt = sub.add_parser("probe-task", help="measure the task properties T1-T6 (task v1)")
+    pt.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
+    pt.add_argument("--episodes", type=int, default=20, help="scenes per property")
+    pt.add_argument("--seed", type=int, default=0, help="first scene seed")
+    pt.add_argument("--dynamics", choices=ALLOWED["dynamics"])
+    pt.add_argument("--shape", choices=ALLOWED["shape"])
+    pt.add_argument("--out", help="JSON file for the summary and the per-scene values")
+    pt.add_argument("-v", "--verbose", action="store_true")
+    pt.set_defaults(func=_probe_task)
+
     b = bench_sub.add_parser("env", help="env steps/s and time per part")
-    b.add_argument("--env", default="CubeBagClean-v0", choices=ENV_IDS)
+    b.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
     b.add_argument("--steps", type=int, default=400)
     b.add_argument("--resets", type=int, default=8)
     b.add_argument("--seed", type=int, default=0)

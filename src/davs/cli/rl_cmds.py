@@ -12,7 +12,7 @@ import logging
 import os
 import sys
 
-from davs import ENV_IDS
+from davs.env_specs import ALL_ENV_IDS, ENV_IDS
 
 _BIRTHS = ["fixed", "random"]
 
@@ -76,7 +76,7 @@ def _train(args: argparse.Namespace) -> int:
                                 batch_size=min(ppo.batch_size, args.n_steps * args.n_envs))
             cfg = TrainConfig(
                 env_id=args.env,
-                env=CubeBagConfig(obstacle=args.env == "CubeBagObst-v0", **env_kwargs),
+                env=CubeBagConfig.for_env(args.env, **env_kwargs),
                 method=args.method,
                 omega=args.omega,
                 seed=args.seed,
@@ -197,7 +197,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     from davs.agents.config import METHODS, SCRIPTED_POLICIES
 
     t = sub.add_parser("train", help="train a method with PPO (checkpoints, TensorBoard, CSV)")
-    t.add_argument("--env", default="CubeBagClean-v0", choices=ENV_IDS)
+    t.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
     _add_env_options(t, default_none=False)
     t.add_argument("--method", default="davs", choices=METHODS)
     t.add_argument("--omega", type=float, default=1.0, help="DAVS sector parameter in [0, 1]")
@@ -219,8 +219,8 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
                                         "scenes")
     e.add_argument("--checkpoint", help="run dir, checkpoint dir or model.zip")
     e.add_argument("--policy", choices=SCRIPTED_POLICIES, help="scripted policy instead")
-    e.add_argument("--env", choices=ENV_IDS, default=None,
-                   help="env id (default: the checkpoint's; CubeBagClean-v0 for --policy)")
+    e.add_argument("--env", choices=ALL_ENV_IDS, default=None,
+                   help=f"env id (default: the checkpoint's; {ENV_IDS[0]} for --policy)")
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--seed-start", type=int, default=0)
     _add_env_options(e, default_none=True)
@@ -238,7 +238,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     c = sub.add_parser("record", help="video and filmstrip of one episode")
     c.add_argument("--checkpoint", help="run dir, checkpoint dir or model.zip")
     c.add_argument("--policy", choices=SCRIPTED_POLICIES, help="scripted policy instead")
-    c.add_argument("--env", choices=ENV_IDS, default=None)
+    c.add_argument("--env", choices=ALL_ENV_IDS, default=None)
     c.add_argument("--seed", type=int, default=0)
     _add_env_options(c, default_none=True)
     c.add_argument("--out", required=True, help="output directory")

@@ -1,4 +1,4 @@
-"""Gymnasium environments of the bag task (CubeBagClean-v0, CubeBagObst-v0)."""
+"""Gymnasium environments of the bag task (CubeBagClean-v1, CubeBagObst-v1; v0 deprecated)."""
 
 from davs.envs.config import ALLOWED, CubeBagConfig
 

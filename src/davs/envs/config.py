@@ -7,11 +7,13 @@ hyperparameters: ``CubeBagConfig(**json.load(f))`` rebuilds what ``config.to_dic
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["ALLOWED", "CubeBagConfig"]
+__all__ = ["ALLOWED", "CubeBagConfig", "VERSION_DEFAULTS"]
 
 #: allowed values of the string options
 ALLOWED: dict[str, tuple[str, ...]] = {
@@ -34,10 +36,19 @@ def _pair(name: str, v: Any) -> tuple[float, float]:
 
 @dataclass(frozen=True)
 class CubeBagConfig:
-    """Every knob of ``CubeBagClean-v0`` / ``CubeBagObst-v0`` (units: scene units, s, deg).
+    """Every knob of the bag envs (units: scene units, s, deg).
+
+    The field defaults are task v1's (``CubeBagClean-v1`` / ``CubeBagObst-v1``). Build a
+    config with :meth:`for_env` to get the defaults of an env id's task version
+    (:data:`VERSION_DEFAULTS` holds v0's).
 
     Attributes:
-        obstacle: add the circular obstacle (CubeBagObst).
+        obstacle: add the circular obstacle (CubeBagObst); set by the env id.
+        task_version: the task version (0 or 1); set by the env id.
+        flap_length: length of the tote's flap (units), hinged on the near wall's rim and
+            lying over the mouth, its handle held by the EE; 0 is v0's tote without flap.
+        obstacle_offset_y: world-y offset of the obstacle disc's centre from the bag's axis
+            (units; v0: centred). The disc then hides the top-down views and one side.
         camera_birth: ``"fixed"`` (the side pose ``camera_fixed_deg``, cube hidden) or
             ``"random"`` (uniform pitch/yaw within the limits, redrawn if already solved).
         ee_birth: ``"fixed"`` (the handle's rest pose plus ``ee_fixed_offset``, by default
@@ -72,6 +83,9 @@ class CubeBagConfig:
     """
 
     obstacle: bool = False
+    task_version: int = 1
+    flap_length: float = 0.7
+    obstacle_offset_y: float = -0.35
     camera_birth: str = "fixed"
     ee_birth: str = "fixed"
     dynamics: str = "seen"
@@ -84,14 +98,14 @@ class CubeBagConfig:
     pitch_limits_deg: tuple[float, float] = (-89.0, -30.0)
     yaw_limits_deg: tuple[float, float] = (45.0, 135.0)
     camera_fixed_deg: tuple[float, float] = (-35.0, 60.0)
-    camera_max_step_deg: float = 5.0
+    camera_max_step_deg: float = 2.5
     depth_range: tuple[float, float] = (0.5, 6.5)
     ee_max_speed: float = 2.0
-    ee_box_low: tuple[float, float, float] = (-0.1, -0.4, -0.8)
-    ee_box_high: tuple[float, float, float] = (1.4, 0.4, 0.4)
+    ee_box_low: tuple[float, float, float] = (-0.3, -0.4, -0.6)
+    ee_box_high: tuple[float, float, float] = (1.8, 0.4, 0.6)
     ee_fixed_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    ee_random_low: tuple[float, float, float] = (-0.1, -0.25, -0.5)
-    ee_random_high: tuple[float, float, float] = (0.5, 0.25, 0.1)
+    ee_random_low: tuple[float, float, float] = (-0.2, -0.25, -0.3)
+    ee_random_high: tuple[float, float, float] = (0.6, 0.25, 0.3)
     success_cube_fraction: float = 0.016
     success_ring_fraction: float = 0.5
     shaping_rigid: float = 5.0
@@ -107,6 +121,16 @@ class CubeBagConfig:
             v = getattr(self, key)
             if v not in allowed:
                 raise ValueError(f"{key}={v!r} is not allowed; choose one of {list(allowed)}")
+        if self.task_version not in VERSION_DEFAULTS or isinstance(self.task_version, bool):
+            raise ValueError(
+                f"task_version={self.task_version!r}; choose one of {sorted(VERSION_DEFAULTS)}"
+            )
+        oy = self.obstacle_offset_y
+        if not (isinstance(oy, int | float) and math.isfinite(oy) and abs(oy) <= 1.0):
+            raise ValueError(f"obstacle_offset_y must be a number in [-1, 1] units, got {oy!r}")
+        fl = self.flap_length
+        if not (isinstance(fl, int | float) and math.isfinite(fl) and 0 <= fl <= 2.0):
+            raise ValueError(f"flap_length must be a number in [0, 2] units, got {fl!r}")
         if not isinstance(self.image_size, int) or not (36 <= self.image_size <= 512):
             raise ValueError(f"image_size must be an int in [36, 512], got {self.image_size!r}")
         if not isinstance(self.max_steps, int) or self.max_steps < 1:
@@ -174,12 +198,68 @@ class CubeBagConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> CubeBagConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them.
+
+        Missing keys take the defaults of the dict's ``task_version``; a dict without
+        ``task_version`` was written before v1 existed and is read as v0.
+        """
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
             raise ValueError(f"unknown options: {unknown}; known: {sorted(names)}")
-        return cls(**d)
+        version = d.get("task_version", 0)
+        defaults = VERSION_DEFAULTS.get(version, {}) if isinstance(version, int) else {}
+        return cls(**{**defaults, "task_version": version, **d})
+
+    @classmethod
+    def for_env(cls, env_id: str, **kwargs: Any) -> CubeBagConfig:
+        """The config of ``gym.make(env_id, **kwargs)``: that id's obstacle and task version,
+        its version's defaults, then ``kwargs``.
+
+        Raises:
+            ValueError: unknown env id or option, ``obstacle`` or ``task_version`` given (the
+                id sets them), or an invalid value.
+        """
+        from davs.env_specs import env_spec
+
+        spec = env_spec(env_id)
+        for key in ("obstacle", "task_version"):
+            if key in kwargs:
+                raise ValueError(f"{key!r} is set by the env id ({env_id}), not a keyword")
+        return cls.from_dict(
+            {**kwargs, "obstacle": spec.obstacle, "task_version": spec.version}
+        )
+
+    def task_hash(self) -> str:
+        """Short SHA-256 of the config's JSON (sorted keys): two runs with the same hash ran
+        the same task."""
+        blob = json.dumps(self.to_dict(), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    def gym_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of ``gym.make(env_id, ...)``: :meth:`to_dict` without the keys
+        the env id sets (``obstacle``, ``task_version``)."""
+        d = self.to_dict()
+        d.pop("obstacle")
+        d.pop("task_version")
+        return d
 
     def replace(self, **changes: Any) -> CubeBagConfig:
         return dataclasses.replace(self, **changes)
+
+
+#: per task version, the values that differ from the field defaults (task v1's)
+VERSION_DEFAULTS: dict[int, dict[str, Any]] = {
+    1: {},
+    # v0: the tote without flap, a 5-degree camera step and the smaller EE boxes.
+    0: {
+        "flap_length": 0.0,
+        "obstacle_offset_y": 0.0,
+        "camera_max_step_deg": 5.0,
+        "ee_box_low": (-0.1, -0.4, -0.8),
+        "ee_box_high": (1.4, 0.4, 0.4),
+        "ee_random_low": (-0.1, -0.25, -0.5),
+        "ee_random_high": (0.5, 0.25, 0.1),
+        "success_cube_fraction": 0.016,
+    },
+}

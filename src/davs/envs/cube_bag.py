@@ -8,9 +8,11 @@ and the pure reward function of :mod:`davs.envs.reward`.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,6 +21,7 @@ import numpy as np
 from gymnasium import spaces
 
 from davs import perception
+from davs.env_specs import env_id_for, env_spec
 from davs.envs.camera import SphereCamera
 from davs.envs.config import CubeBagConfig
 from davs.envs.reward import Visibility, is_success, reward
@@ -32,7 +35,8 @@ from davs.sim.bag_mesh import (
 )
 from davs.sim.scene import BagScene, SceneParams, SimFailure
 
-__all__ = ["CubeBagCleanEnv", "CubeBagEnv", "CubeBagObstEnv"]
+__all__ = ["CubeBagCleanEnv", "CubeBagCleanV0Env", "CubeBagEnv", "CubeBagObstEnv",
+           "CubeBagObstV0Env"]
 
 log = logging.getLogger(__name__)
 
@@ -62,14 +66,19 @@ class CubeBagEnv(gym.Env):
     """Base class of the two bag tasks; see :class:`CubeBagCleanEnv` for the task sheet."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
-    _OBSTACLE = False
+    #: the registered id this class implements (:mod:`davs.env_specs`)
+    ENV_ID = "CubeBagClean-v1"
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}; choose one of [None, 'rgb_array']")
-        if "obstacle" in kwargs:
-            raise ValueError("'obstacle' is set by the env id (CubeBagClean / CubeBagObst)")
-        self.config = CubeBagConfig.from_dict({**kwargs, "obstacle": self._OBSTACLE})
+        spec = env_spec(self.ENV_ID)
+        if spec.deprecated:
+            msg = (f"{self.ENV_ID} is deprecated: its task can be solved without opening the "
+                   f"bag; use {env_id_for(spec.obstacle)} (see the task sheet's version history)")
+            warnings.warn(msg, DeprecationWarning, stacklevel=2)
+            log.warning(msg)
+        self.config = CubeBagConfig.for_env(self.ENV_ID, **kwargs)
         self.render_mode = render_mode
         cfg = self.config
         self._external_mesh: BagMesh | None = None
@@ -90,6 +99,7 @@ class CubeBagEnv(gym.Env):
         self._frame: _Frame | None = None
         self._t = 0
         self._done = True
+        self._ee_rest = np.zeros(3)
         self._episode_info: dict[str, Any] = {}
         self._timing = {"physics": 0.0, "render": 0.0, "perception": 0.0, "reward": 0.0}
         #: wall time of the last reset and step (kept out of ``info`` so that it stays
@@ -107,17 +117,20 @@ class CubeBagEnv(gym.Env):
         if self._external_mesh is not None:
             mesh = self._external_mesh
             shape_desc = {"bag_mesh": cfg.bag_mesh}
-        elif cfg.shape == "unseen":
-            shape = self._unseen[shape_index]
+        else:
+            if cfg.shape == "unseen":
+                shape = self._unseen[shape_index]
+            else:
+                shape, shape_index = training_shape(), -1
+            # Every shape of a task version carries that version's flap (none in v0).
+            shape = dataclasses.replace(shape, flap=cfg.flap_length)
             mesh = generate_bag(shape)
             shape_desc = {"shape_index": shape_index, **shape.__dict__}
-        else:
-            mesh = generate_bag(training_shape())
-            shape_desc = {"shape_index": -1, **training_shape().__dict__}
-        params = SceneParams(obstacle=cfg.obstacle)
+        params = SceneParams(obstacle=cfg.obstacle,
+                             obstacle_offset_xy=(0.0, float(cfg.obstacle_offset_y)))
         if cfg.dynamics == "new":
-            params = SceneParams(
-                obstacle=cfg.obstacle, elastic_stiffness=elastic, damping_stiffness=damping
+            params = dataclasses.replace(
+                params, elastic_stiffness=elastic, damping_stiffness=damping
             )
         return mesh, params, shape_desc
 
@@ -146,6 +159,7 @@ class CubeBagEnv(gym.Env):
         ee_target = rest_handle + offset
 
         sc = self._scene
+        self._ee_rest = rest_handle.copy()
         sc.load(mesh, params, low, high)
         height = float(np.ptp(mesh.vertices[:, 2]))
         sc.spawn_cube(np.array([cube_xy[0], cube_xy[1], rim_z + cube_h]), cube_yaw)
@@ -246,6 +260,7 @@ class CubeBagEnv(gym.Env):
             "yaw_limits": np.array(cam.yaw_limits_rad),
             "camera_max_step": cam.max_step_rad,
             "ee_world": frame.ee_world.copy(),
+            "ee_rest_world": self._ee_rest.copy(),
             "cube_world": frame.cube_world.copy(),
             "t": self._t,
             **{k: (dict(v) if isinstance(v, dict) else v) for k, v in self._episode_info.items()},
@@ -391,6 +406,49 @@ class CubeBagEnv(gym.Env):
         self._done = terminated or truncated
         return self._copy_obs(frame.obs), float(r), terminated, truncated, info
 
+    # ------------------------------------------------------------------ analysis
+    def view_from(self, pitch_deg: float, yaw_deg: float) -> dict[str, Any]:
+        """Render and measure from another camera pose, at the current physics state.
+
+        Neither steps the physics nor moves the env's camera: the next :meth:`step` is the
+        same as without this call.
+
+        Args:
+            pitch_deg, yaw_deg: the camera pose on the sphere (any values; not clipped to the
+                camera limits).
+
+        Returns:
+            ``success``, ``cube_pixels``, ``cube_fraction``, ``ring_fraction``,
+            ``ring_visible``, ``camera_world`` (``(3,)``, world frame), ``pitch_deg``,
+            ``yaw_deg``.
+        """
+        if self._camera is None:
+            raise RuntimeError("call reset() before view_from()")
+        p_deg, y_deg = float(pitch_deg), float(yaw_deg)
+        if not (math.isfinite(p_deg) and math.isfinite(y_deg)):
+            raise ValueError(f"pitch_deg and yaw_deg must be finite, got {pitch_deg}, {yaw_deg}")
+        cam = self._camera
+        saved = (cam.pitch_rad, cam.yaw_rad)
+        timing = dict(self._timing)
+        cam.pitch_rad, cam.yaw_rad = math.radians(p_deg), math.radians(y_deg)
+        try:
+            frame = self._observe()
+            position = cam.position_world
+        finally:
+            cam.pitch_rad, cam.yaw_rad = saved
+            self._timing = timing
+        cfg = self.config
+        return {
+            "success": is_success(frame.vis, cfg.success_cube_fraction, cfg.success_ring_fraction),
+            "cube_pixels": frame.cube_pixels,
+            "cube_fraction": frame.vis.cube_fraction,
+            "ring_fraction": frame.vis.ring_fraction,
+            "ring_visible": frame.vis.ring_visible,
+            "camera_world": position,
+            "pitch_deg": p_deg,
+            "yaw_deg": y_deg,
+        }
+
     # ------------------------------------------------------------------ extras
     def render(self) -> np.ndarray | None:
         """``rgb_array``: the camera's colour view beside a third-person view, (H, 2H, 3)."""
@@ -437,15 +495,20 @@ class CubeBagEnv(gym.Env):
 
 
 class CubeBagCleanEnv(CubeBagEnv):
-    """CubeBagClean-v0: open a hanging cloth tote with one arm, find the cube inside with a camera.
+    """CubeBagClean-v1: lift a tote's flap and pull its mouth open with one arm, find the cube
+    inside with a camera on the other.
 
-    **Scene.** A mass-spring tote (2 x 1 x 1 units at the bottom, its mouth pinched to a
-    slit: rim 0.6 x 0.2 of the bottom, running along world y) hangs from two handle loops.
-    The left handle, on the far (-x) wall, is pinned in the air; the right handle, on the
-    near (+x) wall, is held by the end-effector (EE). Pulling it towards the camera and down
-    opens the mouth. A cube (0.28 units) is dropped into the bag at reset. The camera lives
-    on the hemisphere of radius ``sphere_radius`` (3) around V0, the centre of the settled
-    bag's bottom, looking at V0.
+    **Scene.** A mass-spring tote (2 x 1 x 1 units at the bottom; its mouth a slit, the rim
+    0.6 x 0.2 of the bottom, running along world y) hangs in the air from two handles. The
+    left handle, on the far (-x) wall, is pinned. A cloth **flap** (``flap_length`` 0.7
+    units) is hinged on the near (+x) wall's rim and lies over the mouth to beyond the far
+    wall; the end-effector (EE) holds the handle on the flap's free edge, next to the pinned
+    one. At rest the flap covers the mouth and, being taut, draws the near rim towards the
+    far one: the cube is hidden from every camera pose. Lifting the flap's handle towards
+    the camera (+x) and up, over the near wall, uncovers the mouth and pulls it open
+    (about 1.6 units of travel, some 50 actions). A cube (0.28 units) is dropped into the bag
+    at reset. The camera lives on the sphere of radius ``sphere_radius`` (3) around V0, the
+    centre of the settled bag's bottom, looking at V0.
 
     **Actions** ``Box(-1, 1, (5,), float32)``; out-of-range values are clipped, NaN/inf
     raise ``ValueError``. EE and camera move simultaneously.
@@ -455,29 +518,39 @@ class CubeBagCleanEnv(CubeBagEnv):
     ====  ==========  ================================================================
     0-2   ee_v        EE velocity, x ``ee_max_speed`` (2 units/s) per axis, world frame;
                       held for one action (8 physics steps of 2 ms), force-limited
-                      (20 N), stopped at the EE box faces
+                      (20 N), stopped at the EE box faces (offsets ``ee_box_low`` ..
+                      ``ee_box_high`` = (-0.3, -0.4, -0.6) .. (1.8, 0.4, 0.6) from rest)
     3     cam_up      camera tangent move toward higher elevation
     4     cam_side    camera tangent move toward increasing yaw
     ====  ==========  ================================================================
 
     The camera vector ``(cam_up, cam_side)`` is capped at norm 1, scaled by
-    ``camera_max_step_deg`` (5 deg of arc), followed along the geodesic (exp map) and clipped
-    to pitch in ``pitch_limits_deg`` ([-89, -30]) and yaw in ``yaw_limits_deg`` ([45, 135]).
+    ``camera_max_step_deg`` (2.5 deg of arc), followed along the geodesic (exp map) and
+    clipped to pitch in ``pitch_limits_deg`` ([-89, -30]) and yaw in ``yaw_limits_deg``
+    ([45, 135]).
 
     **Observations** ``Dict``:
 
-    * ``image`` uint8 ``(2, H, W)``: linear depth quantised over ``depth_range``
-      ([0.5, 6.5] units -> 0..255) and the SOI heatmap (Gaussian blobs, sigma 1.5 px, at the
-      pixels of the visible rim vertices); ``H = W = image_size`` (64).
-    * ``ee`` float32 ``(3,)``: EE position normalised to its box, [-1, 1].
+    * ``image`` uint8 ``(2, H, W)``: channel 0 linear depth quantised over ``depth_range``
+      ([0.5, 6.5] units -> 0..255), channel 1 the SOI heatmap (Gaussian blobs, sigma 1.5 px,
+      at the pixels of the visible rim vertices); ``H = W = image_size`` (64).
+    * ``ee`` float32 ``(3,)``: EE position (x, y, z) normalised to its box, [-1, 1].
     * ``camera`` float32 ``(2,)``: pitch and yaw normalised to their limits, [-1, 1].
 
-    **Birth modes.** ``camera_birth="fixed"``: pitch -35 deg, yaw 60 deg, a side view from
-    which the cube is hidden (A_rigid = 0); ``"random"``: uniform within the limits,
-    redrawn while it would already succeed. ``ee_birth="fixed"``: the handle's rest pose
-    (bag pinched); ``"random"``: uniform in the box ``ee_random_low..ee_random_high``
-    around it. ``dynamics="seen"|"new"``, ``shape="train"|"unseen"``, ``bag_mesh=PATH``.
-    Every draw (shape, dynamics, cube drop, births) comes from the ``reset`` seed.
+    ``info`` holds the privileged state the DAVS wrapper and the oracle read (``soi_world``,
+    ``camera_world``, ``ee_world``, ``ee_rest_world``, ``cube_world``, ...), the visibility
+    (``cube_pixels``, ``ring_fraction``, ...), ``reward_terms`` and ``sim_failure``.
+    :meth:`view_from` measures any other camera pose without stepping.
+
+    **Birth modes.** ``camera_birth="fixed"``: pitch -35 deg, yaw 60 deg, a side view
+    16 camera actions from the nearest pose that succeeds on the opened bag;
+    ``"random"``: uniform within the limits, redrawn while it would already succeed.
+    ``ee_birth="fixed"``: the flap handle's rest pose (bag covered); ``"random"``: uniform
+    in the offsets ``ee_random_low..ee_random_high`` ((-0.2, -0.25, -0.3) .. (0.6, 0.25,
+    0.3)) around it, where the flap still covers the mouth. ``dynamics="seen"|"new"``,
+    ``shape="train"|"unseen"`` (the 36 held-out totes, each with the flap),
+    ``bag_mesh=PATH``. Every draw (shape, dynamics, cube drop, births) comes from the
+    ``reset`` seed.
 
     **Reward** (paper Eq. 6), terms in ``info["reward_terms"]``, summing to the reward:
     ``rigid`` (potential-based change of the distance-compensated cube pixel fraction),
@@ -485,28 +558,51 @@ class CubeBagCleanEnv(CubeBagEnv):
     (``100 (T_max - t)`` on success). Shaping adds up to about 10 per episode.
 
     **Success / termination.** Success when the cube covers at least
-    ``success_cube_fraction`` (1.6 %) of the image and at least ``success_ring_fraction``
-    (50 %) of the rim vertices are visible: ``terminated=True``. ``T_max = max_steps``
-    (200) steps: ``truncated=True``. A simulation failure (edge stretch above
-    ``max_stretch``, cube out of the bag, runaway step time) ends the episode with
-    ``truncated=True``, reward 0 and ``info["sim_failure"]`` naming the cause.
+    ``success_cube_fraction`` (1.6 %, 66 of 64 x 64 pixels) of the image and at least
+    ``success_ring_fraction`` (50 %) of the rim vertices are visible: ``terminated=True``.
+    ``T_max = max_steps`` (200) steps: ``truncated=True``. A simulation failure (edge
+    stretch above ``max_stretch``, cube out of the bag, runaway step time) ends the episode
+    with ``truncated=True``, reward 0 and ``info["sim_failure"]`` naming the cause.
 
-    **Version history.** v0: initial release.
+    **Version history.**
+
+    * v1: the tote gets the flap, and the EE holds the flap's handle instead of the near
+      wall's; camera step 5 -> 2.5 deg; EE box and random EE birth box widened for the flap;
+      the obstacle disc moves 0.35 units off the bag's axis (CubeBagObst). Measured by
+      ``davs probe-task`` (``docs/task-calibration.md``). Why: on v0 a plain PPO policy
+      solved every scene in 10 actions with one open-loop move, because the pinched mouth
+      already showed most of the cube (56-61 of the 66 pixels needed) with the EE at rest.
+    * v0: initial release (deprecated; ``gym.make`` warns).
     """
 
-    _OBSTACLE = False
+    ENV_ID = "CubeBagClean-v1"
 
 
 class CubeBagObstEnv(CubeBagEnv):
-    """CubeBagObst-v0: CubeBagClean-v0 plus a circular obstacle above the bag.
+    """CubeBagObst-v1: CubeBagClean-v1 plus a circular obstacle above the bag.
 
-    A static disc of radius ``SceneParams.obstacle_radius`` (0.45 units) and thickness 0.04,
-    centred 0.6 units above the rim's mean height over the bag's centre, hides the cube
-    from top-down views near the opening's centre, so the camera must find an oblique view
-    around it. Everything else (actions, observations, births, reward, success) is as in
+    A static grey disc of radius ``SceneParams.obstacle_radius`` (0.45 units) and thickness
+    0.04, 0.6 units above the rim's mean height and ``obstacle_offset_y`` (-0.35) units off
+    the bag's axis along world y, hides the cube from the top-down views (pitch below about
+    -80 deg) and from the -y side, so the camera must find an oblique view beside it.
+    Everything else (actions, observations, births, reward, success) is as in
     :class:`CubeBagCleanEnv`, whose task sheet applies.
 
-    **Version history.** v0: initial release.
+    **Version history.** v1: as CubeBagClean-v1, and the disc moves off the axis (on the
+    flap tote a centred disc hid every grid pose from the cube). v0: initial release,
+    disc centred (deprecated).
     """
 
-    _OBSTACLE = True
+    ENV_ID = "CubeBagObst-v1"
+
+
+class CubeBagCleanV0Env(CubeBagCleanEnv):
+    """CubeBagClean-v0 (deprecated): the tote without flap; see :class:`CubeBagCleanEnv`."""
+
+    ENV_ID = "CubeBagClean-v0"
+
+
+class CubeBagObstV0Env(CubeBagObstEnv):
+    """CubeBagObst-v0 (deprecated): the tote without flap; see :class:`CubeBagObstEnv`."""
+
+    ENV_ID = "CubeBagObst-v0"

@@ -68,6 +68,8 @@ class BagShape:
     opening: float = 0.2
     opening_width: float = 0.6
     spacing: float = 1.0 / 6.0
+    flap: float = 0.0
+    flap_rise: float = 0.08
 
     def __post_init__(self) -> None:
         for name in (
@@ -189,55 +191,40 @@ def generate_bag(shape: BagShape | None = None) -> BagMesh:
                 faces += [(a, b, d), (b, c, d)]
     rim = wall[nz].copy()
 
-    # Handles on the long walls (y = -D/2: left, y = +D/2: right), centred at x = 0.
+    # Rim vertices of each long wall, sorted by x: y = -D/2 (left) and y = +D/2 (right).
+    def wall_rim(j_wall: int) -> list[int]:
+        ks = sorted((k for k, (_, j) in enumerate(perim) if j == j_wall),
+                    key=lambda k: xs[perim[k][0]])
+        return [int(wall[nz, k]) for k in ks]
+
+    left_edge = wall_rim(0)
+    right_edge = wall_rim(ny)
+    flap_edge: list[int] | None = None
+    if shape.flap > 0:
+        # The flap: a cloth panel hinged on the right wall's rim, lying over the mouth towards
+        # -y and a little beyond the left wall, rising slightly so that it clears the far rim.
+        nf = max(2, round(shape.flap / s))
+        prev = right_edge
+        y0 = float(verts[right_edge[0]][1])
+        xs_edge = [float(verts[i][0]) for i in right_edge]
+        for q in range(1, nf + 1):
+            row = []
+            for x in xs_edge:
+                row.append(len(verts))
+                verts.append((x, y0 - shape.flap * q / nf, H + shape.flap_rise * q / nf))
+            for i in range(len(row) - 1):
+                a, b, c, d = prev[i], prev[i + 1], row[i + 1], row[i]
+                # Outside (+z) faces counter-clockwise seen from above.
+                if (i + q) % 2 == 0:
+                    faces += [(a, c, b), (a, d, c)]
+                else:
+                    faces += [(a, d, b), (b, d, c)]
+            prev = row
+        flap_edge = prev
+
     handles = []
-    for side in (-1, +1):
-        y = side * D * shape.opening / 2
-        row = [k for k, (i, j) in enumerate(perim) if j == (0 if side < 0 else ny)]
-        # Rim vertices on this wall, sorted by x.
-        row = sorted(row, key=lambda k: xs[perim[k][0]])
-        rx = np.array([xs[perim[k][0]] for k in row]) * shape.opening_width
-        hw = shape.handle_width / 2
-        inner_l = row[int(np.argmin(np.abs(rx + hw)))]
-        inner_r = row[int(np.argmin(np.abs(rx - hw)))]
-        outer_l = row[row.index(inner_l) - 1]
-        outer_r = row[row.index(inner_r) + 1]
-        x_il, x_ir = (xs[perim[k][0]] * shape.opening_width for k in (inner_l, inner_r))
-        x_ol, x_or = (xs[perim[k][0]] * shape.opening_width for k in (outer_l, outer_r))
-        # perimeter positions -> rim vertex ids
-        inner_l, inner_r, outer_l, outer_r = (
-            int(wall[nz, k]) for k in (inner_l, inner_r, outer_l, outer_r)
-        )
-        # Arch samples: half-ellipse, enough points that edges are ~spacing long.
-        n_arch = max(5, round(math.pi * (shape.handle_width / 2 + shape.handle_height) / 2 / s))
-        t = np.linspace(math.pi, 0.0, n_arch + 1)[1:-1]  # interior points, left to right
-        inner_pts = [
-            (0.5 * (x_il + x_ir) + 0.5 * (x_ir - x_il) * math.cos(a),
-             y,
-             H + shape.handle_height * math.sin(a))
-            for a in t
-        ]
-        outer_pts = [
-            (0.5 * (x_ol + x_or) + 0.5 * (x_or - x_ol) * math.cos(a),
-             y,
-             H + (shape.handle_height + s) * math.sin(a))
-            for a in t
-        ]
-        inner_idx = [inner_l] + [len(verts) + q for q in range(len(inner_pts))] + [inner_r]
-        verts += inner_pts
-        outer_idx = [outer_l] + [len(verts) + q for q in range(len(outer_pts))] + [outer_r]
-        verts += outer_pts
-        for q in range(len(inner_idx) - 1):
-            a, b = outer_idx[q], outer_idx[q + 1]
-            c, d = inner_idx[q + 1], inner_idx[q]
-            if side > 0:
-                faces += [(a, b, c), (a, c, d)]
-            else:
-                faces += [(a, c, b), (a, d, c)]
-        mid = len(inner_idx) // 2
-        top = [inner_idx[mid - 1], inner_idx[mid], inner_idx[mid + 1],
-               outer_idx[mid - 1], outer_idx[mid], outer_idx[mid + 1]]
-        handles.append(np.array(sorted(set(top)), dtype=int))
+    for side, edge in ((-1, left_edge), (+1, flap_edge if flap_edge is not None else right_edge)):
+        handles.append(_add_handle(verts, faces, edge, shape, side))
 
     return BagMesh(
         vertices=np.asarray(verts, dtype=float),
@@ -248,6 +235,47 @@ def generate_bag(shape: BagShape | None = None) -> BagMesh:
         source="generated",
         meta={"shape": shape},
     )
+
+
+def _add_handle(verts: list, faces: list, edge: list[int], shape: BagShape, side: int
+                ) -> np.ndarray:
+    """Add a handle loop standing on ``edge`` (vertex ids sorted by x, all at one y and z).
+
+    The loop is a strip of quads between two half-ellipse arches in the plane of the edge:
+    the inner arch spans ``handle_width`` around x = 0, the outer one the next edge vertex
+    further out on each side. Returns the anchor set: the three top vertices of each arch.
+    """
+    s = shape.spacing
+    ex = np.array([verts[i][0] for i in edge])
+    y = float(verts[edge[0]][1])
+    z0 = float(verts[edge[0]][2])
+    hw = shape.handle_width / 2
+    il = int(np.argmin(np.abs(ex + hw)))
+    ir = int(np.argmin(np.abs(ex - hw)))
+    inner_l, inner_r, outer_l, outer_r = edge[il], edge[ir], edge[il - 1], edge[ir + 1]
+    x_il, x_ir, x_ol, x_or = ex[il], ex[ir], ex[il - 1], ex[ir + 1]
+    # Arch samples: half-ellipse, enough points that edges are ~spacing long.
+    n_arch = max(5, round(math.pi * (shape.handle_width / 2 + shape.handle_height) / 2 / s))
+    t = np.linspace(math.pi, 0.0, n_arch + 1)[1:-1]  # interior points, left to right
+    inner_pts = [(0.5 * (x_il + x_ir) + 0.5 * (x_ir - x_il) * math.cos(a), y,
+                  z0 + shape.handle_height * math.sin(a)) for a in t]
+    outer_pts = [(0.5 * (x_ol + x_or) + 0.5 * (x_or - x_ol) * math.cos(a), y,
+                  z0 + (shape.handle_height + s) * math.sin(a)) for a in t]
+    inner_idx = [inner_l] + [len(verts) + q for q in range(len(inner_pts))] + [inner_r]
+    verts += inner_pts
+    outer_idx = [outer_l] + [len(verts) + q for q in range(len(outer_pts))] + [outer_r]
+    verts += outer_pts
+    for q in range(len(inner_idx) - 1):
+        a, b = outer_idx[q], outer_idx[q + 1]
+        c, d = inner_idx[q + 1], inner_idx[q]
+        if side > 0:
+            faces += [(a, b, c), (a, c, d)]
+        else:
+            faces += [(a, c, b), (a, d, c)]
+    mid = len(inner_idx) // 2
+    top = [inner_idx[mid - 1], inner_idx[mid], inner_idx[mid + 1],
+           outer_idx[mid - 1], outer_idx[mid], outer_idx[mid + 1]]
+    return np.array(sorted(set(top)), dtype=int)
 
 
 def rotate_z_quarter(mesh: BagMesh) -> BagMesh:

@@ -58,6 +58,8 @@ class SceneParams:
     obstacle_radius: float = 0.45
     obstacle_height_above_rim: float = 0.6
     obstacle_thickness: float = 0.04
+    #: horizontal offset of the disc's centre from the bag's axis (world frame, units)
+    obstacle_offset_xy: tuple[float, float] = (0.0, 0.0)
 
 
 class SimFailure(RuntimeError):
@@ -184,14 +186,17 @@ class BagScene:
                 p.GEOM_CYLINDER,
                 radius=params.obstacle_radius,
                 length=params.obstacle_thickness,
-                rgbaColor=[0.3, 0.3, 0.8, 1],
+                # Grey: blue is the cube's colour, green the bag's (the paper's colours), so
+                # that colour segmentation (davs.real) cannot confuse the disc with either.
+                rgbaColor=[0.55, 0.55, 0.55, 1],
                 physicsClientId=c,
             )
             self.obstacle_id = p.createMultiBody(
                 0,
                 col,
                 vis,
-                basePosition=[0, 0, rim_z + params.obstacle_height_above_rim],
+                basePosition=[*map(float, params.obstacle_offset_xy),
+                              rim_z + params.obstacle_height_above_rim],
                 physicsClientId=c,
             )
         self.cube_id = -1

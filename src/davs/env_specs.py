@@ -1,0 +1,74 @@
+"""The env ids of the package: the one place that says which id has the obstacle and which
+task version it runs.
+
+Pure Python (no pybullet): ``import davs`` registers these ids with Gymnasium through it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["ALL_ENV_IDS", "ENV_IDS", "LATEST_VERSION", "EnvSpec", "SPECS", "env_id_for",
+           "env_spec"]
+
+#: the newest task version; older versions stay registered, deprecated
+LATEST_VERSION = 1
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """One registered env id.
+
+    Attributes:
+        env_id: the Gymnasium id, ``<Name>-v<version>``.
+        obstacle: whether the scene has the disc over the bag (CubeBagObst).
+        version: the task version (see the task sheet's version history).
+        entry_point: ``module:Class`` for Gymnasium.
+    """
+
+    env_id: str
+    obstacle: bool
+    version: int
+    entry_point: str
+
+    @property
+    def deprecated(self) -> bool:
+        return self.version < LATEST_VERSION
+
+
+def _spec(name: str, obstacle: bool, version: int) -> EnvSpec:
+    cls = f"{name}Env" if version == LATEST_VERSION else f"{name}V{version}Env"
+    return EnvSpec(f"{name}-v{version}", obstacle, version, f"davs.envs.cube_bag:{cls}")
+
+
+#: every registered id, newest first
+SPECS: dict[str, EnvSpec] = {
+    s.env_id: s
+    for s in (
+        _spec("CubeBagClean", False, 1),
+        _spec("CubeBagObst", True, 1),
+        _spec("CubeBagClean", False, 0),
+        _spec("CubeBagObst", True, 0),
+    )
+}
+
+#: the current ids (what the CLI offers by default)
+ENV_IDS: tuple[str, ...] = tuple(k for k, s in SPECS.items() if not s.deprecated)
+#: current and deprecated ids
+ALL_ENV_IDS: tuple[str, ...] = tuple(SPECS)
+
+
+def env_spec(env_id: str) -> EnvSpec:
+    """The spec of ``env_id``; ``ValueError`` naming the known ids otherwise."""
+    try:
+        return SPECS[env_id]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown env id {env_id!r}; choose one of {list(ALL_ENV_IDS)}") from None
+
+
+def env_id_for(obstacle: bool, version: int = LATEST_VERSION) -> str:
+    """The id of the env with (or without) the obstacle at task ``version``."""
+    for s in SPECS.values():
+        if s.obstacle == bool(obstacle) and s.version == version:
+            return s.env_id
+    raise ValueError(f"no env with obstacle={obstacle} at task version {version}")

@@ -104,3 +104,44 @@ def test_bad_shape_parameters():
         BagShape(width=-1.0)
     with pytest.raises(ValueError, match="opening"):
         BagShape(opening=1.5)
+
+
+def shape_rise():
+    return BagShape().flap_rise
+
+
+def test_flap_mesh_covers_the_mouth_and_carries_the_right_handle():
+    plain = generate_bag(BagShape())
+    m = generate_bag(BagShape(flap=0.7))
+    assert m.num_nodes <= 500  # the speed budget
+    # The flap adds vertices but keeps the tote itself (bottom and walls, whose top row is
+    # the rim) and the pinned handle's shape.
+    n_tote = int(plain.rim.max()) + 1
+    np.testing.assert_array_equal(m.rim, plain.rim)
+    np.testing.assert_array_equal(m.vertices[:n_tote], plain.vertices[:n_tote])
+    np.testing.assert_allclose(m.vertices[m.left_handle], plain.vertices[plain.left_handle])
+    rim = m.vertices[m.rim]
+    left_rim_y, right_rim_y = rim[:, 1].min(), rim[:, 1].max()
+    # The EE's handle stands on the flap's free edge, beyond the far (left) wall, above the
+    # rim; the pinned handle stays on the left wall.
+    right = m.vertices[m.right_handle]
+    assert np.all(right[:, 1] < left_rim_y - 0.05)
+    assert np.all(right[:, 2] > rim[:, 2].max())
+    assert np.allclose(m.vertices[m.left_handle, 1], left_rim_y)
+    # Flap vertices lie over the mouth: between the right wall and beyond the left one,
+    # rising slightly from the hinge.
+    handle_rows = m.vertices[:, 2] > rim[:, 2].max() + shape_rise() + 1e-9
+    flap = np.flatnonzero((np.arange(m.num_nodes) >= n_tote) & ~handle_rows)
+    assert len(flap) > 0
+    fv = m.vertices[flap]
+    assert fv[:, 1].max() < right_rim_y and fv[:, 1].min() < left_rim_y
+    # The flap's own faces point up (outside is +z); the handle strip is vertical.
+    v = m.vertices
+    n = np.cross(v[m.faces[:, 1]] - v[m.faces[:, 0]], v[m.faces[:, 2]] - v[m.faces[:, 0]])
+    flap_set = set(flap.tolist())
+    panel = flap_set | set(m.rim.tolist())
+    on_flap = np.array([all(int(i) in panel for i in f) and any(int(i) in flap_set for i in f)
+                        for f in m.faces])
+    assert on_flap.sum() > 0 and np.all(n[on_flap, 2] > 0)
+    with pytest.raises(ValueError, match="flap"):
+        BagShape(flap=-0.1)

@@ -231,10 +231,12 @@ def test_projected_rim_stays_in_pitch_band(direction):
 
 
 def test_perception_projection_agrees_with_renderer():
+    from davs.agents.scripted import make_scripted
+    from davs.probe import _open_with_oracle
+
     env = make()
-    env.reset(seed=0)
-    for _ in range(25):  # open the bag so that the cube is in full view from above
-        env.step(np.array([1, 0, -0.4, 0, 0], dtype=np.float32))
+    # open the bag (the oracle's EE, camera still) so that the cube is in view from above
+    assert _open_with_oracle(env, make_scripted("oracle"), 0) is None
     cam = env.camera
     n = 64
     cam.pitch_rad, cam.yaw_rad = math.radians(-60), math.radians(70)
@@ -253,7 +255,9 @@ def test_perception_projection_agrees_with_renderer():
     # coordinates agree far less often.
     agree = np.mean(np.abs(d[on_bag] - depth[r[on_bag], c[on_bag]]) < tol)
     assert agree > 0.35
-    for rr, cc in ((n - 1 - r, c), (r, n - 1 - c), (np.clip(r + 3, 0, n - 1), c)):
+    # (A 5-pixel shift: the flap is a smooth surface, on which 3 pixels change depth little.)
+    shifted = ((np.clip(r + 5, 0, n - 1), c), (r, np.clip(c + 5, 0, n - 1)))
+    for rr, cc in ((n - 1 - r, c), (r, n - 1 - c), *shifted):
         assert agree > 2.5 * np.mean(np.abs(d[on_bag] - depth[rr[on_bag], cc[on_bag]]) < tol)
     # From above the opened bag, the cube is in full view.
     cam.pitch_rad, cam.yaw_rad = math.radians(-84), math.radians(90)
@@ -271,10 +275,10 @@ def test_perception_projection_agrees_with_renderer():
 
 
 def test_oracle_solves_a_fixed_episode():
-    from davs.agents.scripted import OraclePolicy
+    from davs.agents.scripted import make_scripted
 
     env = make()
-    pol = OraclePolicy()
+    pol = make_scripted("oracle")
     obs, info = env.reset(seed=0)
     pol.reset(info)
     total = 0.0

@@ -51,8 +51,8 @@ from davs.agents.scripted import OraclePolicy, RandomPolicy, make_scripted
 from davs.envs.config import CubeBagConfig
 from davs.geometry import sphere
 
-__all__ = ["HOLD_ACTIONS", "ProbeResult", "T2_DISTANCE", "camera_grid", "probe_directions",
-           "probe_task"]
+__all__ = ["HOLD_ACTIONS", "ProbeResult", "StabilityResult", "T2_DISTANCE", "camera_grid",
+           "probe_directions", "probe_task", "stability_check"]
 
 log = logging.getLogger(__name__)
 
@@ -387,3 +387,64 @@ def _oracle_kwargs(o: OraclePolicy) -> dict[str, Any]:
     return {"open_steps": o.open_steps, "open_velocity": o.open_velocity,
             "look_pitch_yaw_deg": o.look_pitch_yaw_deg, "open_offset": o.open_offset,
             "open_tolerance": o.open_tolerance}
+
+
+@dataclass(frozen=True)
+class StabilityResult:
+    """What :func:`stability_check` measured."""
+
+    env_id: str
+    episodes: int
+    seed: int
+    actions: int
+    sim_failures: dict[str, int]
+    failures: list[str]
+    steps: int
+    seconds: float
+
+    def summary(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["sim_failures_total"] = sum(self.sim_failures.values())
+        d["steps_per_s"] = self.steps / self.seconds if self.seconds > 0 else 0.0
+        return d
+
+
+def stability_check(env_id: str, episodes: int = 20, seed: int = 0, actions: int = 200,
+                    env_kwargs: dict[str, Any] | None = None) -> StabilityResult:
+    """Random full-speed actions (every component -1 or +1, drawn from ``seed``) on scenes
+    ``seed ..`` in each of the four birth modes; counts simulation failures.
+
+    An episode that ends early (success) is followed by the next scene; each scene gets at
+    most ``actions`` actions.
+    """
+    if not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    kwargs = {k: v for k, v in (env_kwargs or {}).items()
+              if k not in ("camera_birth", "ee_birth", "max_steps")}
+    CubeBagConfig.for_env(env_id, **kwargs)  # ValueError on bad ids/kwargs
+    rng = np.random.default_rng(seed)
+    fails: dict[str, int] = {}
+    why: list[str] = []
+    steps = 0
+    t0 = time.perf_counter()
+    for cam in ("fixed", "random"):
+        for ee in ("fixed", "random"):
+            env = gym.make(env_id, camera_birth=cam, ee_birth=ee, max_steps=actions, **kwargs)
+            n = 0
+            try:
+                for s in range(seed, seed + episodes):
+                    env.reset(seed=s)
+                    for _ in range(actions):
+                        a = rng.choice([-1.0, 1.0], size=5).astype(np.float32)
+                        _, _, term, trunc, info = env.step(a)
+                        steps += 1
+                        if info.get("sim_failure"):
+                            n += 1
+                            why.append(f"{cam}/{ee} seed {s}: {info['sim_failure']}")
+                        if term or trunc:
+                            break
+            finally:
+                env.close()
+            fails[f"{cam}_camera_{ee}_ee"] = n
+    return StabilityResult(env_id, episodes, seed, actions, fails, why, steps,
+                           time.perf_counter() - t0)

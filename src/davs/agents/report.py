@@ -213,9 +213,9 @@ def table2(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
     methods = _methods_present(agg, pred)
     lines = [
         f"**Table 2 layout: {envs[0]}, {envs[1]}.** Episode Length ↓ / Reward ↑ / "
-        "Success % ↑ [training seeds averaged]. The paper does not state Table 2's birth mode: these cells use a **random "
-        "camera and a random end-effector** birth (seen dynamics, training shape). Total is "
-        "the mean of the two success rates.",
+        "Success % ↑ [training seeds averaged]. The paper does not state Table 2's birth "
+        "mode: these cells use a **random camera and a random end-effector** birth (seen "
+        "dynamics, training shape). Total is the mean of the two success rates.",
         "",
         "| Method | CubeBagClean | CubeBagObst | Total (%) ↑ |",
         "|---|---|---|---|",

@@ -76,6 +76,17 @@ def _probe_task(args: argparse.Namespace) -> int:
         print(f"davs probe-task: error: --seed must be >= 0, got {args.seed}", file=sys.stderr)
         return 2
     kwargs = {k: v for k, v in (("dynamics", args.dynamics), ("shape", args.shape)) if v}
+    if args.stability:
+        from davs.probe import stability_check
+
+        st = stability_check(args.env, episodes=args.episodes, seed=args.seed,
+                             env_kwargs=kwargs)
+        for line in st.failures:
+            print(f"simulation failure: {line}")
+        print(f"{st.steps} random full-speed actions in 4 birth modes x {st.episodes} scenes: "
+              f"{sum(st.sim_failures.values())} simulation failure(s)")
+        print(json.dumps(st.summary()))
+        return 0
     res = probe_task(args.env, episodes=args.episodes, seed=args.seed, env_kwargs=kwargs,
                      on_progress=print)
     if args.out:
@@ -109,6 +120,9 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     pt.add_argument("--dynamics", choices=ALLOWED["dynamics"])
     pt.add_argument("--shape", choices=ALLOWED["shape"])
     pt.add_argument("--out", help="JSON file for the summary and the per-scene values")
+    pt.add_argument("--stability", action="store_true",
+                    help="instead: 200 random full-speed actions per scene in each of the "
+                         "4 birth modes; count simulation failures")
     pt.add_argument("-v", "--verbose", action="store_true")
     pt.set_defaults(func=_probe_task)
 

@@ -98,7 +98,7 @@ class CubeBagConfig:
     pitch_limits_deg: tuple[float, float] = (-89.0, -30.0)
     yaw_limits_deg: tuple[float, float] = (45.0, 135.0)
     camera_fixed_deg: tuple[float, float] = (-35.0, 60.0)
-    camera_max_step_deg: float = 2.5
+    camera_max_step_deg: float = 2.0
     depth_range: tuple[float, float] = (0.5, 6.5)
     ee_max_speed: float = 2.0
     ee_box_low: tuple[float, float, float] = (-0.3, -0.4, -0.6)

@@ -58,6 +58,11 @@ class BagShape:
         opening_width: rim width as a fraction of the bottom's width: the end walls lean in
             too, so that the slit cannot be looked along from the camera's side.
         spacing: target edge length of the cloth grid; sets the resolution.
+        flap: length of a cloth flap hinged on the right wall's rim and lying over the mouth
+            towards the left wall and beyond it; the right handle then stands on the flap's
+            free edge instead of the right wall (0: no flap, task v0's tote).
+        flap_rise: how much the flap rises from its hinge to its free edge, so that it
+            clears the left wall's rim.
     """
 
     width: float = 2.0
@@ -79,6 +84,11 @@ class BagShape:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"BagShape.{name} must be a positive finite number, got {v!r}")
+        for name in ("flap", "flap_rise"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"BagShape.{name} must be a non-negative finite number, "
+                                 f"got {v!r}")
         if self.opening > 1.0 or self.opening_width > 1.0:
             raise ValueError("BagShape.opening and opening_width must be in (0, 1]")
         if self.handle_width >= self.opening_width * self.width - 2 * self.spacing:

@@ -1,0 +1,209 @@
+"""Task v1: the properties T1-T3 on one scene, view_from, version handling, the probe."""
+
+import json
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import davs  # noqa: F401
+from davs.agents.config import TrainConfig
+from davs.agents.scripted import make_scripted
+from davs.cli import main
+from davs.env_specs import ALL_ENV_IDS, ENV_IDS, env_id_for, env_spec
+from davs.envs.config import CubeBagConfig
+from davs.probe import T2_DISTANCE, _drive_ee, _open_with_oracle, camera_grid, probe_directions
+
+
+@pytest.fixture(scope="module")
+def clean():
+    env = gym.make("CubeBagClean-v1")
+    yield env
+    env.close()
+
+
+def _grid_pixels(env, grid):
+    return [env.unwrapped.view_from(p, y) for p, y in grid]
+
+
+def _threshold(cfg):
+    return cfg.success_cube_fraction * cfg.image_size ** 2
+
+
+def test_env_specs_one_table():
+    assert ENV_IDS == ("CubeBagClean-v1", "CubeBagObst-v1")
+    assert set(ALL_ENV_IDS) == {"CubeBagClean-v1", "CubeBagObst-v1", "CubeBagClean-v0",
+                                "CubeBagObst-v0"}
+    assert env_spec("CubeBagObst-v1").obstacle and not env_spec("CubeBagClean-v1").obstacle
+    assert env_spec("CubeBagObst-v0").version == 0 and env_spec("CubeBagObst-v0").deprecated
+    assert env_id_for(True, 0) == "CubeBagObst-v0" and env_id_for(False) == "CubeBagClean-v1"
+    with pytest.raises(ValueError, match="unknown env id"):
+        env_spec("CubeBagClean-v7")
+
+
+def test_v0_is_deprecated_and_keeps_its_task():
+    with pytest.warns(DeprecationWarning, match="CubeBagClean-v1"):
+        env = gym.make("CubeBagClean-v0")
+    try:
+        cfg = env.unwrapped.config
+        assert (cfg.task_version, cfg.flap_length, cfg.camera_max_step_deg) == (0, 0.0, 5.0)
+        assert cfg.ee_box_high == (1.4, 0.4, 0.4)
+    finally:
+        env.close()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        gym.make("CubeBagObst-v1").close()
+
+
+def test_config_versions_and_hash():
+    v1 = CubeBagConfig.for_env("CubeBagClean-v1")
+    assert (v1.task_version, v1.flap_length, v1.camera_max_step_deg) == (1, 0.7, 2.0)
+    assert CubeBagConfig.for_env("CubeBagObst-v1").obstacle
+    # A dict written before v1 existed has no task_version: it is read as v0.
+    old = {k: v for k, v in CubeBagConfig.for_env("CubeBagClean-v0").to_dict().items()
+           if k not in ("task_version", "flap_length", "obstacle_offset_y")}
+    assert CubeBagConfig.from_dict(old) == CubeBagConfig.for_env("CubeBagClean-v0")
+    assert CubeBagConfig.from_dict(v1.to_dict()) == v1
+    assert v1.task_hash() == CubeBagConfig.for_env("CubeBagClean-v1").task_hash()
+    assert v1.task_hash() != v1.replace(camera_max_step_deg=5.0).task_hash()
+    assert v1.task_hash() != CubeBagConfig.for_env("CubeBagObst-v1").task_hash()
+    with pytest.raises(ValueError, match="set by the env id"):
+        CubeBagConfig.for_env("CubeBagClean-v1", task_version=0)
+    with pytest.raises(ValueError, match="flap_length"):
+        CubeBagConfig.for_env("CubeBagClean-v1", flap_length=-1)
+    with pytest.raises(ValueError, match="task_version"):
+        CubeBagConfig(task_version=3)
+
+
+def test_train_config_records_version_and_hash():
+    tc = TrainConfig(env_id="CubeBagObst-v1", env=CubeBagConfig.for_env("CubeBagObst-v1"))
+    d = tc.to_dict()
+    assert d["env_version"] == 1 and d["task_hash"] == tc.env.task_hash()
+    assert TrainConfig.from_dict(json.loads(json.dumps(d))) == tc
+    with pytest.raises(ValueError, match="task v1 but CubeBagClean-v0 is task v0"):
+        TrainConfig(env_id="CubeBagClean-v0", env=CubeBagConfig())
+
+
+def test_camera_grid_and_directions():
+    cfg = CubeBagConfig()
+    grid = camera_grid(cfg)
+    assert len(grid) == 84
+    assert grid[0] == (-89.0, 45.0) and grid[6] == (-89.0, 135.0) and grid[-1] == (-30.0, 135.0)
+    d = probe_directions()
+    assert d.shape == (14, 3)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
+    assert len({tuple(np.round(v, 6)) for v in d}) == 14
+    np.testing.assert_allclose(d.sum(axis=0), 0.0, atol=1e-12)  # symmetric set
+
+
+def test_view_from_measures_without_side_effects():
+    kw = dict(camera_birth="random", ee_birth="random")
+    a, b = gym.make("CubeBagClean-v1", **kw), gym.make("CubeBagClean-v1", **kw)
+    try:
+        oa, ia = a.reset(seed=4)
+        ob, ib = b.reset(seed=4)
+        pose = np.degrees(ia["camera_pitch_yaw"])
+        # At the env's own pose it reports what the env observed.
+        v = a.unwrapped.view_from(*pose)
+        assert v["cube_pixels"] == ia["cube_pixels"]
+        assert v["ring_fraction"] == pytest.approx(ia["ring_fraction"])
+        np.testing.assert_allclose(v["camera_world"], ia["camera_world"], atol=1e-9)
+        other = a.unwrapped.view_from(-80.0, 100.0)
+        np.testing.assert_allclose(np.degrees(np.radians([other["pitch_deg"],
+                                                          other["yaw_deg"]])), [-80.0, 100.0])
+        assert not np.allclose(other["camera_world"], ia["camera_world"])
+        act = np.array([0.5, -0.2, 0.3, 0.7, -0.4], dtype=np.float32)
+        ra = a.step(act)
+        rb = b.step(act)
+        for k in oa:
+            np.testing.assert_array_equal(ra[0][k], rb[0][k])
+        assert ra[1] == rb[1]
+        np.testing.assert_array_equal(ra[4]["camera_pitch_yaw"], rb[4]["camera_pitch_yaw"])
+        with pytest.raises(ValueError, match="finite"):
+            a.unwrapped.view_from(float("nan"), 90.0)
+    finally:
+        a.close()
+        b.close()
+
+
+def test_t1_cube_hidden_from_every_grid_pose_at_rest(clean):
+    cfg = clean.unwrapped.config
+    clean.reset(seed=0)
+    px = [v["cube_pixels"] for v in _grid_pixels(clean, camera_grid(cfg))]
+    assert max(px) <= 0.25 * _threshold(cfg)
+
+
+@pytest.mark.parametrize("direction", [0, 4, 6])  # +x (towards the camera), +z, +x+y+z
+def test_t2_small_moves_do_not_open(clean, direction):
+    cfg = clean.unwrapped.config
+    _, info = clean.reset(seed=1)
+    d = probe_directions()[direction]
+    sc = clean.unwrapped.scene
+    target = np.clip(info["ee_rest_world"] + T2_DISTANCE * d, sc.ee_low, sc.ee_high)
+    n, fail = _drive_ee(clean, target)
+    assert fail is None and n >= 8
+    assert np.linalg.norm(sc.ee_world() - target) < 0.05
+    views = _grid_pixels(clean, camera_grid(cfg))
+    assert not any(v["success"] for v in views)
+    assert max(v["cube_pixels"] for v in views) < _threshold(cfg)
+
+
+def test_t3_t4_oracle_opening_shows_the_cube_clearly_far_from_the_birth(clean):
+    cfg = clean.unwrapped.config
+    oracle = make_scripted("oracle", task_version=1)
+    assert _open_with_oracle(clean, oracle, 2) is None
+    views = _grid_pixels(clean, camera_grid(cfg))
+    ok = [v for v in views if v["ring_fraction"] >= cfg.success_ring_fraction]
+    assert max(v["cube_pixels"] for v in ok) >= 1.3 * _threshold(cfg)
+    # The nearest successful pose is far from the fixed birth in camera actions.
+    from davs.geometry import sphere
+
+    birth = sphere.unit_from_pitch_yaw(*np.radians(cfg.camera_fixed_deg))
+    dist = min(sphere.distance(birth, sphere.unit_from_pitch_yaw(
+        math.radians(v["pitch_deg"]), math.radians(v["yaw_deg"]))) for v in views if v["success"])
+    assert dist / math.radians(cfg.camera_max_step_deg) >= 15
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_oracle_solves_v1_and_actor_or_camera_alone_does_not(env_id):
+    env = gym.make(env_id)
+    try:
+        cfg = env.unwrapped.config
+        for move_ee, move_camera, want in ((True, True, True), (True, False, False)):
+            pol = make_scripted("oracle", obstacle=cfg.obstacle, task_version=1)
+            pol.move_ee, pol.move_camera = move_ee, move_camera
+            obs, info = env.reset(seed=3)
+            pol.reset(info)
+            for _t in range(cfg.max_steps):
+                obs, _, term, trunc, info = env.step(pol(obs, info))
+                if term or trunc:
+                    break
+            assert info["sim_failure"] is None
+            assert bool(term) is want, (move_ee, move_camera, info["cube_pixels"])
+    finally:
+        env.close()
+
+
+def test_probe_task_cli_rejects_bad_input(capsys):
+    assert main(["probe-task", "--episodes", "0"]) == 2
+    assert "--episodes" in capsys.readouterr().err
+    assert main(["probe-task", "--seed", "-1"]) == 2
+    with pytest.raises(SystemExit):
+        main(["probe-task", "--env", "CubeBagClean-v9"])
+
+
+@pytest.mark.slow
+def test_probe_task_meets_t1_to_t5_on_three_scenes(tmp_path, capsys):
+    out = tmp_path / "probe.json"
+    assert main(["probe-task", "--env", "CubeBagClean-v1", "--episodes", "3",
+                 "--out", str(out)]) == 0
+    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert s["t1_max_cube_over_threshold"] <= 0.25
+    assert s["t2_max_cube_over_threshold"] < 1.0 and s["t2_min_actions"] >= 8
+    assert s["t3_median_best_over_threshold"] >= 1.3
+    assert s["t4_min_camera_actions"] >= 15
+    assert s["t5_camera_only_success"] == 0.0 and s["t5_actor_only_success"] == 0.0
+    assert s["t5_oracle_success"] >= 0.9 and s["t5_random_success"] <= 0.05
+    assert json.loads(out.read_text())["summary"] == s

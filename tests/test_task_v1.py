@@ -207,3 +207,65 @@ def test_probe_task_meets_t1_to_t5_on_three_scenes(tmp_path, capsys):
     assert s["t5_camera_only_success"] == 0.0 and s["t5_actor_only_success"] == 0.0
     assert s["t5_oracle_success"] >= 0.9 and s["t5_random_success"] <= 0.05
     assert json.loads(out.read_text())["summary"] == s
+
+
+def test_camera_sweep_flies_a_serpentine_through_the_grid():
+    from davs.geometry import sphere
+    from davs.probe import _CameraSweep
+
+    grid = camera_grid(CubeBagConfig())
+    sweep = _CameraSweep(grid, 7)
+    wp = sweep.waypoints
+    assert len(wp) == 84 and set(wp) == set(grid)
+    assert wp[:7] == grid[:7] and wp[7:14] == grid[7:14][::-1]  # row 2 runs backwards
+    # Following its own actions on the sphere (no env) it reaches every waypoint in turn.
+    step = math.radians(2.0)
+    pitch, yaw = math.radians(-35.0), math.radians(60.0)
+    reached = []
+    for _ in range(2000):
+        a = sweep({}, {"camera_pitch_yaw": (pitch, yaw), "camera_max_step": step})
+        if sweep._k >= len(wp):
+            break
+        reached.append(sweep._k)
+        pitch, yaw = sphere.move_on_sphere(pitch, yaw, a[3] * step, a[4] * step,
+                                           (math.radians(-89.999), math.radians(-1)),
+                                           (math.radians(0), math.radians(180)))
+        assert abs(a[0]) + abs(a[1]) + abs(a[2]) == 0.0  # the EE never moves
+    assert sweep._k == len(wp)
+    assert reached == sorted(reached)
+
+
+def test_replay_plays_the_recording_then_holds_still():
+    from davs.probe import _Replay
+
+    rec = [np.full(5, k, dtype=np.float32) for k in (1, 2, 3)]
+    r = _Replay(rec)
+    r.reset({})
+    out = [r({}, {}) for _ in range(5)]
+    np.testing.assert_array_equal(np.array(out)[:, 0], [1, 2, 3, 0, 0])
+    r.reset({})
+    np.testing.assert_array_equal(r({}, {}), rec[0])
+
+
+def test_stability_check_counts_steps_and_failures():
+    from davs.probe import stability_check
+
+    st = stability_check("CubeBagClean-v1", episodes=1, seed=2, actions=4)
+    assert set(st.sim_failures) == {"fixed_camera_fixed_ee", "fixed_camera_random_ee",
+                                    "random_camera_fixed_ee", "random_camera_random_ee"}
+    assert st.steps == 16 and st.summary()["sim_failures_total"] == 0
+    with pytest.raises(ValueError, match="episodes"):
+        stability_check("CubeBagClean-v1", episodes=0)
+    with pytest.raises(ValueError, match="unknown env id"):
+        stability_check("CubeBagClean-v9")
+
+
+def test_probe_summary_has_the_issue_keys():
+    from davs.probe import ProbeResult
+
+    keys = {"t1_max_cube_over_threshold", "t2_max_cube_over_threshold",
+            "t3_median_best_over_threshold", "t4_min_camera_actions", "t5_camera_only_success",
+            "t5_actor_only_success", "t5_oracle_success", "t5_random_success",
+            "t6_blind_replay_success", "t6_best_pose_spread_deg"}
+    fields = {f for f in ProbeResult.__dataclass_fields__}
+    assert keys <= fields

@@ -36,6 +36,7 @@ The probe never prints; it logs, and the CLI prints.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -313,8 +314,7 @@ def probe_task(env_id: str, episodes: int = 20, seed: int = 0,
         rates = {}
         policies: dict[str, Callable[[], Any]] = {
             "camera_only": lambda: _CameraSweep(grid, n_yaw),
-            "actor_only": lambda: OraclePolicy(**{**_oracle_kwargs(oracle()),
-                                                  "move_camera": False}),
+            "actor_only": lambda: dataclasses.replace(oracle(), move_camera=False),
             "oracle": oracle,
             "random": lambda: RandomPolicy(seed=seed),
         }
@@ -381,12 +381,6 @@ def probe_task(env_id: str, episodes: int = 20, seed: int = 0,
         seconds=float(time.perf_counter() - t_start),
         per_scene=per,
     )
-
-
-def _oracle_kwargs(o: OraclePolicy) -> dict[str, Any]:
-    return {"open_steps": o.open_steps, "open_velocity": o.open_velocity,
-            "look_pitch_yaw_deg": o.look_pitch_yaw_deg, "open_offset": o.open_offset,
-            "open_tolerance": o.open_tolerance}
 
 
 @dataclass(frozen=True)

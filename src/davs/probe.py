@@ -48,6 +48,7 @@ import gymnasium as gym
 import numpy as np
 
 import davs  # noqa: F401 - registers the envs
+from davs.agents.evaluate import Agent, run_episode
 from davs.agents.scripted import OraclePolicy, RandomPolicy, make_scripted
 from davs.envs.config import CubeBagConfig
 from davs.geometry import sphere
@@ -158,20 +159,18 @@ class _Replay:
         return np.zeros(5, dtype=np.float32)
 
 
-def _run(env, policy: Callable, seed: int, record: list | None = None) -> dict[str, Any]:
-    obs, info = env.reset(seed=seed)
-    policy.reset(info)
-    t = 0
-    while True:
-        a = policy(obs, info)
-        if record is not None:
-            record.append(np.array(a, dtype=np.float32))
-        obs, _, term, trunc, info = env.step(a)
-        t += 1
-        if term or trunc:
-            break
-    return {"success": bool(term) and info.get("sim_failure") is None, "length": t,
-            "sim_failure": info.get("sim_failure")}
+def _run(env, policy: Any, seed: int, record: list | None = None) -> dict[str, Any]:
+    """One episode through the package's episode runner
+    (:func:`davs.agents.evaluate.run_episode`); ``record`` collects the actions."""
+    cfg = env.unwrapped.config
+    agent = Agent(type(policy).__name__, env.unwrapped.ENV_ID, cfg, None, policy, policy.reset)
+
+    def on_step(obs: dict, info: dict, action: np.ndarray | None) -> None:
+        if record is not None and action is not None:
+            record.append(np.array(action, dtype=np.float32))
+
+    ep = run_episode(agent, env, seed, on_step=on_step)
+    return {"success": ep.success, "length": ep.length, "sim_failure": ep.sim_failure}
 
 
 def _drive_ee(env, target_world: np.ndarray, hold: int = HOLD_ACTIONS) -> tuple[int, str | None]:

@@ -525,7 +525,7 @@ class CubeBagCleanEnv(CubeBagEnv):
     ====  ==========  ================================================================
 
     The camera vector ``(cam_up, cam_side)`` is capped at norm 1, scaled by
-    ``camera_max_step_deg`` (2.5 deg of arc), followed along the geodesic (exp map) and
+    ``camera_max_step_deg`` (2 deg of arc), followed along the geodesic (exp map) and
     clipped to pitch in ``pitch_limits_deg`` ([-89, -30]) and yaw in ``yaw_limits_deg``
     ([45, 135]).
 
@@ -543,7 +543,7 @@ class CubeBagCleanEnv(CubeBagEnv):
     :meth:`view_from` measures any other camera pose without stepping.
 
     **Birth modes.** ``camera_birth="fixed"``: pitch -35 deg, yaw 60 deg, a side view
-    16 camera actions from the nearest pose that succeeds on the opened bag;
+    17 camera actions from the nearest pose that succeeds on the opened bag;
     ``"random"``: uniform within the limits, redrawn while it would already succeed.
     ``ee_birth="fixed"``: the flap handle's rest pose (bag covered); ``"random"``: uniform
     in the offsets ``ee_random_low..ee_random_high`` ((-0.2, -0.25, -0.3) .. (0.6, 0.25,
@@ -567,11 +567,14 @@ class CubeBagCleanEnv(CubeBagEnv):
     **Version history.**
 
     * v1: the tote gets the flap, and the EE holds the flap's handle instead of the near
-      wall's; camera step 5 -> 2.5 deg; EE box and random EE birth box widened for the flap;
+      wall's; camera step 5 -> 2 deg; EE box and random EE birth box widened for the flap;
       the obstacle disc moves 0.35 units off the bag's axis (CubeBagObst). Measured by
       ``davs probe-task`` (``docs/task-calibration.md``). Why: on v0 a plain PPO policy
       solved every scene in 10 actions with one open-loop move, because the pinched mouth
       already showed most of the cube (56-61 of the 66 pixels needed) with the EE at rest.
+      Open: v1 does not meet the issue's property T6 (a blind replay of the oracle's
+      actions solves random births) and has an open-loop solution (EE up and towards the
+      camera, camera up); no results exist on v1 yet, so it may still change.
     * v0: initial release (deprecated; ``gym.make`` warns).
     """
 

@@ -269,3 +269,18 @@ def test_probe_summary_has_the_issue_keys():
             "t6_blind_replay_success", "t6_best_pose_spread_deg"}
     fields = {f for f in ProbeResult.__dataclass_fields__}
     assert keys <= fields
+
+
+def test_focus_offset_moves_v0_and_nothing_else():
+    a = gym.make("CubeBagClean-v1")
+    b = gym.make("CubeBagClean-v1", focus_offset=(-0.3, 0.1, 0.0))
+    try:
+        _, ia = a.reset(seed=5)
+        _, ib = b.reset(seed=5)
+        np.testing.assert_allclose(ib["focus_world"] - ia["focus_world"], [-0.3, 0.1, 0.0],
+                                   atol=1e-12)
+        np.testing.assert_array_equal(ia["cube_world"], ib["cube_world"])
+        np.testing.assert_allclose(np.linalg.norm(ib["camera_world"] - ib["focus_world"]), 3.0)
+    finally:
+        a.close()
+        b.close()

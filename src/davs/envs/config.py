@@ -49,6 +49,8 @@ class CubeBagConfig:
             lying over the mouth, its handle held by the EE; 0 is v0's tote without flap.
         obstacle_offset_y: world-y offset of the obstacle disc's centre from the bag's axis
             (units; v0: centred). The disc then hides the top-down views and one side.
+        focus_offset: offset (world frame, units) of the camera's focus V0 from the centre
+            of the settled bag's bottom (default zero: V0 is that centre).
         camera_birth: ``"fixed"`` (the side pose ``camera_fixed_deg``, cube hidden) or
             ``"random"`` (uniform pitch/yaw within the limits, redrawn if already solved).
         ee_birth: ``"fixed"`` (the handle's rest pose plus ``ee_fixed_offset``, by default
@@ -86,6 +88,7 @@ class CubeBagConfig:
     task_version: int = 1
     flap_length: float = 0.7
     obstacle_offset_y: float = -0.35
+    focus_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     camera_birth: str = "fixed"
     ee_birth: str = "fixed"
     dynamics: str = "seen"
@@ -154,7 +157,7 @@ class CubeBagConfig:
             )
         object.__setattr__(self, "camera_fixed_deg", cam)
         for name in ("ee_box_low", "ee_box_high", "ee_fixed_offset", "ee_random_low",
-                     "ee_random_high"):
+                     "ee_random_high", "focus_offset"):
             v = tuple(float(x) for x in getattr(self, name))
             if len(v) != 3 or not all(math.isfinite(x) for x in v):
                 raise ValueError(f"{name} must be 3 finite numbers, got {getattr(self, name)!r}")
@@ -255,6 +258,7 @@ VERSION_DEFAULTS: dict[int, dict[str, Any]] = {
     0: {
         "flap_length": 0.0,
         "obstacle_offset_y": 0.0,
+        "focus_offset": (0.0, 0.0, 0.0),
         "camera_max_step_deg": 5.0,
         "ee_box_low": (-0.1, -0.4, -0.8),
         "ee_box_high": (1.4, 0.4, 0.4),

@@ -192,7 +192,7 @@ class CubeBagEnv(gym.Env):
             raise SimFailure("cube did not fall into the bag during reset")
         sc.check(nodes, cfg.max_stretch, bag_box_margin=0.0)
         bottom = nodes[self._bottom_vertices(mesh)]
-        focus = bottom.mean(axis=0)
+        focus = bottom.mean(axis=0) + np.asarray(cfg.focus_offset)
         return {
             "mesh": mesh,
             "params": params,

@@ -1,0 +1,103 @@
+"""Tests that pin what the agents rely on: observation layouts and the returns.
+
+A review planted three bugs that the suite let pass: pitch and yaw swapped in
+``obs["camera"]``, v1 and v2 swapped in ``obs["davs"]``, and an off-by-one in the discounted
+return. Each test below fails on one of them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import davs  # noqa: F401
+from davs.agents.evaluate import Agent, run_episode
+from davs.agents.wrappers import make_env
+from davs.envs.config import CubeBagConfig
+from davs.geometry import sphere
+
+
+def test_obs_camera_is_pitch_then_yaw_normalised_to_their_limits():
+    env = gym.make("CubeBagClean-v1", image_size=36, camera_fixed_deg=(-50.0, 120.0))
+    try:
+        obs, info = env.reset(seed=0)
+        # pitch -50 in [-89, -30] -> 2 * 39 / 59 - 1; yaw 120 in [45, 135] -> 2 * 75 / 90 - 1
+        np.testing.assert_allclose(obs["camera"], [2 * 39 / 59 - 1, 2 * 75 / 90 - 1],
+                                   atol=1e-6)
+        # A pure "up" move raises the elevation: the pitch entry falls, the yaw entry stays.
+        obs2, *_ = env.step(np.array([0, 0, 0, 1, 0], dtype=np.float32))
+        assert obs2["camera"][0] < obs["camera"][0] - 0.05
+        assert obs2["camera"][1] == pytest.approx(obs["camera"][1], abs=0.02)
+    finally:
+        env.close()
+
+
+def test_obs_ee_is_xyz_normalised_to_the_box():
+    env = gym.make("CubeBagClean-v1", image_size=36)
+    try:
+        obs, info = env.reset(seed=0)
+        cfg = env.unwrapped.config
+        lo = info["ee_rest_world"] + np.asarray(cfg.ee_box_low)
+        hi = info["ee_rest_world"] + np.asarray(cfg.ee_box_high)
+        np.testing.assert_allclose(obs["ee"], 2 * (info["ee_world"] - lo) / (hi - lo) - 1,
+                                   atol=1e-5)
+        # +x moves only the first entry up.
+        obs2, *_ = env.step(np.array([1, 0, 0, 0, 0], dtype=np.float32))
+        d = obs2["ee"] - obs["ee"]
+        assert d[0] > 0.01 and abs(d[1]) < 0.2 * d[0] and abs(d[2]) < 0.5 * d[0]
+    finally:
+        env.close()
+
+
+def test_obs_davs_layout_v0_then_v1_left_then_v2_right():
+    env = make_env("CubeBagClean-v1", {"image_size": 36}, "davs", omega=1.0)
+    try:
+        obs, info = env.reset(seed=1)
+        f = obs["davs"]
+        pitch, yaw = (float(x) for x in info["camera_pitch_yaw"])
+        up, side = sphere.tangent_frame(pitch, yaw)
+        normal = sphere.unit_from_pitch_yaw(pitch, yaw)  # outward normal at the camera
+
+        def tangent(k):
+            return f[k] * up + f[k + 1] * side
+
+        t0, t1, t2 = tangent(3), tangent(5), tangent(7)
+        # P1 is on the left of v0 seen from outside the sphere, P2 on the right.
+        assert normal @ np.cross(t0, t1) > 1e-3
+        assert normal @ np.cross(t0, t2) < -1e-3
+        # theta1 is the angle v0-v1, theta2 the angle v0-v2 (both divided by pi).
+        assert math.acos(np.clip(t0 @ t1, -1, 1)) == pytest.approx(math.pi * f[0], abs=1e-3)
+        assert math.acos(np.clip(t0 @ t2, -1, 1)) == pytest.approx(math.pi * f[1], abs=1e-3)
+        assert f[2] == 1.0
+    finally:
+        env.close()
+
+
+class _ScriptedRewards(gym.Env):
+    """Three steps with rewards 1, 2, 3, then termination."""
+
+    observation_space = gym.spaces.Box(-1, 1, (1,))
+    action_space = gym.spaces.Box(-1, 1, (1,))
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._t = 0
+        return np.zeros(1, dtype=np.float32), {}
+
+    def step(self, action):
+        self._t += 1
+        done = self._t == 3
+        info = {"sim_failure": None} if done else {}
+        return np.zeros(1, dtype=np.float32), float(self._t), done, False, info
+
+
+def test_run_episode_returns_undiscounted_and_discounted_sums():
+    agent = Agent("fake", "CubeBagClean-v1", CubeBagConfig(), None,
+                  lambda o, i: np.zeros(1), lambda i: None, gamma=0.5)
+    ep = run_episode(agent, _ScriptedRewards(), seed=4)
+    assert ep.length == 3 and ep.success
+    assert ep.reward == 6.0
+    assert ep.discounted_return == pytest.approx(1 + 0.5 * 2 + 0.25 * 3)

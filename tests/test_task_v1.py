@@ -187,11 +187,11 @@ def test_oracle_solves_v1_and_actor_or_camera_alone_does_not(env_id):
 
 
 def test_probe_task_cli_rejects_bad_input(capsys):
-    assert main(["probe-task", "--episodes", "0"]) == 2
-    assert "--episodes" in capsys.readouterr().err
-    assert main(["probe-task", "--seed", "-1"]) == 2
-    with pytest.raises(SystemExit):
-        main(["probe-task", "--env", "CubeBagClean-v9"])
+    for argv, needle in ((["--episodes", "0"], "--episodes"), (["--seed", "-1"], "--seed"),
+                         (["--env", "CubeBagClean-v9"], "invalid choice")):
+        with pytest.raises(SystemExit) as exc:
+            main(["probe-task", *argv])
+        assert exc.value.code == 2 and needle in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -7,12 +7,14 @@ import sys
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from davs import __version__
     from davs.cli import env_cmds, geometry_cmds, rl_cmds
 
     parser = argparse.ArgumentParser(
         prog="davs",
         description="Interactive perception with deformable objects (DAVS).",
     )
+    parser.add_argument("--version", action="version", version=f"davs {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     bench = sub.add_parser("bench", help="benchmarks that print timings")
     bench_sub = bench.add_subparsers(dest="bench_target", required=True)

@@ -6,11 +6,14 @@ import argparse
 import json
 import logging
 
+from davs.cli.args import int_at_least, out_dir, out_file
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS
 from davs.envs.config import ALLOWED
 
 
 def _demo(args: argparse.Namespace) -> int:
+    import sys
+
     from davs.demo import run_demo
 
     if args.verbose:
@@ -22,15 +25,19 @@ def _demo(args: argparse.Namespace) -> int:
         kwargs["shape"] = args.shape
     if args.bag_mesh:
         kwargs["bag_mesh"] = args.bag_mesh
-    res = run_demo(
-        env_id=args.env,
-        policy=args.policy,
-        episodes=args.episodes,
-        seed=args.seed,
-        out_dir=args.out,
-        video=not args.no_video,
-        env_kwargs=kwargs,
-    )
+    try:
+        res = run_demo(
+            env_id=args.env,
+            policy=args.policy,
+            episodes=args.episodes,
+            seed=args.seed,
+            out_dir=args.out,
+            video=not args.no_video,
+            env_kwargs=kwargs,
+        )
+    except ValueError as exc:  # a bad --bag-mesh or option value: one line, exit 2
+        print(f"davs demo: error: {exc}", file=sys.stderr)
+        return 2
     for e in res.episodes:
         print(
             f"seed {e.seed:4d}  success {int(e.success)}  length {e.length:3d}  "
@@ -62,19 +69,10 @@ def _bench_env(args: argparse.Namespace) -> int:
 
 
 def _probe_task(args: argparse.Namespace) -> int:
-    import sys
-
     from davs.probe import probe_task
 
     if args.verbose:
         logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    if args.episodes < 1:
-        print(f"davs probe-task: error: --episodes must be >= 1, got {args.episodes}",
-              file=sys.stderr)
-        return 2
-    if args.seed < 0:
-        print(f"davs probe-task: error: --seed must be >= 0, got {args.seed}", file=sys.stderr)
-        return 2
     kwargs = {k: v for k, v in (("dynamics", args.dynamics), ("shape", args.shape)) if v}
     if args.stability:
         from davs.probe import stability_check
@@ -101,25 +99,26 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     d = sub.add_parser("demo", help="run a scripted policy, write video, filmstrip, results")
     d.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
     d.add_argument("--policy", default="oracle", choices=["oracle", "random"])
-    d.add_argument("--episodes", type=int, default=20)
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--out", default="runs/demo")
+    d.add_argument("--episodes", type=int_at_least(1), default=20)
+    d.add_argument("--seed", type=int_at_least(0), default=0, help="first scene seed")
+    d.add_argument("--out", type=out_dir, default="runs/demo", help="output folder")
     d.add_argument("--no-video", action="store_true", help="skip the video and filmstrip")
-    d.add_argument("--camera-birth", default="fixed", choices=["fixed", "random"])
-    d.add_argument("--ee-birth", default="fixed", choices=["fixed", "random"])
-    d.add_argument("--dynamics", choices=["seen", "new"])
-    d.add_argument("--shape", choices=["train", "unseen"])
+    d.add_argument("--camera-birth", default="fixed", choices=ALLOWED["camera_birth"])
+    d.add_argument("--ee-birth", default="fixed", choices=ALLOWED["ee_birth"])
+    d.add_argument("--dynamics", choices=ALLOWED["dynamics"])
+    d.add_argument("--shape", choices=ALLOWED["shape"])
     d.add_argument("--bag-mesh", help="OBJ tote to use instead of the generated one")
     d.add_argument("-v", "--verbose", action="store_true")
     d.set_defaults(func=_demo)
 
     pt = sub.add_parser("probe-task", help="measure the task properties T1-T6 (task v1)")
     pt.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
-    pt.add_argument("--episodes", type=int, default=20, help="scenes per property")
-    pt.add_argument("--seed", type=int, default=0, help="first scene seed")
+    pt.add_argument("--episodes", type=int_at_least(1), default=20, help="scenes per property")
+    pt.add_argument("--seed", type=int_at_least(0), default=0, help="first scene seed")
     pt.add_argument("--dynamics", choices=ALLOWED["dynamics"])
     pt.add_argument("--shape", choices=ALLOWED["shape"])
-    pt.add_argument("--out", help="JSON file for the summary and the per-scene values")
+    pt.add_argument("--out", type=out_file,
+                    help="JSON file for the summary and the per-scene values")
     pt.add_argument("--stability", action="store_true",
                     help="instead: 200 random full-speed actions per scene in each of the "
                          "4 birth modes; count simulation failures")
@@ -128,9 +127,9 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
 
     b = bench_sub.add_parser("env", help="env steps/s and time per part")
     b.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
-    b.add_argument("--steps", type=int, default=400)
-    b.add_argument("--resets", type=int, default=8)
-    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--steps", type=int_at_least(1), default=400)
+    b.add_argument("--resets", type=int_at_least(1), default=8)
+    b.add_argument("--seed", type=int_at_least(0), default=0)
     b.set_defaults(func=_bench_env)
 
 

@@ -12,9 +12,9 @@ import logging
 import os
 import sys
 
+from davs.cli.args import int_at_least, out_dir, out_file
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS
-
-_BIRTHS = ["fixed", "random"]
+from davs.envs.config import ALLOWED
 
 
 def _setup_logging(verbose: bool) -> None:
@@ -185,12 +185,13 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _add_env_options(p: argparse.ArgumentParser, default_none: bool) -> None:
-    p.add_argument("--camera-birth", choices=_BIRTHS, default=None if default_none else "fixed")
-    p.add_argument("--ee-birth", choices=_BIRTHS, default=None if default_none else "fixed")
-    p.add_argument("--dynamics", choices=["seen", "new"], default=None if default_none
-                   else "seen")
-    p.add_argument("--shape", choices=["train", "unseen"], default=None if default_none
-                   else "train")
+    """The env's string options; choices and defaults from ``CubeBagConfig``."""
+    from davs.envs.config import CubeBagConfig
+
+    defaults = CubeBagConfig()
+    for key in ("camera_birth", "ee_birth", "dynamics", "shape"):
+        p.add_argument("--" + key.replace("_", "-"), choices=ALLOWED[key],
+                       default=None if default_none else getattr(defaults, key))
 
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
@@ -201,16 +202,17 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     _add_env_options(t, default_none=False)
     t.add_argument("--method", default="davs", choices=METHODS)
     t.add_argument("--omega", type=float, default=1.0, help="DAVS sector parameter in [0, 1]")
-    t.add_argument("--steps", type=int, default=None,
+    t.add_argument("--steps", type=int_at_least(1), default=None,
                    help="total env-step budget (default 300000; with --resume: the saved one)")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--out", required=True, help="run directory")
+    t.add_argument("--seed", type=int_at_least(0), default=0, help="training seed")
+    t.add_argument("--out", type=out_dir, required=True, help="run folder")
     t.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     t.add_argument("--init-from", help="checkpoint whose policy initialises this run")
-    t.add_argument("--n-envs", type=int, default=2, help="env worker processes")
+    t.add_argument("--n-envs", type=int_at_least(1), default=2, help="env worker processes")
     t.add_argument("--checkpoint-minutes", type=float, default=3.0)
     t.add_argument("--image-size", type=int, default=64)
-    t.add_argument("--n-steps", type=int, default=None, help="PPO rollout length per worker")
+    t.add_argument("--n-steps", type=int_at_least(1), default=None,
+                   help="PPO rollout length per worker")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("-v", "--verbose", action="store_true")
     t.set_defaults(func=_train)
@@ -221,17 +223,19 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     e.add_argument("--policy", choices=SCRIPTED_POLICIES, help="scripted policy instead")
     e.add_argument("--env", choices=ALL_ENV_IDS, default=None,
                    help=f"env id (default: the checkpoint's; {ENV_IDS[0]} for --policy)")
-    e.add_argument("--episodes", type=int, default=100)
-    e.add_argument("--seed-start", type=int, default=0)
+    e.add_argument("--episodes", type=int_at_least(1), default=100)
+    e.add_argument("--seed-start", "--seed", dest="seed_start", type=int_at_least(0), default=0,
+                   help="first scene seed")
     _add_env_options(e, default_none=True)
-    e.add_argument("--out", help="JSON file for per-episode rows and summary")
+    e.add_argument("--out", type=out_file, help="JSON file for per-episode rows and summary")
     e.add_argument("-v", "--verbose", action="store_true")
     e.set_defaults(func=_evaluate)
 
     r = sub.add_parser("report", help="Markdown tables and learning curves from runs")
     r.add_argument("--runs", required=True, help="directory searched for eval JSONs and runs")
-    r.add_argument("--out", required=True, help="output directory")
-    r.add_argument("--smooth", type=int, default=50, help="episodes in the smoothing window")
+    r.add_argument("--out", type=out_dir, required=True, help="output folder")
+    r.add_argument("--smooth", type=int_at_least(1), default=50,
+                   help="episodes in the smoothing window")
     r.add_argument("-v", "--verbose", action="store_true")
     r.set_defaults(func=_report)
 
@@ -239,12 +243,12 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     c.add_argument("--checkpoint", help="run dir, checkpoint dir or model.zip")
     c.add_argument("--policy", choices=SCRIPTED_POLICIES, help="scripted policy instead")
     c.add_argument("--env", choices=ALL_ENV_IDS, default=None)
-    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--seed", type=int_at_least(0), default=0, help="scene seed")
     _add_env_options(c, default_none=True)
-    c.add_argument("--out", required=True, help="output directory")
+    c.add_argument("--out", type=out_dir, required=True, help="output folder")
     c.add_argument("--davs-view", action="store_true", help="add the DAVS 3-D view per frame")
-    c.add_argument("--frames", type=int, default=6, help="filmstrip frames")
-    c.add_argument("--size", type=int, default=160, help="video frame size (px)")
+    c.add_argument("--frames", type=int_at_least(1), default=6, help="filmstrip frames")
+    c.add_argument("--size", type=int_at_least(16), default=160, help="video frame size (px)")
     c.add_argument("-v", "--verbose", action="store_true")
     c.set_defaults(func=_record)
 

@@ -10,6 +10,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -134,6 +135,13 @@ class CubeBagConfig:
         fl = self.flap_length
         if not (isinstance(fl, int | float) and math.isfinite(fl) and 0 <= fl <= 2.0):
             raise ValueError(f"flap_length must be a number in [0, 2] units, got {fl!r}")
+        if self.bag_mesh is not None:
+            # Not an int: open(2) would read, then close, file descriptor 2 (stderr).
+            if isinstance(self.bag_mesh, bool | int) or not isinstance(self.bag_mesh,
+                                                                        str | os.PathLike):
+                raise ValueError(f"bag_mesh must be a path (str or os.PathLike), got "
+                                 f"{self.bag_mesh!r}")
+            object.__setattr__(self, "bag_mesh", os.fspath(self.bag_mesh))
         if not isinstance(self.image_size, int) or not (36 <= self.image_size <= 512):
             raise ValueError(f"image_size must be an int in [36, 512], got {self.image_size!r}")
         if not isinstance(self.max_steps, int) or self.max_steps < 1:
@@ -142,6 +150,13 @@ class CubeBagConfig:
                  "new_damping_range")
         for name in pairs:
             object.__setattr__(self, name, _pair(name, getattr(self, name)))
+        if self.new_elastic_range[0] <= 0 or self.new_damping_range[0] < 0:
+            raise ValueError(
+                f"new_elastic_range must be positive and new_damping_range non-negative, got "
+                f"{self.new_elastic_range} and {self.new_damping_range}"
+            )
+        if self.depth_range[0] <= 0:
+            raise ValueError(f"depth_range must be positive, got {self.depth_range}")
         lo, hi = self.pitch_limits_deg
         if lo < -89.999 or hi > -1.0:
             raise ValueError(

@@ -1,0 +1,78 @@
+"""Argument types shared by the ``davs`` subcommands.
+
+Each is an ``argparse`` ``type=``: a bad value becomes argparse's one-line ``error:`` and
+exit code 2 before any work starts. Output paths are checked, not created: a folder must not
+be an existing file, a file must not be an existing folder, and the nearest existing parent
+must be a writable folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+__all__ = ["int_at_least", "out_dir", "out_file"]
+
+
+def int_at_least(low: int) -> Callable[[str], int]:
+    """An int ``>= low``."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {v}")
+        return v
+
+    parse.__name__ = f"int>={low}"
+    return parse
+
+
+def _check_writable_folder(folder: Path, what: Path) -> None:
+    # Create and delete a file there: os.access says yes to root even where writing fails
+    # (read-only mounts, /proc).
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"{what}: cannot write in {folder} "
+                                         f"({exc.strerror or exc})") from None
+
+
+def _writable_parent(p: Path) -> None:
+    parent = p.parent if str(p.parent) else Path(".")
+    while not parent.exists():
+        if parent == parent.parent:
+            break
+        parent = parent.parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{p}: {parent} is not a folder")
+    _check_writable_folder(parent, p)
+
+
+def out_dir(text: str) -> str:
+    """An output folder (created by the command)."""
+    p = Path(text)
+    if p.exists() and not p.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} exists and is a file; --out takes a folder")
+    if p.is_dir():
+        _check_writable_folder(p, p)
+    else:
+        _writable_parent(p)
+    return text
+
+
+def out_file(text: str) -> str:
+    """An output file (overwritten if it exists)."""
+    p = Path(text)
+    if p.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a folder; --out takes a file")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise argparse.ArgumentTypeError(f"{text} is not writable")
+    _writable_parent(p)
+    return text

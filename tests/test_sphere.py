@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from davs.geometry import sphere
@@ -34,8 +34,9 @@ def tangent_at(draw, max_norm=math.pi - 1e-3):
 @SETTINGS
 @given(unit, unit)
 def test_exp_log_round_trip(x, y):
-    if x @ y < -1.0 + 1e-12:
-        return  # antipodal: covered separately
+    # Near the antipode the direction of log is ill-conditioned (1 / sin of the angle);
+    # the antipodal case is covered separately.
+    assume(x @ y > -1.0 + 1e-6)
     v = sphere.log(x, y)
     assert abs(v @ x) < 1e-12
     assert abs(np.linalg.norm(v) - sphere.distance(x, y)) < 1e-12

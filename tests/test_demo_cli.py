@@ -10,7 +10,10 @@ def test_demo_writes_media_and_ends_with_json(tmp_path, capsys):
     assert main(["demo", "--episodes", "1", "--seed", "0", "--out", str(out)]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     summary = json.loads(lines[-1])
-    assert set(summary) == {"episodes", "success_rate", "mean_length", "mean_reward"}
+    # the summary of `davs evaluate` (one summary for every command)
+    assert {"episodes", "success_rate", "success_rate_ci95", "mean_length", "mean_reward",
+            "sim_failures"} <= set(summary)
+    assert lines[0].startswith("seed    0  success 1")
     assert summary["episodes"] == 1 and summary["success_rate"] == 1.0
     assert (out / "episodes.json").exists() and (out / "episode0_filmstrip.png").stat().st_size
     assert any(out.glob("episode0_camera.*"))

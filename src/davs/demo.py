@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -18,41 +19,24 @@ import gymnasium as gym
 import numpy as np
 
 import davs  # noqa: F401 - registers the envs
+from davs.agents.evaluate import Agent, EvalEpisode, run_episode, summarize
 from davs.agents.scripted import make_scripted
 from davs.env_specs import ENV_IDS
 
-__all__ = ["DemoResult", "EpisodeResult", "run_demo", "summarize"]
+__all__ = ["DemoResult", "run_demo"]
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class EpisodeResult:
-    seed: int
-    success: bool
-    length: int
-    reward: float
-    sim_failure: str | None
-
-
-@dataclass(frozen=True)
 class DemoResult:
-    episodes: list[EpisodeResult]
+    """The demo's episodes (:class:`~davs.agents.evaluate.EvalEpisode`) and written files."""
+
+    episodes: list[EvalEpisode]
     files: dict[str, str] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
         return summarize(self.episodes)
-
-
-def summarize(episodes: list[EpisodeResult]) -> dict[str, Any]:
-    """``episodes``, ``success_rate``, ``mean_length``, ``mean_reward``."""
-    n = len(episodes)
-    return {
-        "episodes": n,
-        "success_rate": float(np.mean([e.success for e in episodes])) if n else 0.0,
-        "mean_length": float(np.mean([e.length for e in episodes])) if n else 0.0,
-        "mean_reward": float(np.mean([e.reward for e in episodes])) if n else 0.0,
-    }
 
 
 def _write_video(frames: list[np.ndarray], out_dir: str, fps: int) -> str:
@@ -101,6 +85,7 @@ def run_demo(
     video: bool = True,
     env_kwargs: dict[str, Any] | None = None,
     fps: int = 10,
+    on_episode: Callable[[EvalEpisode], None] | None = None,
 ) -> DemoResult:
     """Roll out ``policy`` for ``episodes`` episodes; see the module docstring.
 
@@ -112,37 +97,38 @@ def run_demo(
         out_dir: where to write ``episodes.json`` and media (None: write nothing).
         video: record episode 0 (camera video and filmstrip).
         env_kwargs: passed to ``gym.make``.
+        on_episode: called with each episode as it ends.
+
+    Episodes run through :func:`davs.agents.evaluate.run_episode` and are summarised by
+    :func:`davs.agents.evaluate.summarize`, as in ``davs evaluate``: an episode ended by a
+    simulation failure counts as a failure of length ``max_steps``.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     make_scripted(policy)  # validate the name before building a world
     env = gym.make(env_id, **(env_kwargs or {})).unwrapped
-    results: list[EpisodeResult] = []
+    results: list[EvalEpisode] = []
     cam_frames: list[np.ndarray] = []
     strip: list[tuple[np.ndarray, np.ndarray]] = []
     try:
         pol = make_scripted(policy, seed=seed, obstacle=bool(env.config.obstacle),
                             task_version=env.config.task_version)
+        agent = Agent(policy, env_id, env.config, None, pol, pol.reset)
         for k in range(episodes):
-            obs, info = env.reset(seed=seed + k)
-            pol.reset(info)
             record = video and out_dir is not None and k == 0
-            if record:
-                strip.append((env.camera_rgb(160), env.third_person_rgb(160)))
-                cam_frames.append(np.concatenate(strip[-1], axis=1))
-            total, length, term, failure = 0.0, 0, False, None
-            while True:
-                obs, r, term, trunc, info = env.step(pol(obs, info))
-                total += r
-                length += 1
+
+            def on_step(obs: dict, info: dict, action: np.ndarray | None,
+                        record: bool = record) -> None:
                 if record:
                     strip.append((env.camera_rgb(160), env.third_person_rgb(160)))
                     cam_frames.append(np.concatenate(strip[-1], axis=1))
-                if term or trunc:
-                    failure = info.get("sim_failure")
-                    break
-            results.append(EpisodeResult(seed + k, bool(term), length, float(total), failure))
-            log.info("episode %d: success=%s length=%d reward=%.1f", k, term, length, total)
+
+            ep = run_episode(agent, env, seed + k, on_step=on_step)
+            results.append(ep)
+            log.info("episode %d: success=%s length=%d reward=%.1f", k, ep.success, ep.length,
+                     ep.reward)
+            if on_episode is not None:
+                on_episode(ep)
     finally:
         env.close()
     files: dict[str, str] = {}

@@ -25,6 +25,13 @@ def _demo(args: argparse.Namespace) -> int:
         kwargs["shape"] = args.shape
     if args.bag_mesh:
         kwargs["bag_mesh"] = args.bag_mesh
+    def show(e) -> None:  # one line per episode, as it ends
+        print(
+            f"seed {e.seed:4d}  success {int(e.success)}  length {e.length:3d}  "
+            f"reward {e.reward:9.1f}" + (f"  failure: {e.sim_failure}" if e.sim_failure else ""),
+            flush=True,
+        )
+
     try:
         res = run_demo(
             env_id=args.env,
@@ -34,15 +41,11 @@ def _demo(args: argparse.Namespace) -> int:
             out_dir=args.out,
             video=not args.no_video,
             env_kwargs=kwargs,
+            on_episode=show,
         )
     except ValueError as exc:  # a bad --bag-mesh or option value: one line, exit 2
         print(f"davs demo: error: {exc}", file=sys.stderr)
         return 2
-    for e in res.episodes:
-        print(
-            f"seed {e.seed:4d}  success {int(e.success)}  length {e.length:3d}  "
-            f"reward {e.reward:9.1f}" + (f"  failure: {e.sim_failure}" if e.sim_failure else "")
-        )
     for name, path in res.files.items():
         print(f"wrote {name}: {path}")
     print(json.dumps(res.summary()))

@@ -49,6 +49,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from davs.envs.action import check_action
+
 __all__ = ["ServoLaw", "VisualServoWrapper"]
 
 
@@ -157,12 +159,7 @@ class VisualServoWrapper(gym.Wrapper):
     def step(self, action: np.ndarray):
         if self._info is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (3,):
-            raise ValueError(f"action must have shape (3,), got {np.shape(action)}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        a = np.clip(a, -1.0, 1.0)
+        a = check_action(action, 3)
         a_up, a_side = self.law(self._info, self._image_size)
         env_action = np.array([a[0], a[1], a[2], a_up, a_side], dtype=np.float32)
         obs, reward, terminated, truncated, info = self.env.step(env_action)

@@ -64,6 +64,7 @@ import numpy as np
 from gymnasium import spaces
 
 from davs.agents.config import check_method, check_omega
+from davs.envs.action import check_action
 from davs.geometry import sphere
 from davs.geometry.davs import Davs, build_davs
 
@@ -79,15 +80,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 DAVS_OBS_DIM = 9
-
-
-def _check_action(action: np.ndarray, n: int) -> np.ndarray:
-    a = np.asarray(action, dtype=np.float64).reshape(-1)
-    if a.shape != (n,):
-        raise ValueError(f"action must have shape ({n},), got {np.shape(action)}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"action must be finite, got {a.tolist()}")
-    return np.clip(a, -1.0, 1.0)
 
 
 def _unit_up_side(vec: np.ndarray, pitch: float, yaw: float) -> tuple[float, float]:
@@ -256,7 +248,7 @@ class DavsActionWrapper(gym.Wrapper):
         return obs, info
 
     def step(self, action: np.ndarray):
-        a = _check_action(action, 5)
+        a = check_action(action, 5)
         t0 = time.perf_counter()
         a_up, a_side = self.camera_action(a[3], a[4])
         t_map = time.perf_counter() - t0
@@ -283,7 +275,7 @@ class StaticCameraWrapper(gym.Wrapper):
         self.action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
 
     def step(self, action: np.ndarray):
-        a = _check_action(action, 3)
+        a = check_action(action, 3)
         return self.env.step(np.array([a[0], a[1], a[2], 0.0, 0.0], dtype=np.float32))
 
 

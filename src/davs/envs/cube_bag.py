@@ -22,6 +22,7 @@ from gymnasium import spaces
 
 from davs import perception
 from davs.env_specs import env_id_for, env_spec
+from davs.envs.action import check_action
 from davs.envs.camera import SphereCamera
 from davs.envs.config import CubeBagConfig
 from davs.envs.reward import Visibility, is_success, reward
@@ -339,12 +340,7 @@ class CubeBagEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         if self._done:
             raise RuntimeError("the episode has ended; call reset()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (5,):
-            raise ValueError(f"action must have shape (5,), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        a = np.clip(a, -1.0, 1.0)
+        a = check_action(action, 5)
         cfg = self.config
         sc = self._scene
         self._t += 1

@@ -185,9 +185,8 @@ def _candidates(run_dir: Path) -> list[Path]:
     ck = run_dir / "checkpoints"
     if ck.is_dir():
         out += [p for p in ck.iterdir() if p.is_dir() and not p.name.endswith((".tmp", ".old"))]
-    for name in ("final", "interrupt"):
-        if (run_dir / name).is_dir():
-            out.append(run_dir / name)
+    if (run_dir / "final").is_dir():
+        out.append(run_dir / "final")
     return out
 
 

@@ -19,7 +19,6 @@ from davs.env_specs import ALL_ENV_IDS, ENV_IDS, env_spec
 from davs.envs.config import CubeBagConfig
 
 __all__ = [
-    "LEARNED_METHODS",
     "METHODS",
     "SCRIPTED_POLICIES",
     "PPOConfig",
@@ -31,7 +30,6 @@ __all__ = [
 
 #: methods trained with PPO (paper Sec. "Baseline Methods" and Alg. 1)
 METHODS: tuple[str, ...] = ("ppo", "davs", "vs", "static")
-LEARNED_METHODS = METHODS
 #: scripted policies of :mod:`davs.agents.scripted`, evaluated through the same command
 SCRIPTED_POLICIES: tuple[str, ...] = ("oracle", "random")
 

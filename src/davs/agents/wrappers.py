@@ -226,12 +226,11 @@ class DavsActionWrapper(gym.Wrapper):
         a_up, a_side = _unit_up_side(direction, pitch, yaw)
         return frac * a_up, frac * a_side
 
-    def _augment(self, obs: dict[str, np.ndarray], info: dict[str, Any], ms: float) -> dict:
+    def _augment(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> dict:
         obs = dict(obs)
         obs["davs"] = self.davs_features()
         info["davs_fallback"] = self._fallbacks
         info["davs_fallback_reason"] = self._fallback_reason
-        info["davs_ms"] = ms
         return obs
 
     # ------------------------------------------------------------------ gym API
@@ -240,7 +239,7 @@ class DavsActionWrapper(gym.Wrapper):
         self._fallbacks = 0
         t0 = time.perf_counter()
         self._build(info)
-        obs = self._augment(obs, info, 0.0)
+        obs = self._augment(obs, info)
         dt = time.perf_counter() - t0
         self.davs_seconds += dt
         self.davs_calls += 1
@@ -256,7 +255,7 @@ class DavsActionWrapper(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(env_action)
         t1 = time.perf_counter()
         self._build(info)
-        obs = self._augment(obs, info, 0.0)
+        obs = self._augment(obs, info)
         dt = t_map + time.perf_counter() - t1
         self.davs_seconds += dt
         self.davs_calls += 1

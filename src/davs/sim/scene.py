@@ -281,22 +281,6 @@ class BagScene:
             p.stepSimulation(physicsClientId=c)
         self.time_physics += time.perf_counter() - t0
 
-    def settle(self, max_steps: int, speed_tol: float, min_steps: int = 0) -> int:
-        """Step with the EE at rest until the cube's speed falls under ``speed_tol``.
-
-        Returns the number of physics steps taken.
-        """
-        n = 0
-        chunk = 10
-        while n < max_steps:
-            self.step(np.zeros(3), n_steps=chunk)
-            n += chunk
-            if n >= min_steps and self.cube_id >= 0:
-                v, w = p.getBaseVelocity(self.cube_id, physicsClientId=self._client)
-                if np.linalg.norm(v) < speed_tol and np.linalg.norm(w) < 4 * speed_tol:
-                    break
-        return n
-
     # ------------------------------------------------------------------ state
     def bag_nodes_world(self) -> np.ndarray:
         """``(V, 3)`` world positions of the bag's simulation nodes, in OBJ vertex order."""
@@ -382,7 +366,8 @@ class BagScene:
             physicsClientId=self._client,
         )
         d = np.asarray(depth, dtype=np.float32).reshape(height, width)
-        # Linearise the OpenGL depth buffer (see DEVELOPERS.md).
+        # Linearise the OpenGL depth buffer: d in [0, 1] is (1/z - 1/near) / (1/far - 1/near),
+        # so z = far * near / (far - (far - near) * d).
         z = far * near / (far - (far - near) * d)
         seg = np.asarray(seg, dtype=np.int32).reshape(height, width)
         # PyBullet packs link index into the high bits of segmentation ids; keep the body id.

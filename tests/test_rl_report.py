@@ -75,3 +75,26 @@ def test_report_errors(tmp_path):
     with pytest.raises(ValueError, match="no evaluation"):
         build_report(tmp_path / "empty", tmp_path / "out")
     assert main(["report", "--runs", str(tmp_path / "empty"), "--out", str(tmp_path)]) == 2
+
+
+def test_report_runs_without_torch_or_sb3(tmp_path):
+    """`davs report` reads monitors and evaluations only: it must not need the learning stack."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    runs = Path(__file__).resolve().parents[1] / "results" / "v0"
+    code = (
+        "import sys, importlib.abc\n"
+        "class Block(importlib.abc.MetaPathFinder):\n"
+        "    def find_spec(self, name, path, target=None):\n"
+        "        if name.split('.')[0] in ('torch', 'stable_baselines3'):\n"
+        "            raise ImportError('blocked ' + name)\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "from davs.cli import main\n"
+        f"sys.exit(main(['report', '--runs', {str(runs)!r}, '--out', {str(tmp_path)!r}]))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert (tmp_path / "tables.md").exists() and list(tmp_path.glob("curves_*.png"))

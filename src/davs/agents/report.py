@@ -269,7 +269,7 @@ def learning_curves(runs: list[tuple[dict, Path]], out_dir: Path, smooth: int) -
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from davs.agents.monitor import read_monitor
+    from davs.agents.monitor_csv import read_monitor
 
     groups: dict[tuple, dict[tuple, list[list[dict]]]] = defaultdict(lambda: defaultdict(list))
     for cfg, mon in runs:

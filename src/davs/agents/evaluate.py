@@ -198,7 +198,7 @@ def load_agent(
                             task_version=cfg.task_version)
         return Agent(policy, env_id, cfg, None, pol, pol.reset)
 
-    from davs.agents.train import check_compatible, load_ppo, load_vecnormalize
+    from davs.agents.checkpoint import check_compatible, load_ppo, load_vecnormalize
 
     info = resolve_checkpoint(checkpoint)
     tc: TrainConfig = info.config

@@ -37,7 +37,10 @@ from typing import Any
 from davs.agents.checkpoint import (
     CheckpointError,
     CheckpointInfo,
+    check_compatible,
     find_latest,
+    load_ppo,
+    load_vecnormalize,
     resolve_checkpoint,
     save_checkpoint,
 )
@@ -186,57 +189,6 @@ def build_model(cfg: TrainConfig, env, tensorboard_log: str | None = None):
         device="cpu",
         verbose=0,
     )
-
-
-def spaces_summary(space) -> dict[str, Any]:
-    """JSON-ready shapes of a (Dict) space, to compare a checkpoint with an env."""
-    from gymnasium import spaces
-
-    if isinstance(space, spaces.Dict):
-        return {k: list(s.shape) for k, s in space.spaces.items()}
-    return {"shape": list(space.shape)}
-
-
-def check_compatible(model, observation_space, action_space, what: str) -> None:
-    """Raise :class:`CheckpointError` if a model's spaces differ from an env's."""
-    a, b = spaces_summary(model.observation_space), spaces_summary(observation_space)
-    if a != b:
-        raise CheckpointError(
-            f"{what}: the checkpoint's observation space {a} does not match the env's {b} "
-            "(a different method, omega-less method, or image size?)"
-        )
-    if tuple(model.action_space.shape) != tuple(action_space.shape):
-        raise CheckpointError(
-            f"{what}: the checkpoint's action shape {model.action_space.shape} does not match "
-            f"the env's {action_space.shape} (a different method?)"
-        )
-
-
-def load_ppo(path: str | Path, env=None):
-    """``PPO.load`` with a clear :class:`CheckpointError` on a corrupt file."""
-    from stable_baselines3 import PPO
-
-    try:
-        return PPO.load(str(path), env=env, device="cpu")
-    except CheckpointError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - zip/pickle/torch errors all mean "corrupt"
-        raise CheckpointError(f"cannot load the model {path}: {type(exc).__name__}: {exc}") \
-            from exc
-
-
-def load_vecnormalize(path: str | Path, venv=None):
-    """Unpickle ``VecNormalize`` statistics (optionally attached to ``venv``)."""
-    import pickle
-
-    try:
-        with open(path, "rb") as fh:
-            vn = pickle.load(fh)
-    except Exception as exc:  # noqa: BLE001
-        raise CheckpointError(f"cannot load the normalisation statistics {path}: {exc}") from exc
-    if venv is not None:
-        vn.set_venv(venv)
-    return vn
 
 
 def _copy_stats(dst, src) -> None:

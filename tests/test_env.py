@@ -47,13 +47,27 @@ def rollout(env, seed, actions):
     obs, info = env.reset(seed=seed)
     out = [obs]
     rewards = []
+    rest = [(False, False, info)]
     for a in actions:
         obs, r, term, trunc, info = env.step(a)
         out.append(obs)
         rewards.append(r)
+        rest.append((term, trunc, info))
         if term or trunc:
             break
-    return out, rewards
+    return out, rewards, rest
+
+
+def _assert_same(a, b, path="info"):
+    """Recursive equality of info values (arrays exactly, floats exactly)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and set(a) == set(b), path
+        for k in a:
+            _assert_same(a[k], b[k], f"{path}[{k!r}]")
+    elif isinstance(a, np.ndarray | list | tuple):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=path)
+    else:
+        assert a == b, f"{path}: {a!r} != {b!r}"
 
 
 @pytest.mark.parametrize(
@@ -68,14 +82,17 @@ def test_seeded_determinism(env_id, kw):
     rng = np.random.default_rng(3)
     actions = rng.uniform(-1, 1, size=(12, 5))
     env1, env2 = make(env_id, **kw), make(env_id, **kw)
-    o1, r1 = rollout(env1, 7, actions)
-    o2, r2 = rollout(env2, 7, actions)
+    o1, r1, x1 = rollout(env1, 7, actions)
+    o2, r2, x2 = rollout(env2, 7, actions)
     assert r1 == r2
     for a, b in zip(o1, o2, strict=True):
         for k in a:
             np.testing.assert_array_equal(a[k], b[k])
+    for (t1, u1, i1), (t2, u2, i2) in zip(x1, x2, strict=True):
+        assert (t1, u1) == (t2, u2)
+        _assert_same(i1, i2)
     # a different seed gives a different scene
-    o3, _ = rollout(env1, 8, actions[:1])
+    o3, _, _ = rollout(env1, 8, actions[:1])
     assert not np.array_equal(o3[0]["image"], o1[0]["image"])
 
 

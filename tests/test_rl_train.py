@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from davs.agents.checkpoint import CheckpointError, find_latest, read_checkpoint
@@ -39,7 +40,8 @@ def davs_run(tmp_path_factory):
 def test_davs_run_layout(davs_run):
     out, res = davs_run
     assert res.num_timesteps == 192 and not res.interrupted
-    assert res.steps_per_second > 0
+    assert res.session_steps == 192 and res.wall_seconds > 0
+    assert res.steps_per_second == pytest.approx(res.session_steps / res.wall_seconds)
     for f in ("config.json", "monitor.csv", "final/model.zip", "final/vecnormalize.pkl",
               "final/meta.json"):
         assert (out / f).exists(), f
@@ -79,7 +81,10 @@ def test_evaluate_davs_checkpoint_and_overrides(davs_run, tmp_path):
     ev = evaluate(out / "final", episodes=2, seed_start=0, overrides={"dynamics": "new"})
     m, s = ev["meta"], ev["summary"]
     assert m["dynamics"] == "new" and m["omega"] == 1.0 and m["train_seed"] == 0
-    assert s["episodes"] == 2 and 0 <= s["success_rate"] <= 1
+    assert s["episodes"] == 2
+    assert s["successes"] == sum(e["success"] for e in ev["episodes"])
+    assert s["success_rate"] == s["successes"] / 2
+    assert s["mean_length"] == pytest.approx(np.mean([e["length"] for e in ev["episodes"]]))
     assert len(s["success_rate_ci95"]) == 2
     for e in ev["episodes"]:
         assert 1 <= e["length"] <= 30

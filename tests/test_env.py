@@ -248,7 +248,7 @@ def test_projected_rim_stays_in_pitch_band(direction):
 
 
 def test_perception_projection_agrees_with_renderer():
-    from davs.agents.scripted import make_scripted
+    from davs.methods.scripted import make_scripted
     from davs.probe import _open_with_oracle
 
     env = make()
@@ -292,7 +292,7 @@ def test_perception_projection_agrees_with_renderer():
 
 
 def test_oracle_solves_a_fixed_episode():
-    from davs.agents.scripted import make_scripted
+    from davs.methods.scripted import make_scripted
 
     env = make()
     pol = make_scripted("oracle")

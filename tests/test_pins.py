@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 import davs  # noqa: F401
-from davs.agents.evaluate import Agent, run_episode
-from davs.agents.wrappers import make_env
 from davs.envs.config import CubeBagConfig
+from davs.experiments.evaluate import Agent, run_episode
 from davs.geometry import sphere
+from davs.methods.wrappers import make_env
 
 
 def test_obs_camera_is_pitch_then_yaw_normalised_to_their_limits():
@@ -101,3 +101,16 @@ def test_run_episode_returns_undiscounted_and_discounted_sums():
     assert ep.length == 3 and ep.success
     assert ep.reward == 6.0
     assert ep.discounted_return == pytest.approx(1 + 0.5 * 2 + 0.25 * 3)
+
+
+@pytest.mark.parametrize("name,home", [("wrappers", "methods"), ("servo", "methods"),
+                                       ("scripted", "methods"), ("config", "experiments"),
+                                       ("train", "experiments"), ("checkpoint", "experiments"),
+                                       ("monitor", "experiments"), ("evaluate", "experiments"),
+                                       ("report", "experiments"), ("record", "experiments")])
+def test_old_agents_paths_are_the_new_modules(name, home):
+    import importlib
+
+    old = importlib.import_module(f"davs.agents.{name}")
+    new = importlib.import_module(f"davs.{home}.{name}")
+    assert old is new

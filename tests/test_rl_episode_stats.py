@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from davs.agents.wrappers import EpisodeStatsWrapper
+from davs.methods.wrappers import EpisodeStatsWrapper
 
 
 class _Fake(gym.Env):
@@ -49,7 +49,7 @@ def test_sim_failure_counts_as_failure_of_full_length():
     """An episode ended by a simulation failure is a failure of length T_max (200)."""
     import dataclasses
 
-    from davs.agents.evaluate import load_agent, run_episode
+    from davs.experiments.evaluate import load_agent, run_episode
 
     agent = load_agent(policy="oracle")
     # every step now counts as a runaway: the episode ends at t = 1 with a failure

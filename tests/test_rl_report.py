@@ -7,9 +7,9 @@ import json
 
 import pytest
 
-from davs.agents.monitor import MONITOR_COLUMNS
-from davs.agents.report import build_report
 from davs.cli import main
+from davs.experiments.monitor import MONITOR_COLUMNS
+from davs.experiments.report import build_report
 
 
 def _eval(path, method, omega, seed, rate, length, reward, cam="fixed", ee="fixed",

@@ -12,13 +12,13 @@ import time
 import numpy as np
 import pytest
 
-from davs.agents.checkpoint import CheckpointError, find_latest, read_checkpoint
-from davs.agents.config import PPOConfig, TrainConfig
-from davs.agents.evaluate import evaluate, mean_ci, wilson_interval
-from davs.agents.monitor import MONITOR_COLUMNS, read_monitor
-from davs.agents.train import train
 from davs.cli import main
 from davs.envs.config import CubeBagConfig
+from davs.experiments.checkpoint import CheckpointError, find_latest, read_checkpoint
+from davs.experiments.config import PPOConfig, TrainConfig
+from davs.experiments.evaluate import evaluate, mean_ci, wilson_interval
+from davs.experiments.monitor import MONITOR_COLUMNS, read_monitor
+from davs.experiments.train import train
 
 TINY_PPO = PPOConfig(n_steps=64, batch_size=32, n_epochs=1)
 # short episodes so that a few hundred steps finish some of them

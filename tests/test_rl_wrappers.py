@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from davs.agents.config import PPOConfig, TrainConfig, check_method, check_omega
-from davs.agents.servo import ServoLaw
-from davs.agents.wrappers import DavsActionWrapper, make_env
+from davs.experiments.config import PPOConfig, TrainConfig, check_method, check_omega
 from davs.geometry import sphere
+from davs.methods.servo import ServoLaw
+from davs.methods.wrappers import DavsActionWrapper, make_env
 
 SMALL = {"image_size": 36}
 

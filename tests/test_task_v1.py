@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import davs  # noqa: F401
-from davs.agents.config import TrainConfig
-from davs.agents.scripted import make_scripted
 from davs.cli import main
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS, env_id_for, env_spec
 from davs.envs.config import CubeBagConfig
+from davs.experiments.config import TrainConfig
+from davs.methods.scripted import make_scripted
 from davs.probe import T2_DISTANCE, _drive_ee, _open_with_oracle, camera_grid, probe_directions
 
 

@@ -19,9 +19,9 @@ import gymnasium as gym
 import numpy as np
 
 import davs  # noqa: F401 - registers the envs
-from davs.agents.evaluate import Agent, EvalEpisode, run_episode, summarize
-from davs.agents.scripted import make_scripted
 from davs.env_specs import ENV_IDS
+from davs.experiments.evaluate import Agent, EvalEpisode, run_episode, summarize
+from davs.methods.scripted import make_scripted
 
 __all__ = ["DemoResult", "run_demo"]
 
@@ -30,7 +30,7 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class DemoResult:
-    """The demo's episodes (:class:`~davs.agents.evaluate.EvalEpisode`) and written files."""
+    """The demo's episodes (:class:`~davs.experiments.evaluate.EvalEpisode`) and written files."""
 
     episodes: list[EvalEpisode]
     files: dict[str, str] = field(default_factory=dict)
@@ -99,8 +99,8 @@ def run_demo(
         env_kwargs: passed to ``gym.make``.
         on_episode: called with each episode as it ends.
 
-    Episodes run through :func:`davs.agents.evaluate.run_episode` and are summarised by
-    :func:`davs.agents.evaluate.summarize`, as in ``davs evaluate``: an episode ended by a
+    Episodes run through :func:`davs.experiments.evaluate.run_episode` and are summarised by
+    :func:`davs.experiments.evaluate.summarize`, as in ``davs evaluate``: an episode ended by a
     simulation failure counts as a failure of length ``max_steps``.
     """
     if episodes < 1:

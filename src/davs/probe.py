@@ -48,10 +48,10 @@ import gymnasium as gym
 import numpy as np
 
 import davs  # noqa: F401 - registers the envs
-from davs.agents.evaluate import Agent, run_episode
-from davs.agents.scripted import OraclePolicy, RandomPolicy, make_scripted
 from davs.envs.config import CubeBagConfig
+from davs.experiments.evaluate import Agent, run_episode
 from davs.geometry import sphere
+from davs.methods.scripted import OraclePolicy, RandomPolicy, make_scripted
 
 __all__ = ["HOLD_ACTIONS", "ProbeResult", "StabilityResult", "T2_DISTANCE", "camera_grid",
            "probe_directions", "probe_task", "stability_check"]
@@ -161,7 +161,7 @@ class _Replay:
 
 def _run(env, policy: Any, seed: int, record: list | None = None) -> dict[str, Any]:
     """One episode through the package's episode runner
-    (:func:`davs.agents.evaluate.run_episode`); ``record`` collects the actions."""
+    (:func:`davs.experiments.evaluate.run_episode`); ``record`` collects the actions."""
     cfg = env.unwrapped.config
     agent = Agent(type(policy).__name__, env.unwrapped.ENV_ID, cfg, None, policy, policy.reset)
 

@@ -1,1 +1,5 @@
-"""Policies and agents that act in the bag environments (they sit above envs and geometry)."""
+"""Deprecated: the old home of :mod:`davs.methods` and :mod:`davs.experiments`.
+
+``davs.agents.<module>`` still imports, for one version, as an alias of the module's new
+home (the very same module object).
+"""

@@ -54,10 +54,10 @@ def _train(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from davs.agents.checkpoint import CheckpointError
-    from davs.agents.config import PPOConfig, TrainConfig
-    from davs.agents.train import read_config, train
     from davs.envs.config import CubeBagConfig
+    from davs.experiments.checkpoint import CheckpointError
+    from davs.experiments.config import PPOConfig, TrainConfig
+    from davs.experiments.train import read_config, train
 
     try:
         if args.resume and os.path.exists(os.path.join(args.out, "config.json")):
@@ -117,8 +117,8 @@ def _policy_prelude(args: argparse.Namespace) -> dict | None:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from davs.agents.checkpoint import CheckpointError
-    from davs.agents.evaluate import evaluate
+    from davs.experiments.checkpoint import CheckpointError
+    from davs.experiments.evaluate import evaluate
 
     overrides = _policy_prelude(args)
     if overrides is None:
@@ -152,7 +152,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _report(args: argparse.Namespace) -> int:
     _setup_logging(args.verbose)
-    from davs.agents.report import build_report
+    from davs.experiments.report import build_report
 
     try:
         res = build_report(args.runs, args.out, smooth=args.smooth)
@@ -164,8 +164,8 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from davs.agents.checkpoint import CheckpointError
-    from davs.agents.record import record_episode
+    from davs.experiments.checkpoint import CheckpointError
+    from davs.experiments.record import record_episode
 
     overrides = _policy_prelude(args)
     if overrides is None:
@@ -195,7 +195,7 @@ def _add_env_options(p: argparse.ArgumentParser, default_none: bool) -> None:
 
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
-    from davs.agents.config import METHODS, SCRIPTED_POLICIES
+    from davs.experiments.config import METHODS, SCRIPTED_POLICIES
 
     t = sub.add_parser("train", help="train a method with PPO (checkpoints, TensorBoard, CSV)")
     t.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)

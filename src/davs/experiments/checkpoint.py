@@ -1,0 +1,305 @@
+"""Checkpoints of a training run: layout, atomic saving, finding and loading.
+
+Layout of a run directory ``OUT``::
+
+    OUT/config.json                       the TrainConfig (everything needed to rerun)
+    OUT/monitor.csv                       one row per finished training episode
+    OUT/tb/                               TensorBoard logs
+    OUT/checkpoints/step_000123456/       periodic checkpoints (the newest few are kept)
+    OUT/final/                            the checkpoint at the end of the budget
+
+Each checkpoint directory is self-contained (it can be copied elsewhere and evaluated):
+
+* ``model.zip``: the Stable-Baselines3 PPO (policy, value function, optimizer state; the
+  ``final`` checkpoint without Adam's moments, see :func:`slim_model_zip`);
+* ``vecnormalize.pkl``: the ``VecNormalize`` statistics (observation and return running
+  mean/std), without the wrapped env;
+* ``meta.json``: ``num_timesteps``, ``kind`` (``periodic``, ``final`` or ``interrupt``),
+  ``wall_seconds`` (training wall time so far, over all sessions), ``saved_at`` and the run's
+  ``config``. It is written last, so a directory without it is incomplete and ignored.
+
+A checkpoint is written to a temporary sibling directory and renamed into place, so an
+interruption while saving never leaves a half-written checkpoint under the final name.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from davs.experiments.config import TrainConfig
+
+__all__ = [
+    "CheckpointError",
+    "CheckpointInfo",
+    "check_compatible",
+    "find_latest",
+    "load_ppo",
+    "load_vecnormalize",
+    "read_checkpoint",
+    "resolve_checkpoint",
+    "save_checkpoint",
+    "spaces_summary",
+]
+
+log = logging.getLogger(__name__)
+
+MODEL_FILE = "model.zip"
+VECNORM_FILE = "vecnormalize.pkl"
+META_FILE = "meta.json"
+
+
+class CheckpointError(Exception):
+    """A checkpoint is missing, corrupt or does not match the requested env/method."""
+
+
+@dataclass(frozen=True)
+class CheckpointInfo:
+    """A complete checkpoint directory and its metadata."""
+
+    path: Path
+    num_timesteps: int
+    kind: str
+    wall_seconds: float
+    config: TrainConfig
+
+    @property
+    def model_path(self) -> Path:
+        return self.path / MODEL_FILE
+
+    @property
+    def vecnormalize_path(self) -> Path:
+        return self.path / VECNORM_FILE
+
+
+def slim_model_zip(path: str | Path) -> int:
+    """Drop Adam's moment estimates from an SB3 ``model.zip`` in place (about 2/3 of it).
+
+    The optimizer's ``param_groups`` (learning rate etc.) stay, so the file still loads with
+    ``PPO.load``; training from it restarts Adam's moments. Final checkpoints are slimmed
+    so that a trained policy is a few MB to commit; the rotating checkpoints that
+    ``--resume`` uses keep the full state.
+
+    Returns:
+        The new file size in bytes.
+    """
+    import io
+    import zipfile
+
+    import torch
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".slim")
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            if item.filename == "policy.optimizer.pth":
+                state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=False)
+                state = {"state": {}, "param_groups": state["param_groups"]}
+                buf = io.BytesIO()
+                torch.save(state, buf)
+                data = buf.getvalue()
+            dst.writestr(item, data)
+    os.replace(tmp, path)
+    return path.stat().st_size
+
+
+def save_checkpoint(
+    model: Any,
+    vecnorm: Any,
+    directory: str | Path,
+    *,
+    config: TrainConfig,
+    kind: str,
+    wall_seconds: float,
+) -> Path:
+    """Save ``model`` (SB3 PPO) and ``vecnorm`` (``VecNormalize`` or None) to ``directory``.
+
+    The directory is replaced atomically (temporary sibling, then rename).
+    """
+    directory = Path(directory)
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    tmp = directory.with_name(directory.name + ".tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    model.save(tmp / MODEL_FILE)
+    if kind == "final":
+        slim_model_zip(tmp / MODEL_FILE)
+    if vecnorm is not None:
+        vecnorm.save(str(tmp / VECNORM_FILE))
+    meta = {
+        "num_timesteps": int(model.num_timesteps),
+        "kind": kind,
+        "wall_seconds": float(wall_seconds),
+        "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "config": config.to_dict(),
+    }
+    with open(tmp / META_FILE, "w") as fh:
+        json.dump(meta, fh, indent=1)
+    old = directory.with_name(directory.name + ".old")
+    if directory.exists():
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(directory, old)
+    os.replace(tmp, directory)
+    if old.exists():
+        shutil.rmtree(old)
+    log.info("saved %s checkpoint at %d steps to %s", kind, model.num_timesteps, directory)
+    return directory
+
+
+def read_checkpoint(directory: str | Path) -> CheckpointInfo:
+    """Read a checkpoint directory's metadata.
+
+    Raises:
+        CheckpointError: missing files or unreadable/invalid metadata.
+    """
+    d = Path(directory)
+    if not d.is_dir():
+        raise CheckpointError(f"checkpoint directory {d} does not exist")
+    meta_path = d / META_FILE
+    if not meta_path.is_file():
+        raise CheckpointError(f"{d} is not a complete checkpoint: {META_FILE} is missing")
+    if not (d / MODEL_FILE).is_file():
+        raise CheckpointError(f"{d} is not a complete checkpoint: {MODEL_FILE} is missing")
+    try:
+        with open(meta_path) as fh:
+            meta = json.load(fh)
+        cfg = TrainConfig.from_dict(meta["config"])
+        return CheckpointInfo(
+            path=d,
+            num_timesteps=int(meta["num_timesteps"]),
+            kind=str(meta.get("kind", "periodic")),
+            wall_seconds=float(meta.get("wall_seconds", 0.0)),
+            config=cfg,
+        )
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"corrupt checkpoint metadata {meta_path}: {exc}") from exc
+
+
+def _candidates(run_dir: Path) -> list[Path]:
+    out = []
+    ck = run_dir / "checkpoints"
+    if ck.is_dir():
+        out += [p for p in ck.iterdir() if p.is_dir() and not p.name.endswith((".tmp", ".old"))]
+    if (run_dir / "final").is_dir():
+        out.append(run_dir / "final")
+    return out
+
+
+def find_latest(run_dir: str | Path) -> CheckpointInfo | None:
+    """The complete checkpoint of ``run_dir`` with the most timesteps (None if there is none).
+
+    Ties prefer ``final`` over periodic checkpoints. Incomplete or corrupt ones are skipped
+    with a warning.
+    """
+    best: CheckpointInfo | None = None
+    for p in _candidates(Path(run_dir)):
+        try:
+            info = read_checkpoint(p)
+        except CheckpointError as exc:
+            log.warning("skipping checkpoint %s: %s", p, exc)
+            continue
+        rank = (info.num_timesteps, info.kind == "final")
+        if best is None or rank > (best.num_timesteps, best.kind == "final"):
+            best = info
+    return best
+
+
+def resolve_checkpoint(path: str | Path) -> CheckpointInfo:
+    """A checkpoint from a run directory (its ``final``, else its latest checkpoint), a
+    checkpoint directory, or a checkpoint's ``model.zip``.
+
+    Raises:
+        CheckpointError: nothing usable at ``path``.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise CheckpointError(f"checkpoint {p} does not exist")
+    if p.is_file():
+        if p.name != MODEL_FILE:
+            raise CheckpointError(
+                f"{p} is not a checkpoint: give a run directory, a checkpoint directory or "
+                f"its {MODEL_FILE}"
+            )
+        return read_checkpoint(p.parent)
+    if (p / META_FILE).exists() or (p / MODEL_FILE).exists():
+        return read_checkpoint(p)
+    if (p / "final").is_dir():
+        return read_checkpoint(p / "final")
+    latest = find_latest(p)
+    if latest is None:
+        raise CheckpointError(
+            f"no checkpoint found in {p} (expected {p}/final or {p}/checkpoints/step_*)"
+        )
+    return latest
+
+
+def prune_checkpoints(run_dir: str | Path, keep: int) -> None:
+    """Delete all but the ``keep`` newest periodic checkpoints of ``run_dir``."""
+    ck = Path(run_dir) / "checkpoints"
+    if not ck.is_dir():
+        return
+    dirs = sorted(p for p in ck.iterdir() if p.is_dir() and p.name.startswith("step_")
+                  and not p.name.endswith((".tmp", ".old")))
+    for p in dirs[:-keep] if keep > 0 else dirs:
+        shutil.rmtree(p, ignore_errors=True)
+
+
+# ---------------------------------------------------------------- loading models
+def spaces_summary(space) -> dict[str, Any]:
+    """JSON-ready shapes of a (Dict) space, to compare a checkpoint with an env."""
+    from gymnasium import spaces
+
+    if isinstance(space, spaces.Dict):
+        return {k: list(s.shape) for k, s in space.spaces.items()}
+    return {"shape": list(space.shape)}
+
+
+def check_compatible(model, observation_space, action_space, what: str) -> None:
+    """Raise :class:`CheckpointError` if a model's spaces differ from an env's."""
+    a, b = spaces_summary(model.observation_space), spaces_summary(observation_space)
+    if a != b:
+        raise CheckpointError(
+            f"{what}: the checkpoint's observation space {a} does not match the env's {b} "
+            "(a different method, omega-less method, or image size?)"
+        )
+    if tuple(model.action_space.shape) != tuple(action_space.shape):
+        raise CheckpointError(
+            f"{what}: the checkpoint's action shape {model.action_space.shape} does not match "
+            f"the env's {action_space.shape} (a different method?)"
+        )
+
+
+def load_ppo(path: str | Path, env=None):
+    """``PPO.load`` with a clear :class:`CheckpointError` on a corrupt file."""
+    from stable_baselines3 import PPO
+
+    try:
+        return PPO.load(str(path), env=env, device="cpu")
+    except CheckpointError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - zip/pickle/torch errors all mean "corrupt"
+        raise CheckpointError(f"cannot load the model {path}: {type(exc).__name__}: {exc}") \
+            from exc
+
+
+def load_vecnormalize(path: str | Path, venv=None):
+    """Unpickle ``VecNormalize`` statistics (optionally attached to ``venv``)."""
+    import pickle
+
+    try:
+        with open(path, "rb") as fh:
+            vn = pickle.load(fh)
+    except Exception as exc:  # noqa: BLE001
+        raise CheckpointError(f"cannot load the normalisation statistics {path}: {exc}") from exc
+    if venv is not None:
+        vn.set_venv(venv)
+    return vn

@@ -1,0 +1,259 @@
+"""Configuration of the learning agents: frozen, JSON-serialisable dataclasses.
+
+:class:`PPOConfig` holds every PPO hyperparameter (one place, logged with every run) and
+:class:`TrainConfig` everything else a run needs to be repeated: the env id and its full
+:class:`~davs.envs.config.CubeBagConfig`, the method, omega, seed, step budget, workers and
+the package version. ``TrainConfig.from_dict(json.load(f))`` rebuilds what
+``config.to_dict()`` wrote to ``config.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from davs import __version__
+from davs.env_specs import ALL_ENV_IDS, ENV_IDS, env_spec
+from davs.envs.config import CubeBagConfig
+
+__all__ = [
+    "METHODS",
+    "SCRIPTED_POLICIES",
+    "PPOConfig",
+    "TrainConfig",
+    "check_method",
+    "check_omega",
+    "method_label",
+]
+
+#: methods trained with PPO (paper Sec. "Baseline Methods" and Alg. 1)
+METHODS: tuple[str, ...] = ("ppo", "davs", "vs", "static")
+#: scripted policies of :mod:`davs.methods.scripted`, evaluated through the same command
+SCRIPTED_POLICIES: tuple[str, ...] = ("oracle", "random")
+
+
+def check_method(method: str) -> str:
+    """Return ``method`` if it is one of :data:`METHODS`, else raise ``ValueError``."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
+    return method
+
+
+def check_omega(omega: float) -> float:
+    """Return ``float(omega)`` if it lies in [0, 1] (the paper's sector parameter)."""
+    try:
+        w = float(omega)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"omega must be a number in [0, 1], got {omega!r}") from exc
+    if not (0.0 <= w <= 1.0):  # also rejects NaN
+        raise ValueError(f"omega must be in [0, 1], got {omega!r}")
+    return w
+
+
+def method_label(method: str, omega: float | None) -> str:
+    """Row label in the paper's tables: ``w/o DAVS``, ``DAVS (w=1)``, ``VS``, ``static``."""
+    if method == "ppo":
+        return "w/o DAVS"
+    if method == "davs":
+        w = 1.0 if omega is None else float(omega)
+        return f"DAVS (ω={w:g})"
+    if method == "vs":
+        return "VS"
+    if method == "static":
+        return "static"
+    return method
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Stable-Baselines3 PPO hyperparameters (all methods use the same).
+
+    Attributes:
+        n_steps: rollout length per env worker (a rollout has ``n_steps * n_envs`` samples).
+        batch_size: minibatch size of the PPO update.
+        n_epochs: passes over each rollout.
+        learning_rate: Adam step size (constant).
+        gamma: discount factor; also used for the monitor's discounted return.
+        gae_lambda: GAE lambda.
+        clip_range: PPO ratio clip.
+        ent_coef: entropy bonus.
+        vf_coef: value-loss weight.
+        max_grad_norm: gradient clipping.
+        features_dim: output size of the Nature CNN on the image (Mnih et al. 2015).
+        net_arch: hidden layers of the policy and value heads after the features.
+        log_std_init: initial log standard deviation of the Gaussian policy.
+        norm_obs: normalise the vector observation keys with ``VecNormalize`` (never the
+            image: the CNN divides the uint8 image by 255 itself).
+        norm_reward: normalise rewards by the running std of the discounted return (rewards
+            are ~100 (200 - t) on success, ~0-10 otherwise).
+        clip_obs, clip_reward: ``VecNormalize`` clipping of normalised values.
+    """
+
+    n_steps: int = 256
+    batch_size: int = 128
+    n_epochs: int = 4
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    features_dim: int = 512
+    net_arch: tuple[int, ...] = (64, 64)
+    log_std_init: float = 0.0
+    norm_obs: bool = True
+    norm_reward: bool = True
+    clip_obs: float = 10.0
+    clip_reward: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("n_steps", "batch_size", "n_epochs", "features_dim"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name} must be a positive int, got {v!r}")
+        arch = tuple(int(x) for x in self.net_arch)
+        if any(x < 1 for x in arch):
+            raise ValueError(f"net_arch must hold positive ints, got {self.net_arch!r}")
+        object.__setattr__(self, "net_arch", arch)
+        for name in ("learning_rate", "clip_range", "max_grad_norm", "clip_obs", "clip_reward"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        for name in ("gamma", "gae_lambda"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0.0 < v <= 1.0):
+                raise ValueError(f"{name} must be in (0, 1], got {v!r}")
+        for name in ("ent_coef", "vf_coef"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a non-negative finite number, got {v!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["net_arch"] = list(self.net_arch)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PPOConfig:
+        _check_keys(cls, d)
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run (``config.json``).
+
+    Attributes:
+        env_id: a registered env id (:data:`davs.env_specs.ALL_ENV_IDS`).
+        env: the env's full configuration; its ``task_version`` must be ``env_id``'s, and
+            ``obstacle`` is set from ``env_id``.
+        method: one of :data:`METHODS`.
+        omega: DAVS sector parameter in [0, 1] (used by ``davs`` only; None otherwise).
+        seed: training seed (torch, PPO and the workers' first scene seeds).
+        total_steps: env-step budget of the run (``--steps``).
+        n_envs: ``SubprocVecEnv`` workers (1: a ``DummyVecEnv`` in-process).
+        checkpoint_minutes: wall minutes between checkpoints.
+        keep_checkpoints: how many periodic checkpoints to keep (the newest).
+        ppo: the PPO hyperparameters.
+        version: ``davs.__version__`` that wrote the config.
+    """
+
+    env_id: str = ENV_IDS[0]
+    env: CubeBagConfig = field(default_factory=CubeBagConfig)
+    method: str = "davs"
+    omega: float | None = 1.0
+    seed: int = 0
+    total_steps: int = 300_000
+    n_envs: int = 2
+    checkpoint_minutes: float = 3.0
+    keep_checkpoints: int = 3
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    version: str = __version__
+
+    def __post_init__(self) -> None:
+        if self.env_id not in ALL_ENV_IDS:
+            raise ValueError(
+                f"unknown env id {self.env_id!r}; choose one of {list(ALL_ENV_IDS)}"
+            )
+        spec = env_spec(self.env_id)
+        check_method(self.method)
+        if isinstance(self.env, dict):
+            object.__setattr__(self, "env", CubeBagConfig.from_dict(self.env))
+        if isinstance(self.ppo, dict):
+            object.__setattr__(self, "ppo", PPOConfig.from_dict(self.ppo))
+        if self.env.task_version != spec.version:
+            raise ValueError(
+                f"env config is task v{self.env.task_version} but {self.env_id} is task "
+                f"v{spec.version}; build it with CubeBagConfig.for_env({self.env_id!r}, ...)"
+            )
+        if self.env.obstacle != spec.obstacle:
+            object.__setattr__(self, "env", self.env.replace(obstacle=spec.obstacle))
+        if self.method == "davs":
+            object.__setattr__(self, "omega", check_omega(1.0 if self.omega is None else
+                                                          self.omega))
+        else:
+            object.__setattr__(self, "omega", None)
+        for name in ("seed", "total_steps", "n_envs", "keep_checkpoints"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool):
+                raise ValueError(f"{name} must be an int, got {v!r}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if self.total_steps < 1 or self.n_envs < 1 or self.keep_checkpoints < 1:
+            raise ValueError("total_steps, n_envs and keep_checkpoints must be >= 1")
+        m = self.checkpoint_minutes
+        if not (isinstance(m, int | float) and math.isfinite(m) and m > 0):
+            raise ValueError(f"checkpoint_minutes must be positive, got {m!r}")
+
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of ``gym.make(env_id, ...)`` (the id sets the rest)."""
+        return self.env.gym_kwargs()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "env_id": self.env_id,
+            "env": self.env.to_dict(),
+            # Derived, for the reader: which task the run trained on.
+            "env_version": self.env.task_version,
+            "task_hash": self.env.task_hash(),
+            "method": self.method,
+            "omega": self.omega,
+            "seed": self.seed,
+            "total_steps": self.total_steps,
+            "n_envs": self.n_envs,
+            "checkpoint_minutes": self.checkpoint_minutes,
+            "keep_checkpoints": self.keep_checkpoints,
+            "ppo": self.ppo.to_dict(),
+            "version": self.version,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        d = {k: v for k, v in d.items() if k not in _DERIVED_KEYS} if isinstance(d, dict) else d
+        _check_keys(cls, d)
+        d = dict(d)
+        if "env" in d:
+            d["env"] = CubeBagConfig.from_dict(d["env"])
+        if "ppo" in d:
+            d["ppo"] = PPOConfig.from_dict(d["ppo"])
+        return cls(**d)
+
+    def replace(self, **changes: Any) -> TrainConfig:
+        return dataclasses.replace(self, **changes)
+
+
+#: keys that :meth:`TrainConfig.to_dict` writes for readers and ``from_dict`` ignores
+_DERIVED_KEYS = ("env_version", "task_hash")
+
+
+def _check_keys(cls: type, d: dict[str, Any]) -> None:
+    if not isinstance(d, dict):
+        raise ValueError(f"{cls.__name__} needs a dict, got {type(d).__name__}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} options: {unknown}; known: {sorted(names)}")

@@ -1,0 +1,332 @@
+"""Evaluate a trained checkpoint or a scripted policy on fixed scenes (paper Tables 1-2).
+
+:func:`evaluate` runs ``episodes`` episodes on scenes seeded ``seed_start ..
+seed_start + episodes - 1`` (the same scenes for every method) in a single in-process env:
+
+* learned methods: the checkpoint's method wrapper (:func:`davs.methods.wrappers.make_env`),
+  observations normalised with the checkpoint's ``VecNormalize`` statistics (frozen: no
+  update, no reward normalisation), deterministic actions (the Gaussian's mean);
+* scripted policies (``oracle``, ``random``): the raw env, ``policy(obs, info)``.
+
+Per episode: ``seed``, ``success``, ``length``, ``reward`` (the undiscounted return, as in the
+paper's tables), ``discounted_return``, ``sim_failure``, ``davs_fallback``. An episode ended by
+a simulation failure counts as a failure of length ``max_steps`` (200).
+
+Summary: ``success_rate`` with a 95 % Wilson score interval, ``mean_length`` and
+``mean_reward`` with 95 % Student-t intervals (``mean +- t_{0.975, n-1} s / sqrt(n)``), plus
+counts. The output JSON also records everything the report needs to place it: env id,
+births, dynamics, shape, method, omega, training seed, checkpoint and its step count.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from davs import __version__
+from davs.env_specs import ENV_IDS, env_spec
+from davs.envs.config import CubeBagConfig
+from davs.experiments.checkpoint import CheckpointError, CheckpointInfo, resolve_checkpoint
+from davs.experiments.config import SCRIPTED_POLICIES, TrainConfig
+
+__all__ = [
+    "Agent",
+    "EvalEpisode",
+    "evaluate",
+    "load_agent",
+    "mean_ci",
+    "run_episode",
+    "summarize",
+    "wilson_interval",
+]
+
+log = logging.getLogger(__name__)
+
+#: env options that evaluation may change from the training config
+OVERRIDABLE = ("camera_birth", "ee_birth", "dynamics", "shape")
+
+
+@dataclass(frozen=True)
+class EvalEpisode:
+    seed: int
+    success: bool
+    length: int
+    reward: float
+    discounted_return: float
+    sim_failure: str | None
+    davs_fallback: int
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion (``(0, 1)`` if ``n == 0``)."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    den = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    lo = 0.0 if successes <= 0 else max(0.0, centre - half)
+    hi = 1.0 if successes >= n else min(1.0, centre + half)
+    return lo, hi
+
+
+def mean_ci(x: list[float] | np.ndarray, level: float = 0.95) -> tuple[float, float | None,
+                                                                          float | None]:
+    """``(mean, low, high)`` with a Student-t interval (``None`` bounds when ``n < 2``)."""
+    from scipy import stats
+
+    a = np.asarray(x, dtype=float)
+    n = len(a)
+    if n == 0:
+        return math.nan, None, None
+    m = float(a.mean())
+    if n < 2:
+        return m, None, None
+    s = float(a.std(ddof=1))
+    h = float(stats.t.ppf(0.5 + level / 2, n - 1)) * s / math.sqrt(n)
+    return m, m - h, m + h
+
+
+def summarize(episodes: list[EvalEpisode]) -> dict[str, Any]:
+    """The summary of the module docstring."""
+    n = len(episodes)
+    k = sum(e.success for e in episodes)
+    lo, hi = wilson_interval(k, n)
+    ml, ml_lo, ml_hi = mean_ci([e.length for e in episodes])
+    mr, mr_lo, mr_hi = mean_ci([e.reward for e in episodes])
+    return {
+        "episodes": n,
+        "successes": int(k),
+        "success_rate": k / n if n else math.nan,
+        "success_rate_ci95": [lo, hi],
+        "mean_length": ml,
+        "mean_length_ci95": [ml_lo, ml_hi],
+        "mean_reward": mr,
+        "mean_reward_ci95": [mr_lo, mr_hi],
+        "sim_failures": int(sum(e.sim_failure is not None for e in episodes)),
+        "davs_fallback_steps": int(sum(e.davs_fallback for e in episodes)),
+        "ci_method": "Wilson score (success rate), Student t (means), 95 %",
+    }
+
+
+@dataclass
+class Agent:
+    """A policy with the env it acts in.
+
+    Attributes:
+        name: method (``ppo``, ``davs``, ``vs``, ``static``) or scripted policy name.
+        env_id: env id.
+        env_config: the env configuration used.
+        omega: DAVS omega (None for other methods).
+        act: ``(obs, info) -> action`` for the env of :meth:`make_env`.
+        reset: called with the reset ``info`` at the start of each episode.
+        checkpoint: the checkpoint (None for scripted policies).
+    """
+
+    name: str
+    env_id: str
+    env_config: CubeBagConfig
+    omega: float | None
+    act: Callable[[dict, dict], np.ndarray]
+    reset: Callable[[dict], None]
+    checkpoint: CheckpointInfo | None = None
+    gamma: float = 0.99
+
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        return self.env_config.gym_kwargs()
+
+    def make_env(self):
+        from davs.methods.wrappers import make_env
+
+        method = "ppo" if self.checkpoint is None else self.checkpoint.config.method
+        return make_env(self.env_id, self.env_kwargs, method, self.omega, self.gamma,
+                        stats=False)
+
+
+def _env_config(base: CubeBagConfig, env_id: str, overrides: dict[str, Any]) -> CubeBagConfig:
+    ov = {k: v for k, v in (overrides or {}).items() if v is not None}
+    bad = sorted(set(ov) - set(OVERRIDABLE))
+    if bad:
+        raise ValueError(f"cannot override {bad}; allowed: {list(OVERRIDABLE)}")
+    spec = env_spec(env_id)
+    if spec.version != base.task_version:
+        # Another task version: its own defaults, with the base's births etc. on top.
+        base = CubeBagConfig.for_env(env_id)
+    return base.replace(obstacle=spec.obstacle, **ov)
+
+
+def load_agent(
+    checkpoint: str | Path | None = None,
+    policy: str | None = None,
+    env_id: str | None = None,
+    overrides: dict[str, Any] | None = None,
+    seed: int = 0,
+) -> Agent:
+    """A learned agent from ``checkpoint`` or a scripted ``policy`` (exactly one).
+
+    Args:
+        checkpoint: run directory, checkpoint directory or ``model.zip``.
+        policy: ``oracle`` or ``random``.
+        env_id: env id (scripted: default ``CubeBagClean-v0``; learned: default the
+            training env).
+        overrides: env options from :data:`OVERRIDABLE` (None values are ignored).
+        seed: the random policy's generator seed.
+
+    Raises:
+        CheckpointError: missing, corrupt or mismatched checkpoint.
+        ValueError: bad arguments.
+    """
+    if (checkpoint is None) == (policy is None):
+        raise ValueError("give exactly one of checkpoint or policy")
+    if policy is not None:
+        from davs.methods.scripted import make_scripted
+
+        if policy not in SCRIPTED_POLICIES:
+            raise ValueError(f"unknown policy {policy!r}; choose one of {list(SCRIPTED_POLICIES)}")
+        env_id = env_id or ENV_IDS[0]
+        cfg = _env_config(CubeBagConfig.for_env(env_id), env_id, overrides or {})
+        pol = make_scripted(policy, seed=seed, obstacle=bool(cfg.obstacle),
+                            task_version=cfg.task_version)
+        return Agent(policy, env_id, cfg, None, pol, pol.reset)
+
+    from davs.experiments.checkpoint import check_compatible, load_ppo, load_vecnormalize
+
+    info = resolve_checkpoint(checkpoint)
+    tc: TrainConfig = info.config
+    env_id = env_id or tc.env_id
+    cfg = _env_config(tc.env, env_id, overrides or {})
+    model = load_ppo(info.model_path)
+    vn = None
+    if info.vecnormalize_path.exists():
+        vn = load_vecnormalize(info.vecnormalize_path)
+        vn.training = False
+        vn.norm_reward = False
+    elif tc.ppo.norm_obs:
+        raise CheckpointError(f"{info.path}: vecnormalize.pkl is missing")
+    agent = Agent(tc.method, env_id, cfg, tc.omega, lambda o, i: None, lambda i: None, info,
+                  tc.ppo.gamma)
+    env = agent.make_env()
+    try:
+        check_compatible(model, env.observation_space, env.action_space, str(info.path))
+    finally:
+        env.close()
+    if vn is not None and isinstance(vn.obs_rms, dict):
+        want = {k for k in env.observation_space.spaces if k != "image"}
+        if set(vn.obs_rms) != want:
+            raise CheckpointError(
+                f"{info.path}: normalisation keys {sorted(vn.obs_rms)} do not match the "
+                f"env's vector keys {sorted(want)}"
+            )
+
+    def act(obs: dict[str, np.ndarray], _info: dict[str, Any]) -> np.ndarray:
+        o = vn.normalize_obs(obs) if vn is not None else obs
+        action, _ = model.predict(o, deterministic=True)
+        return np.asarray(action, dtype=np.float32)
+
+    agent.act = act
+    return agent
+
+
+def run_episode(agent: Agent, env, seed: int,
+                on_step: Callable[[dict, dict, np.ndarray | None], None] | None = None
+                ) -> EvalEpisode:
+    """One episode on scene ``seed``; ``on_step(obs, info, action)`` is called after the
+    reset (action None) and after every step (with the action that led there)."""
+    obs, info = env.reset(seed=int(seed))
+    agent.reset(info)
+    if on_step is not None:
+        on_step(obs, info, None)
+    max_steps = agent.env_config.max_steps
+    total, disc, length, gamma = 0.0, 0.0, 0, agent.gamma
+    while True:
+        action = agent.act(obs, info)
+        obs, r, term, trunc, info = env.step(action)
+        total += float(r)
+        disc += gamma ** length * float(r)
+        length += 1
+        if on_step is not None:
+            on_step(obs, info, action)
+        if term or trunc:
+            break
+    failure = info.get("sim_failure")
+    success = bool(term) and failure is None
+    if failure is not None:
+        length = max_steps
+    return EvalEpisode(int(seed), success, int(length), total, disc, failure,
+                       int(info.get("davs_fallback", 0)))
+
+
+def evaluate(
+    checkpoint: str | Path | None = None,
+    *,
+    policy: str | None = None,
+    env_id: str | None = None,
+    episodes: int = 100,
+    seed_start: int = 0,
+    overrides: dict[str, Any] | None = None,
+    out: str | Path | None = None,
+    on_episode: Callable[[EvalEpisode], None] | None = None,
+) -> dict[str, Any]:
+    """Evaluate; returns (and writes to ``out`` if given) ``{"meta", "summary",
+    "episodes"}``. See the module docstring.
+
+    Raises:
+        CheckpointError: unusable checkpoint.
+        ValueError: bad arguments.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if seed_start < 0:
+        raise ValueError(f"seed_start must be >= 0, got {seed_start}")
+    agent = load_agent(checkpoint, policy, env_id, overrides, seed=seed_start)
+    env = agent.make_env()
+    t0 = time.perf_counter()
+    rows: list[EvalEpisode] = []
+    try:
+        for k in range(episodes):
+            ep = run_episode(agent, env, seed_start + k)
+            rows.append(ep)
+            log.info("seed %d: success=%s length=%d reward=%.1f", ep.seed, ep.success,
+                     ep.length, ep.reward)
+            if on_episode is not None:
+                on_episode(ep)
+    finally:
+        env.close()
+    ck = agent.checkpoint
+    cfg = agent.env_config
+    meta = {
+        "env_id": agent.env_id,
+        "camera_birth": cfg.camera_birth,
+        "ee_birth": cfg.ee_birth,
+        "dynamics": cfg.dynamics,
+        "shape": cfg.shape,
+        "method": agent.name,
+        "omega": agent.omega,
+        "train_seed": ck.config.seed if ck else None,
+        "train_env_id": ck.config.env_id if ck else None,
+        "train_env": ck.config.env.to_dict() if ck else None,
+        "checkpoint": str(ck.path) if ck else None,
+        "num_timesteps": ck.num_timesteps if ck else None,
+        "episodes": episodes,
+        "seed_start": seed_start,
+        "deterministic": True,
+        "env": cfg.to_dict(),
+        "version": __version__,
+        "wall_seconds": round(time.perf_counter() - t0, 2),
+    }
+    result = {"meta": meta, "summary": summarize(rows), "episodes": [asdict(e) for e in rows]}
+    if out is not None:
+        p = Path(out)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        with open(p, "w") as fh:
+            json.dump(result, fh, indent=1)
+    return result

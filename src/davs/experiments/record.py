@@ -1,0 +1,199 @@
+"""Record one episode of a policy: video and the paper's Fig. 5 filmstrip.
+
+:func:`record_episode` runs the policy deterministically on scene ``seed`` and writes to
+``out_dir``:
+
+* ``episode_seed<S>.mp4`` (GIF if no ffmpeg backend works): the camera's colour view beside a
+  third-person view, one frame per step;
+* ``filmstrip_seed<S>.png``: ``frames`` intermediate frames (camera view above a
+  third-person view) with an arrow under each showing how the camera moves next, drawn in the
+  camera's own image frame (up = the sphere's local ``up`` tangent = image up, right = the
+  ``side`` tangent = image right; length relative to one maximal camera step), like the arrows
+  of the paper's Fig. 5; with ``davs_view`` a row of 3-D DAVS pictures
+  (:func:`davs.viz.davs_plot.plot_davs`) of the same frames;
+* ``episode_seed<S>.json``: the episode's result and per-step camera pose.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from davs.experiments.evaluate import load_agent, run_episode
+
+__all__ = ["record_episode"]
+
+log = logging.getLogger(__name__)
+
+
+def _write_video(frames: list[np.ndarray], path: Path, fps: int) -> Path:
+    import imageio.v2 as imageio
+
+    try:
+        imageio.mimwrite(path, frames, fps=fps, macro_block_size=1)
+        return path
+    except Exception as exc:  # noqa: BLE001 - no ffmpeg backend: GIF instead
+        log.warning("MP4 writing failed (%s); writing a GIF instead", exc)
+        gif = path.with_suffix(".gif")
+        imageio.mimwrite(gif, frames, duration=1.0 / fps)
+        return gif
+
+
+def _moves(poses: np.ndarray, max_step: float) -> np.ndarray:
+    """``(T, 2)`` camera moves ``(up, side)`` from step k to k+1 in units of one max step.
+
+    ``up`` is the elevation change (``-d pitch``) and ``side`` the yaw change times
+    ``cos(elevation)``, i.e. the tangent displacement in the local frame (small steps).
+    """
+    out = np.zeros((len(poses), 2))
+    for k in range(len(poses) - 1):
+        p0, y0 = poses[k]
+        p1, y1 = poses[k + 1]
+        out[k] = (-(p1 - p0) / max_step, (y1 - y0) * math.cos(-p0) / max_step)
+    return out
+
+
+def _filmstrip(cams, thirds, moves, idx, davs_list, soi_list, omega, path: Path,
+               title: str) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    n = len(idx)
+    rows = 3 + (1 if davs_list is not None else 0)
+    ratios = [1.0, 1.0, 0.6] + ([1.1] if davs_list is not None else [])
+    fig = Figure(figsize=(2.1 * n, 2.1 * sum(ratios)))
+    FigureCanvasAgg(fig)
+    gs = fig.add_gridspec(rows, n, height_ratios=ratios, hspace=0.08, wspace=0.05)
+    for j, k in enumerate(idx):
+        ax = fig.add_subplot(gs[0, j])
+        ax.imshow(cams[k])
+        ax.set_title(f"t = {k}", fontsize=9)
+        ax2 = fig.add_subplot(gs[1, j])
+        ax2.imshow(thirds[k])
+        ax3 = fig.add_subplot(gs[2, j])
+        du, ds = moves[k]
+        ax3.set_xlim(-1.1, 1.1)
+        ax3.set_ylim(-1.1, 1.1)
+        ax3.set_aspect("equal")
+        n = math.hypot(du, ds)
+        if n > 1e-3:
+            # direction exact; length = step / max_step, drawn at least 0.35 to stay visible
+            s = max(n, 0.35) / n
+            ax3.annotate("", xy=(s * ds, s * du), xytext=(-0.0, 0.0),
+                         arrowprops={"arrowstyle": "-|>,head_width=0.4,head_length=0.6",
+                                     "lw": 2.5, "color": "tab:blue"})
+        else:
+            ax3.plot([0], [0], "o", color="tab:blue", ms=4)
+        for a in (ax, ax2, ax3):
+            a.set_xticks([])
+            a.set_yticks([])
+        for s in ax3.spines.values():
+            s.set_visible(False)
+        if davs_list is not None:
+            ax4 = fig.add_subplot(gs[3, j], projection="3d")
+            d = davs_list[k]
+            if d is None:
+                ax4.set_axis_off()
+                ax4.set_title("DAVS undefined", fontsize=7)
+            else:
+                from davs.viz.davs_plot import plot_davs
+
+                plot_davs(d, soi_list[k], ax=ax4, omega=omega, title="")
+                if j > 0 and ax4.get_legend() is not None:
+                    ax4.get_legend().remove()
+                ax4.set_xticks([])
+                ax4.set_yticks([])
+                ax4.set_zticks([])
+    for r, lab in enumerate(["camera view", "third person", "camera move"]):
+        fig.axes[r].set_ylabel(lab, fontsize=8)
+    fig.suptitle(title, fontsize=9)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    return path
+
+
+def record_episode(
+    checkpoint: str | Path | None = None,
+    *,
+    policy: str | None = None,
+    env_id: str | None = None,
+    seed: int = 0,
+    out_dir: str | Path = "runs/record",
+    overrides: dict[str, Any] | None = None,
+    davs_view: bool = False,
+    frames: int = 6,
+    size: int = 160,
+    fps: int = 10,
+) -> dict[str, Any]:
+    """Record one episode (module docstring); returns ``{"episode", "files"}``.
+
+    Raises:
+        CheckpointError: unusable checkpoint.
+        ValueError: bad arguments.
+    """
+    if frames < 1:
+        raise ValueError(f"frames must be >= 1, got {frames}")
+    if not (32 <= size <= 1024):
+        raise ValueError(f"size must be in [32, 1024], got {size}")
+    agent = load_agent(checkpoint, policy, env_id, overrides, seed=seed)
+    env = agent.make_env()
+    base = env.unwrapped
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cams: list[np.ndarray] = []
+    thirds: list[np.ndarray] = []
+    poses: list[np.ndarray] = []
+    infos: list[dict[str, Any]] = []
+    max_step = [math.radians(agent.env_config.camera_max_step_deg)]
+
+    def on_step(obs, info, action) -> None:
+        cams.append(base.camera_rgb(size))
+        thirds.append(base.third_person_rgb(size))
+        poses.append(np.asarray(info["camera_pitch_yaw"], dtype=float).copy())
+        max_step[0] = float(info.get("camera_max_step", max_step[0]))
+        if davs_view:
+            infos.append({k: info[k] for k in ("soi_world", "camera_world", "focus_world",
+                                               "sphere_radius")})
+
+    try:
+        ep = run_episode(agent, env, seed, on_step=on_step)
+    finally:
+        env.close()
+    files: dict[str, str] = {}
+    stem = f"seed{seed}"
+    video = [np.concatenate([c, t], axis=1) for c, t in zip(cams, thirds, strict=True)]
+    files["video"] = str(_write_video(video, out / f"episode_{stem}.mp4", fps))
+    pose_arr = np.array(poses)
+    moves = _moves(pose_arr, max_step[0])
+    idx = np.unique(np.linspace(0, len(cams) - 1, min(frames, len(cams))).round().astype(int))
+    davs_list = soi_list = None
+    if davs_view:
+        from davs.geometry.davs import build_davs
+
+        davs_list, soi_list = [], []
+        for inf in infos:
+            try:
+                davs_list.append(build_davs(inf["soi_world"], inf["camera_world"],
+                                            inf["focus_world"], inf["sphere_radius"]))
+            except ValueError:
+                davs_list.append(None)
+            soi_list.append(inf["soi_world"])
+    name = agent.name + (f" (ω={agent.omega:g})" if agent.omega is not None else "")
+    title = (f"{name} on {agent.env_id}, seed {seed}: "
+             f"{'success' if ep.success else 'no success'} in {ep.length} steps")
+    files["filmstrip"] = str(_filmstrip(cams, thirds, moves, list(idx), davs_list, soi_list,
+                                        agent.omega if agent.omega is not None else 1.0,
+                                        out / f"filmstrip_{stem}.png", title))
+    js = out / f"episode_{stem}.json"
+    with open(js, "w") as fh:
+        json.dump({"episode": asdict(ep), "method": agent.name, "omega": agent.omega,
+                   "env_id": agent.env_id, "env": agent.env_config.to_dict(),
+                   "camera_pitch_yaw_deg": np.degrees(pose_arr).round(3).tolist(),
+                   "filmstrip_steps": [int(i) for i in idx]}, fh, indent=1)
+    files["episode"] = str(js)
+    return {"episode": asdict(ep), "files": files}

@@ -1,0 +1,384 @@
+"""Train a method with Stable-Baselines3 PPO (paper Alg. 1 for ``davs``; "Baseline Methods").
+
+:func:`train` runs one run directory (layout in :mod:`davs.experiments.checkpoint`):
+
+* envs: ``n_envs`` workers (``SubprocVecEnv``, one torch thread each; ``n_envs = 1`` runs
+  in-process with ``DummyVecEnv``), each :func:`davs.methods.wrappers.make_env` for the method;
+  the workers' first scenes are seeded ``seed + i`` (PPO's seeding), later ones follow each
+  env's own generator;
+* ``VecNormalize`` on the vector observation keys only (the image goes raw to the CNN) and on
+  the reward (``gamma`` of the PPO config);
+* policy: ``MultiInputPolicy``: SB3's ``CombinedExtractor`` runs the Nature CNN (Mnih et al.
+  2015) on the ``(2, H, W)`` uint8 depth+heatmap image and concatenates the vector keys, then
+  separate ``net_arch`` MLP heads for policy and value;
+* callbacks: monitor CSV + TensorBoard, periodic checkpoints, timing, optional progress bar,
+  a stop flag for SIGTERM/SIGINT (a checkpoint is saved before returning).
+
+``resume=True`` continues from the newest checkpoint (``reset_num_timesteps=False``, the
+monitor CSV truncated to that step and appended to). ``init_from`` starts a new run from
+another run's policy weights (and its normalisation statistics) for fine-tuning under another
+env configuration (the paper's transfer step).
+
+Workers start with the ``forkserver`` method, so a script calling :func:`train` with
+``n_envs > 1`` needs the usual ``if __name__ == "__main__":`` guard (the ``davs`` CLI has it).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from davs.experiments.checkpoint import (
+    CheckpointError,
+    CheckpointInfo,
+    check_compatible,
+    find_latest,
+    load_ppo,
+    load_vecnormalize,
+    resolve_checkpoint,
+    save_checkpoint,
+)
+from davs.experiments.config import TrainConfig
+from davs.experiments.monitor import (
+    CheckpointCallback,
+    MonitorCallback,
+    ProgressCallback,
+    StopFlag,
+    TimingCallback,
+    read_monitor,
+    truncate_monitor,
+)
+
+__all__ = ["TrainResult", "build_model", "make_vec_env", "train"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrainResult:
+    """What a training session did.
+
+    Attributes:
+        run_dir: the run directory.
+        num_timesteps: the model's step count at the end (over all sessions).
+        session_steps: env steps collected in this session.
+        wall_seconds: wall time of this session's ``learn`` (rollouts + updates).
+        steps_per_second: ``session_steps / wall_seconds`` (PPO updates included).
+        rollout_seconds, update_seconds: learner-side split of ``wall_seconds``.
+        env_timing: per-worker cumulative seconds by part (physics, render, perception,
+            reward, davs, step, reset) and counts.
+        final_checkpoint: path of the checkpoint saved at the end.
+        interrupted: the session was stopped (signal) before the budget.
+        episodes: training episodes finished in this session.
+    """
+
+    run_dir: Path
+    num_timesteps: int
+    session_steps: int
+    wall_seconds: float
+    steps_per_second: float
+    rollout_seconds: float
+    update_seconds: float
+    env_timing: list[dict[str, float]] = field(default_factory=list)
+    final_checkpoint: Path | None = None
+    interrupted: bool = False
+    episodes: int = 0
+
+    def time_split(self) -> dict[str, float]:
+        """Milliseconds per env step (averaged over workers) by part, and learner split.
+
+        Keys: ``physics``, ``render``, ``perception``, ``davs``, ``step`` (the whole env
+        step, wrappers included), ``reset`` (amortised per step), per worker; and
+        ``learner_rollout``, ``learner_update`` of the learner per env step (all workers).
+        """
+        out: dict[str, float] = {}
+        if self.env_timing:
+            keys = ("physics", "render", "perception", "davs", "step", "reset")
+            tot = {k: sum(t.get(k, 0.0) for t in self.env_timing) for k in keys}
+            n = sum(t.get("n_steps", 0.0) for t in self.env_timing)
+            if n > 0:
+                for k in ("physics", "render", "perception", "davs"):
+                    out[k] = 1e3 * tot[k] / n
+                # physics/render/perception of resets are counted in the env's totals too.
+                out["step"] = 1e3 * tot["step"] / n
+                out["reset"] = 1e3 * tot["reset"] / n
+        if self.session_steps > 0:
+            out["learner_rollout"] = 1e3 * self.rollout_seconds / self.session_steps
+            out["learner_update"] = 1e3 * self.update_seconds / self.session_steps
+        return out
+
+
+def _worker_env(env_id: str, env_kwargs: dict[str, Any], method: str, omega: float | None,
+                gamma: float, in_subprocess: bool):
+    """Env factory run inside each worker: one torch thread, Ctrl-C left to the learner."""
+    if in_subprocess:
+        import signal
+
+        import torch
+
+        torch.set_num_threads(1)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from davs.methods.wrappers import make_env
+
+    return make_env(env_id, env_kwargs, method, omega, gamma)
+
+
+def make_vec_env(cfg: TrainConfig, n_envs: int | None = None):
+    """``SubprocVecEnv`` (``n_envs > 1``) or ``DummyVecEnv`` of the method's env."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    n = cfg.n_envs if n_envs is None else n_envs
+    sub = n > 1
+    fns = [functools.partial(_worker_env, cfg.env_id, cfg.env_kwargs, cfg.method, cfg.omega,
+                             cfg.ppo.gamma, sub) for _ in range(n)]
+    if sub:
+        return SubprocVecEnv(fns, start_method="forkserver")
+    return DummyVecEnv(fns)
+
+
+def _wrap_vecnormalize(venv, cfg: TrainConfig):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from davs.methods.wrappers import vector_keys
+
+    p = cfg.ppo
+    return VecNormalize(
+        venv,
+        training=True,
+        norm_obs=p.norm_obs,
+        norm_reward=p.norm_reward,
+        norm_obs_keys=vector_keys(venv.observation_space) if p.norm_obs else None,
+        clip_obs=p.clip_obs,
+        clip_reward=p.clip_reward,
+        gamma=p.gamma,
+    )
+
+
+def build_model(cfg: TrainConfig, env, tensorboard_log: str | None = None):
+    """A fresh SB3 PPO ``MultiInputPolicy`` with the config's hyperparameters."""
+    from stable_baselines3 import PPO
+
+    p = cfg.ppo
+    policy_kwargs = {
+        "features_extractor_kwargs": {"cnn_output_dim": p.features_dim},
+        "net_arch": {"pi": list(p.net_arch), "vf": list(p.net_arch)},
+        "log_std_init": p.log_std_init,
+    }
+    return PPO(
+        "MultiInputPolicy",
+        env,
+        n_steps=p.n_steps,
+        batch_size=p.batch_size,
+        n_epochs=p.n_epochs,
+        learning_rate=p.learning_rate,
+        gamma=p.gamma,
+        gae_lambda=p.gae_lambda,
+        clip_range=p.clip_range,
+        ent_coef=p.ent_coef,
+        vf_coef=p.vf_coef,
+        max_grad_norm=p.max_grad_norm,
+        policy_kwargs=policy_kwargs,
+        tensorboard_log=tensorboard_log,
+        seed=cfg.seed,
+        device="cpu",
+        verbose=0,
+    )
+
+
+def _copy_stats(dst, src) -> None:
+    """Copy ``VecNormalize`` running statistics (init-from); keys must match."""
+    import copy
+
+    if isinstance(dst.obs_rms, dict) and isinstance(src.obs_rms, dict):
+        if set(dst.obs_rms) != set(src.obs_rms):
+            raise CheckpointError(
+                f"init-from: normalised keys differ: {sorted(src.obs_rms)} vs {sorted(dst.obs_rms)}"
+            )
+    dst.obs_rms = copy.deepcopy(src.obs_rms)
+    dst.ret_rms = copy.deepcopy(src.ret_rms)
+
+
+def write_config(run_dir: Path, cfg: TrainConfig, extra: dict[str, Any] | None = None) -> None:
+    d = cfg.to_dict()
+    if extra:
+        d = {**d, **extra}
+    with open(run_dir / "config.json", "w") as fh:
+        json.dump(d, fh, indent=1)
+
+
+def read_config(run_dir: str | Path) -> TrainConfig:
+    """The :class:`TrainConfig` of ``run_dir/config.json`` (extra keys such as
+    ``init_from`` are ignored)."""
+    p = Path(run_dir) / "config.json"
+    try:
+        with open(p) as fh:
+            d = json.load(fh)
+        d = {k: v for k, v in d.items() if k not in ("init_from",)}
+        return TrainConfig.from_dict(d)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"cannot read the run config {p}: {exc}") from exc
+
+
+def train(
+    cfg: TrainConfig,
+    run_dir: str | Path,
+    *,
+    resume: bool = False,
+    init_from: str | Path | None = None,
+    progress: bool = False,
+) -> TrainResult:
+    """Train (or continue) the run in ``run_dir``; see the module docstring.
+
+    Args:
+        cfg: the run config. With ``resume`` it must equal the saved one except for
+            ``total_steps`` / ``n_envs`` / ``checkpoint_minutes`` (the budget may grow).
+        run_dir: the run directory (created).
+        resume: continue from the newest checkpoint in ``run_dir`` (start fresh if none).
+        init_from: a checkpoint (run dir, checkpoint dir or ``model.zip``) whose policy
+            weights and normalisation statistics initialise a new run.
+        progress: show a progress bar (stderr).
+
+    Raises:
+        ValueError: ``run_dir`` already holds a run and neither ``resume`` is set, or the
+            config differs from the saved one on resume.
+        CheckpointError: ``init_from`` is unusable or incompatible.
+    """
+    import torch
+    from stable_baselines3.common.utils import set_random_seed
+
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if resume and init_from is not None:
+        raise ValueError("use either resume or init_from, not both")
+    latest: CheckpointInfo | None = find_latest(run_dir) if resume else None
+    if resume:
+        if (run_dir / "config.json").exists():
+            saved = read_config(run_dir)
+            keep = {"total_steps", "n_envs", "checkpoint_minutes", "keep_checkpoints", "version"}
+            a = {k: v for k, v in saved.to_dict().items() if k not in keep}
+            b = {k: v for k, v in cfg.to_dict().items() if k not in keep}
+            if a != b:
+                diff = sorted(k for k in a if a[k] != b.get(k))
+                raise ValueError(f"--resume: the config differs from {run_dir}/config.json in "
+                                 f"{diff}; resume with the saved settings")
+        if latest is None:
+            log.warning("no checkpoint in %s: starting from scratch", run_dir)
+    elif find_latest(run_dir) is not None or (run_dir / "monitor.csv").exists():
+        raise ValueError(f"{run_dir} already holds a run; use --resume or another --out")
+
+    torch.set_num_threads(1)
+    set_random_seed(cfg.seed)
+    extra = {"init_from": str(init_from)} if init_from is not None else None
+    if latest is not None and (run_dir / "config.json").exists():
+        with open(run_dir / "config.json") as fh:
+            old = json.load(fh)
+        if old.get("init_from"):
+            extra = {"init_from": old["init_from"]}
+    write_config(run_dir, cfg, extra)
+
+    venv = make_vec_env(cfg)
+    tb = str(run_dir / "tb")
+    monitor_path = run_dir / "monitor.csv"
+    try:
+        if latest is not None:
+            vn = load_vecnormalize(latest.vecnormalize_path, venv) \
+                if latest.vecnormalize_path.exists() else _wrap_vecnormalize(venv, cfg)
+            vn.training = True
+            model = load_ppo(latest.model_path, env=vn)
+            model.tensorboard_log = tb
+            wall_offset = latest.wall_seconds
+            n_rows = truncate_monitor(monitor_path, latest.num_timesteps)
+            rows = read_monitor(monitor_path) if monitor_path.exists() else []
+            episode_offset = (rows[-1]["episode"] + 1) if rows else n_rows
+            log.info("resuming %s from %s at %d steps", run_dir, latest.path,
+                     latest.num_timesteps)
+        else:
+            vn = _wrap_vecnormalize(venv, cfg)
+            model = build_model(cfg, vn, tensorboard_log=tb)
+            wall_offset, episode_offset = 0.0, 0
+            if monitor_path.exists():
+                monitor_path.unlink()  # resume without a checkpoint: nothing to keep
+            if init_from is not None:
+                src = resolve_checkpoint(init_from)
+                src_model = load_ppo(src.model_path)
+                check_compatible(src_model, vn.observation_space, vn.action_space,
+                                 f"--init-from {init_from}")
+                model.policy.load_state_dict(src_model.policy.state_dict())
+                if src.vecnormalize_path.exists():
+                    _copy_stats(vn, load_vecnormalize(src.vecnormalize_path))
+                log.info("initialised policy from %s (%d steps)", src.path, src.num_timesteps)
+
+        stop = StopFlag().install()
+        monitor = MonitorCallback(monitor_path, episode_offset, wall_offset)
+        ckpt = CheckpointCallback(run_dir, cfg, cfg.checkpoint_minutes, cfg.keep_checkpoints,
+                                  lambda: monitor.wall_seconds, stop)
+        timing = TimingCallback()
+        callbacks = [monitor, ckpt, timing]
+        if progress:
+            callbacks.append(ProgressCallback(cfg.total_steps, monitor))
+        remaining = cfg.total_steps - model.num_timesteps
+        start_steps = model.num_timesteps
+        t0 = time.perf_counter()
+        interrupted = False
+        if remaining > 0:
+            try:
+                model.learn(total_timesteps=remaining, callback=callbacks,
+                            reset_num_timesteps=latest is None, tb_log_name="PPO",
+                            progress_bar=False)
+            except (KeyboardInterrupt, EOFError, BrokenPipeError, ConnectionError) as exc:
+                log.warning("training interrupted (%s)", type(exc).__name__)
+                interrupted = True
+                monitor._on_training_end()
+                timing._on_training_end()
+            finally:
+                stop.uninstall()
+        wall = time.perf_counter() - t0
+        interrupted = interrupted or stop.requested
+        session_steps = model.num_timesteps - start_steps
+        total_wall = wall_offset + wall
+        if interrupted:
+            final = save_checkpoint(model, vn, run_dir / "checkpoints" /
+                                    f"step_{model.num_timesteps:09d}", config=cfg,
+                                    kind="interrupt", wall_seconds=total_wall)
+        else:
+            final = save_checkpoint(model, vn, run_dir / "final", config=cfg, kind="final",
+                                    wall_seconds=total_wall)
+        env_timing: list[dict[str, float]] = []
+        if not interrupted:
+            try:
+                env_timing = list(venv.env_method("timing"))
+            except Exception as exc:  # noqa: BLE001 - timing is best effort
+                log.warning("could not read env timing: %s", exc)
+    finally:
+        try:
+            venv.close()
+        except Exception:  # noqa: BLE001 - workers may already be gone after a signal
+            pass
+    sps = session_steps / wall if wall > 0 else math.nan
+    res = TrainResult(
+        run_dir=run_dir,
+        num_timesteps=int(model.num_timesteps),
+        session_steps=int(session_steps),
+        wall_seconds=wall,
+        steps_per_second=sps,
+        rollout_seconds=timing.rollout_seconds,
+        update_seconds=timing.update_seconds,
+        env_timing=env_timing,
+        final_checkpoint=final,
+        interrupted=interrupted,
+        episodes=monitor.episode - episode_offset,
+    )
+    with open(run_dir / "throughput.jsonl", "a") as fh:
+        fh.write(json.dumps({
+            "num_timesteps": res.num_timesteps, "session_steps": res.session_steps,
+            "wall_seconds": round(wall, 3), "steps_per_second": round(sps, 2),
+            "n_envs": cfg.n_envs, "method": cfg.method,
+            "ms_per_step": {k: round(v, 3) for k, v in res.time_split().items()},
+        }) + "\n")
+    return res

@@ -139,10 +139,14 @@ class MonitorCallback(BaseCallback):
         self.logger.record("rollout/sim_failures", self.failures)
         self.logger.record("rollout/davs_fallback_steps", self.fallback_steps)
 
-    def _on_training_end(self) -> None:
+    def close(self) -> None:
+        """Close the CSV (idempotent); also called when training ends or is interrupted."""
         if self._fh is not None:
             self._fh.close()
             self._fh = None
+
+    def _on_training_end(self) -> None:
+        self.close()
 
 
 class CheckpointCallback(BaseCallback):
@@ -231,6 +235,11 @@ class TimingCallback(BaseCallback):
         return True
 
     def _on_training_end(self) -> None:
+        self.finish()
+
+    def finish(self) -> None:
+        """Book the open rollout or update phase (idempotent); also called when training is
+        interrupted, when SB3 does not run its end-of-training hooks."""
         now = time.perf_counter()
         if self._t_end is not None:
             self.update_seconds += now - self._t_end

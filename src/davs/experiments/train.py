@@ -253,27 +253,71 @@ def train(
     from stable_baselines3.common.utils import set_random_seed
 
     run_dir = Path(run_dir)
+    latest = _prepare_run_dir(cfg, run_dir, resume, init_from)
+    torch.set_num_threads(1)
+    set_random_seed(cfg.seed)
+    _write_run_config(run_dir, cfg, init_from, latest)
+    venv = make_vec_env(cfg)
+    try:
+        model, vn, wall_offset, episode_offset = _load_or_build(cfg, venv, run_dir, latest,
+                                                                init_from)
+        session = _learn(cfg, model, run_dir, wall_offset, episode_offset, progress,
+                         resumed=latest is not None)
+        final = _save_end_checkpoint(model, vn, run_dir, cfg, session)
+        env_timing = [] if session.interrupted else _env_timing(venv)
+    finally:
+        try:
+            venv.close()
+        except Exception:  # noqa: BLE001 - workers may already be gone after a signal
+            pass
+    wall = session.wall_seconds
+    sps = session.steps / wall if wall > 0 else math.nan
+    res = TrainResult(
+        run_dir=run_dir,
+        num_timesteps=int(model.num_timesteps),
+        session_steps=int(session.steps),
+        wall_seconds=wall,
+        steps_per_second=sps,
+        rollout_seconds=session.timing.rollout_seconds,
+        update_seconds=session.timing.update_seconds,
+        env_timing=env_timing,
+        final_checkpoint=final,
+        interrupted=session.interrupted,
+        episodes=session.monitor.episode - episode_offset,
+    )
+    _append_throughput(run_dir, cfg, res)
+    return res
+
+
+def _prepare_run_dir(cfg: TrainConfig, run_dir: Path, resume: bool,
+                     init_from: str | Path | None) -> CheckpointInfo | None:
+    """Create ``run_dir`` and check that the request fits what it holds; returns the
+    checkpoint to resume from (None: a new run)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     if resume and init_from is not None:
         raise ValueError("use either resume or init_from, not both")
-    latest: CheckpointInfo | None = find_latest(run_dir) if resume else None
-    if resume:
-        if (run_dir / "config.json").exists():
-            saved = read_config(run_dir)
-            keep = {"total_steps", "n_envs", "checkpoint_minutes", "keep_checkpoints", "version"}
-            a = {k: v for k, v in saved.to_dict().items() if k not in keep}
-            b = {k: v for k, v in cfg.to_dict().items() if k not in keep}
-            if a != b:
-                diff = sorted(k for k in a if a[k] != b.get(k))
-                raise ValueError(f"--resume: the config differs from {run_dir}/config.json in "
-                                 f"{diff}; resume with the saved settings")
-        if latest is None:
-            log.warning("no checkpoint in %s: starting from scratch", run_dir)
-    elif find_latest(run_dir) is not None or (run_dir / "monitor.csv").exists():
-        raise ValueError(f"{run_dir} already holds a run; use --resume or another --out")
+    if not resume:
+        if find_latest(run_dir) is not None or (run_dir / "monitor.csv").exists():
+            raise ValueError(f"{run_dir} already holds a run; use --resume or another --out")
+        return None
+    if (run_dir / "config.json").exists():
+        saved = read_config(run_dir)
+        keep = {"total_steps", "n_envs", "checkpoint_minutes", "keep_checkpoints", "version"}
+        a = {k: v for k, v in saved.to_dict().items() if k not in keep}
+        b = {k: v for k, v in cfg.to_dict().items() if k not in keep}
+        if a != b:
+            diff = sorted(k for k in a if a[k] != b.get(k))
+            raise ValueError(f"--resume: the config differs from {run_dir}/config.json in "
+                             f"{diff}; resume with the saved settings")
+    latest = find_latest(run_dir)
+    if latest is None:
+        log.warning("no checkpoint in %s: starting from scratch", run_dir)
+    return latest
 
-    torch.set_num_threads(1)
-    set_random_seed(cfg.seed)
+
+def _write_run_config(run_dir: Path, cfg: TrainConfig, init_from: str | Path | None,
+                      latest: CheckpointInfo | None) -> None:
+    """Write ``config.json``, keeping a resumed run's ``init_from``."""
     extra = {"init_from": str(init_from)} if init_from is not None else None
     if latest is not None and (run_dir / "config.json").exists():
         with open(run_dir / "config.json") as fh:
@@ -282,103 +326,112 @@ def train(
             extra = {"init_from": old["init_from"]}
     write_config(run_dir, cfg, extra)
 
-    venv = make_vec_env(cfg)
+
+def _load_or_build(cfg: TrainConfig, venv, run_dir: Path, latest: CheckpointInfo | None,
+                   init_from: str | Path | None):
+    """The model and its ``VecNormalize``: loaded from ``latest``, or new (optionally
+    initialised from ``init_from``). Returns ``(model, vn, wall_offset, episode_offset)``."""
     tb = str(run_dir / "tb")
     monitor_path = run_dir / "monitor.csv"
-    try:
-        if latest is not None:
-            vn = load_vecnormalize(latest.vecnormalize_path, venv) \
-                if latest.vecnormalize_path.exists() else _wrap_vecnormalize(venv, cfg)
-            vn.training = True
-            model = load_ppo(latest.model_path, env=vn)
-            model.tensorboard_log = tb
-            wall_offset = latest.wall_seconds
-            n_rows = truncate_monitor(monitor_path, latest.num_timesteps)
-            rows = read_monitor(monitor_path) if monitor_path.exists() else []
-            episode_offset = (rows[-1]["episode"] + 1) if rows else n_rows
-            log.info("resuming %s from %s at %d steps", run_dir, latest.path,
-                     latest.num_timesteps)
-        else:
-            vn = _wrap_vecnormalize(venv, cfg)
-            model = build_model(cfg, vn, tensorboard_log=tb)
-            wall_offset, episode_offset = 0.0, 0
-            if monitor_path.exists():
-                monitor_path.unlink()  # resume without a checkpoint: nothing to keep
-            if init_from is not None:
-                src = resolve_checkpoint(init_from)
-                src_model = load_ppo(src.model_path)
-                check_compatible(src_model, vn.observation_space, vn.action_space,
-                                 f"--init-from {init_from}")
-                model.policy.load_state_dict(src_model.policy.state_dict())
-                if src.vecnormalize_path.exists():
-                    _copy_stats(vn, load_vecnormalize(src.vecnormalize_path))
-                log.info("initialised policy from %s (%d steps)", src.path, src.num_timesteps)
+    if latest is not None:
+        vn = load_vecnormalize(latest.vecnormalize_path, venv) \
+            if latest.vecnormalize_path.exists() else _wrap_vecnormalize(venv, cfg)
+        vn.training = True
+        model = load_ppo(latest.model_path, env=vn)
+        model.tensorboard_log = tb
+        n_rows = truncate_monitor(monitor_path, latest.num_timesteps)
+        rows = read_monitor(monitor_path) if monitor_path.exists() else []
+        episode_offset = (rows[-1]["episode"] + 1) if rows else n_rows
+        log.info("resuming %s from %s at %d steps", run_dir, latest.path,
+                 latest.num_timesteps)
+        return model, vn, latest.wall_seconds, episode_offset
+    vn = _wrap_vecnormalize(venv, cfg)
+    model = build_model(cfg, vn, tensorboard_log=tb)
+    if monitor_path.exists():
+        monitor_path.unlink()  # resume without a checkpoint: nothing to keep
+    if init_from is not None:
+        src = resolve_checkpoint(init_from)
+        src_model = load_ppo(src.model_path)
+        check_compatible(src_model, vn.observation_space, vn.action_space,
+                         f"--init-from {init_from}")
+        model.policy.load_state_dict(src_model.policy.state_dict())
+        if src.vecnormalize_path.exists():
+            _copy_stats(vn, load_vecnormalize(src.vecnormalize_path))
+        log.info("initialised policy from %s (%d steps)", src.path, src.num_timesteps)
+    return model, vn, 0.0, 0
 
-        stop = StopFlag().install()
-        monitor = MonitorCallback(monitor_path, episode_offset, wall_offset)
-        ckpt = CheckpointCallback(run_dir, cfg, cfg.checkpoint_minutes, cfg.keep_checkpoints,
-                                  lambda: monitor.wall_seconds, stop)
-        timing = TimingCallback()
-        callbacks = [monitor, ckpt, timing]
-        if progress:
-            callbacks.append(ProgressCallback(cfg.total_steps, monitor))
-        remaining = cfg.total_steps - model.num_timesteps
-        start_steps = model.num_timesteps
-        t0 = time.perf_counter()
-        interrupted = False
-        if remaining > 0:
-            try:
-                model.learn(total_timesteps=remaining, callback=callbacks,
-                            reset_num_timesteps=latest is None, tb_log_name="PPO",
-                            progress_bar=False)
-            except (KeyboardInterrupt, EOFError, BrokenPipeError, ConnectionError) as exc:
-                log.warning("training interrupted (%s)", type(exc).__name__)
-                interrupted = True
-                monitor._on_training_end()
-                timing._on_training_end()
-            finally:
-                stop.uninstall()
-        wall = time.perf_counter() - t0
-        interrupted = interrupted or stop.requested
-        session_steps = model.num_timesteps - start_steps
-        total_wall = wall_offset + wall
-        if interrupted:
-            final = save_checkpoint(model, vn, run_dir / "checkpoints" /
-                                    f"step_{model.num_timesteps:09d}", config=cfg,
-                                    kind="interrupt", wall_seconds=total_wall)
-        else:
-            final = save_checkpoint(model, vn, run_dir / "final", config=cfg, kind="final",
-                                    wall_seconds=total_wall)
-        env_timing: list[dict[str, float]] = []
-        if not interrupted:
-            try:
-                env_timing = list(venv.env_method("timing"))
-            except Exception as exc:  # noqa: BLE001 - timing is best effort
-                log.warning("could not read env timing: %s", exc)
-    finally:
+
+@dataclass
+class _Session:
+    """What one call of ``model.learn`` did."""
+
+    monitor: MonitorCallback
+    timing: TimingCallback
+    steps: int
+    wall_seconds: float
+    total_wall_seconds: float
+    interrupted: bool
+
+
+def _learn(cfg: TrainConfig, model, run_dir: Path, wall_offset: float, episode_offset: int,
+           progress: bool, resumed: bool) -> _Session:
+    """Run PPO to the step budget with the monitor, checkpoint, timing (and progress)
+    callbacks; a signal (``StopFlag``) or a broken worker ends it as interrupted."""
+    stop = StopFlag().install()
+    monitor = MonitorCallback(run_dir / "monitor.csv", episode_offset, wall_offset)
+    ckpt = CheckpointCallback(run_dir, cfg, cfg.checkpoint_minutes, cfg.keep_checkpoints,
+                              lambda: monitor.wall_seconds, stop)
+    timing = TimingCallback()
+    callbacks = [monitor, ckpt, timing]
+    if progress:
+        callbacks.append(ProgressCallback(cfg.total_steps, monitor))
+    remaining = cfg.total_steps - model.num_timesteps
+    start_steps = model.num_timesteps
+    t0 = time.perf_counter()
+    interrupted = False
+    if remaining > 0:
         try:
-            venv.close()
-        except Exception:  # noqa: BLE001 - workers may already be gone after a signal
-            pass
-    sps = session_steps / wall if wall > 0 else math.nan
-    res = TrainResult(
-        run_dir=run_dir,
-        num_timesteps=int(model.num_timesteps),
-        session_steps=int(session_steps),
-        wall_seconds=wall,
-        steps_per_second=sps,
-        rollout_seconds=timing.rollout_seconds,
-        update_seconds=timing.update_seconds,
-        env_timing=env_timing,
-        final_checkpoint=final,
-        interrupted=interrupted,
-        episodes=monitor.episode - episode_offset,
-    )
+            model.learn(total_timesteps=remaining, callback=callbacks,
+                        reset_num_timesteps=not resumed, tb_log_name="PPO",
+                        progress_bar=False)
+        except (KeyboardInterrupt, EOFError, BrokenPipeError, ConnectionError) as exc:
+            log.warning("training interrupted (%s)", type(exc).__name__)
+            interrupted = True
+            # SB3 skips its end-of-training hooks when learn() raises.
+            monitor.close()
+            timing.finish()
+        finally:
+            stop.uninstall()
+    wall = time.perf_counter() - t0
+    return _Session(monitor, timing, model.num_timesteps - start_steps, wall,
+                    wall_offset + wall, interrupted or stop.requested)
+
+
+def _save_end_checkpoint(model, vn, run_dir: Path, cfg: TrainConfig,
+                         session: _Session) -> Path:
+    """``final/`` after a finished run; a periodic-style checkpoint after an interrupt."""
+    if session.interrupted:
+        return save_checkpoint(model, vn, run_dir / "checkpoints" /
+                               f"step_{model.num_timesteps:09d}", config=cfg,
+                               kind="interrupt", wall_seconds=session.total_wall_seconds)
+    return save_checkpoint(model, vn, run_dir / "final", config=cfg, kind="final",
+                           wall_seconds=session.total_wall_seconds)
+
+
+def _env_timing(venv) -> list[dict[str, float]]:
+    try:
+        return list(venv.env_method("timing"))
+    except Exception as exc:  # noqa: BLE001 - timing is best effort
+        log.warning("could not read env timing: %s", exc)
+        return []
+
+
+def _append_throughput(run_dir: Path, cfg: TrainConfig, res: TrainResult) -> None:
     with open(run_dir / "throughput.jsonl", "a") as fh:
         fh.write(json.dumps({
             "num_timesteps": res.num_timesteps, "session_steps": res.session_steps,
-            "wall_seconds": round(wall, 3), "steps_per_second": round(sps, 2),
+            "wall_seconds": round(res.wall_seconds, 3),
+            "steps_per_second": round(res.steps_per_second, 2),
             "n_envs": cfg.n_envs, "method": cfg.method,
             "ms_per_step": {k: round(v, 3) for k, v in res.time_split().items()},
         }) + "\n")
-    return res

@@ -207,8 +207,12 @@ def test_subproc_training_sigterm_then_resume(tmp_path):
     assert p.returncode == 130, err
     ck = find_latest(out)
     assert ck is not None and ck.kind == "interrupt" and 0 < ck.num_timesteps < 4000
+    # The stop waits for the rollout under way (64 steps x 2 workers) and its update: the
+    # checkpoint sits on a rollout boundary, so no collected step is lost or counted twice.
+    assert ck.num_timesteps % 128 == 0
     rc = subprocess.run(cmd[:-1] + ["--resume", "--steps", str(ck.num_timesteps + 256),
                                     "--no-progress"], capture_output=True, text=True,
                         env={**os.environ}, timeout=300)
     assert rc.returncode == 0, rc.stderr
-    assert read_checkpoint(out / "final").num_timesteps >= ck.num_timesteps + 256
+    # exactly what an uninterrupted run with this budget ends at
+    assert read_checkpoint(out / "final").num_timesteps == ck.num_timesteps + 256

@@ -154,6 +154,11 @@ class CheckpointCallback(BaseCallback):
     saved policy has been updated with every sample counted in ``num_timesteps``), and stop
     training when ``stop`` is set.
 
+    A stop is exact: the rollout under way is finished and trained on, then the checkpoint
+    is saved at the next rollout's start (:attr:`stop_checkpoint`), and training stops at
+    that rollout's first step. Resuming from it continues the same sequence of rollouts as
+    an uninterrupted run: no collected step is dropped or counted twice.
+
     Args:
         run_dir: the run directory (checkpoints go to ``run_dir/checkpoints/step_N``).
         config: the run's config (stored in each checkpoint's ``meta.json``).
@@ -174,6 +179,10 @@ class CheckpointCallback(BaseCallback):
         self.stop = stop
         self._last = time.perf_counter()
         self.saved: list[Path] = []
+        #: the checkpoint saved at the rollout boundary after a stop request (None: none)
+        self.stop_checkpoint: Path | None = None
+        #: ``num_timesteps`` of :attr:`stop_checkpoint`
+        self.stop_timesteps: int | None = None
 
     def save(self, kind: str = "periodic") -> Path:
         d = self.run_dir / "checkpoints" / f"step_{self.model.num_timesteps:09d}"
@@ -188,11 +197,17 @@ class CheckpointCallback(BaseCallback):
         self._last = time.perf_counter()
 
     def _on_rollout_start(self) -> None:
+        if self.stop is not None and self.stop.requested:
+            if self.stop_checkpoint is None:
+                self.stop_timesteps = int(self.model.num_timesteps)
+                self.stop_checkpoint = self.save(kind="interrupt")
+            return
         if time.perf_counter() - self._last >= self.interval and self.model.num_timesteps > 0:
             self.save()
 
     def _on_step(self) -> bool:
-        return not (self.stop is not None and self.stop.requested)
+        # Go on to the rollout boundary; stop at the first step after the boundary save.
+        return self.stop_checkpoint is None
 
 
 class TimingCallback(BaseCallback):

@@ -274,7 +274,7 @@ def train(
     sps = session.steps / wall if wall > 0 else math.nan
     res = TrainResult(
         run_dir=run_dir,
-        num_timesteps=int(model.num_timesteps),
+        num_timesteps=int(session.end_timesteps),
         session_steps=int(session.steps),
         wall_seconds=wall,
         steps_per_second=sps,
@@ -371,6 +371,10 @@ class _Session:
     wall_seconds: float
     total_wall_seconds: float
     interrupted: bool
+    #: the checkpoint saved at the rollout boundary after a stop request
+    stop_checkpoint: Path | None = None
+    #: the model's step count at the end (that of ``stop_checkpoint`` if there is one)
+    end_timesteps: int = 0
 
 
 def _learn(cfg: TrainConfig, model, run_dir: Path, wall_offset: float, episode_offset: int,
@@ -403,13 +407,19 @@ def _learn(cfg: TrainConfig, model, run_dir: Path, wall_offset: float, episode_o
         finally:
             stop.uninstall()
     wall = time.perf_counter() - t0
-    return _Session(monitor, timing, model.num_timesteps - start_steps, wall,
-                    wall_offset + wall, interrupted or stop.requested)
+    # After an exact stop the model has taken one more (discarded) step than it saved.
+    end_steps = ckpt.stop_timesteps if ckpt.stop_timesteps is not None else model.num_timesteps
+    return _Session(monitor, timing, end_steps - start_steps, wall, wall_offset + wall,
+                    interrupted or stop.requested, ckpt.stop_checkpoint, end_steps)
 
 
 def _save_end_checkpoint(model, vn, run_dir: Path, cfg: TrainConfig,
                          session: _Session) -> Path:
-    """``final/`` after a finished run; a periodic-style checkpoint after an interrupt."""
+    """``final/`` after a finished run; after an interrupt, the checkpoint saved at the
+    rollout boundary (exact resume) or, if training ended before one (a second signal, a
+    broken worker), one saved where it stands."""
+    if session.stop_checkpoint is not None:
+        return session.stop_checkpoint
     if session.interrupted:
         return save_checkpoint(model, vn, run_dir / "checkpoints" /
                                f"step_{model.num_timesteps:09d}", config=cfg,

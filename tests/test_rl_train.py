@@ -216,3 +216,41 @@ def test_subproc_training_sigterm_then_resume(tmp_path):
     assert rc.returncode == 0, rc.stderr
     # exactly what an uninterrupted run with this budget ends at
     assert read_checkpoint(out / "final").num_timesteps == ck.num_timesteps + 256
+
+
+def test_extending_a_finished_run_resumes_the_full_state(tmp_path, caplog):
+    import zipfile
+
+    from davs.experiments.checkpoint import list_checkpoints
+
+    out = tmp_path / "run"
+    train(tiny_cfg("ppo", steps=64), out)
+    best = find_latest(out)
+    # the full state beside the slim final, at the same step count, is the one to resume
+    assert best.num_timesteps == 64 and best.kind != "final" and best.path.parent.name == \
+        "checkpoints"
+    with zipfile.ZipFile(best.model_path) as z:
+        full = {i.filename: i.file_size for i in z.infolist()}
+    assert full["policy.optimizer.pth"] > 0.5 * full["policy.pth"]  # Adam's moments kept
+    assert [c.kind for c in list_checkpoints(out)][-1] == "final"
+    # a torn save and a corrupt newest checkpoint: cleaned, and the previous one is used
+    (out / "checkpoints" / "step_000000099.tmp").mkdir()
+    best.model_path.write_bytes(b"not a zip")
+    with caplog.at_level("WARNING"):
+        res = train(tiny_cfg("ppo", steps=128), out, resume=True)
+    assert res.num_timesteps == 128 and read_checkpoint(out / "final").num_timesteps == 128
+    assert not (out / "checkpoints" / "step_000000099.tmp").exists()
+    text = caplog.text
+    assert "torn checkpoint" in text and "trying the previous checkpoint" in text
+    assert "slim" in text  # it fell back to the slim final/, and says so
+
+
+def test_cli_resume_keeps_the_saved_workers_and_interval(tmp_path, capsys):
+    out = tmp_path / "cli"
+    base = ["train", "--method", "ppo", "--image-size", "36", "--n-steps", "32",
+            "--out", str(out), "--no-progress"]
+    assert main(base + ["--steps", "32", "--n-envs", "1", "--checkpoint-minutes", "7"]) == 0
+    assert main(base + ["--steps", "64", "--resume"]) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert (cfg["n_envs"], cfg["checkpoint_minutes"], cfg["total_steps"]) == (1, 7.0, 64)
+    capsys.readouterr()

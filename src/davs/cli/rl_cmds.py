@@ -62,28 +62,30 @@ def _train(args: argparse.Namespace) -> int:
     try:
         if args.resume and os.path.exists(os.path.join(args.out, "config.json")):
             saved = read_config(args.out)
-            changes = {"n_envs": args.n_envs, "checkpoint_minutes": args.checkpoint_minutes}
-            if args.steps is not None:
-                changes["total_steps"] = args.steps
-            cfg = saved.replace(**changes)
+            # Only what is given again changes: the run keeps its workers and interval.
+            given = {"n_envs": args.n_envs, "checkpoint_minutes": args.checkpoint_minutes,
+                     "total_steps": args.steps}
+            cfg = saved.replace(**{k: v for k, v in given.items() if v is not None})
         else:
             env_kwargs = {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth,
                           "dynamics": args.dynamics, "shape": args.shape,
                           "image_size": args.image_size}
+            given = {"total_steps": args.steps, "n_envs": args.n_envs,
+                     "checkpoint_minutes": args.checkpoint_minutes}
+            given = {k: v for k, v in given.items() if v is not None}
             ppo = PPOConfig()
             if args.n_steps:
+                n_envs = given.get("n_envs", TrainConfig().n_envs)
                 ppo = PPOConfig(n_steps=args.n_steps,
-                                batch_size=min(ppo.batch_size, args.n_steps * args.n_envs))
+                                batch_size=min(ppo.batch_size, args.n_steps * n_envs))
             cfg = TrainConfig(
                 env_id=args.env,
                 env=CubeBagConfig.for_env(args.env, **env_kwargs),
                 method=args.method,
                 omega=args.omega,
                 seed=args.seed,
-                total_steps=args.steps if args.steps is not None else 300_000,
-                n_envs=args.n_envs,
-                checkpoint_minutes=args.checkpoint_minutes,
                 ppo=ppo,
+                **given,
             )
         print(f"training {cfg.method}" + (f" (omega={cfg.omega:g})" if cfg.omega is not None
                                           else "")
@@ -195,7 +197,7 @@ def _add_env_options(p: argparse.ArgumentParser, default_none: bool) -> None:
 
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
-    from davs.experiments.config import METHODS, SCRIPTED_POLICIES
+    from davs.experiments.config import METHODS, SCRIPTED_POLICIES, TrainConfig
 
     t = sub.add_parser("train", help="train a method with PPO (checkpoints, TensorBoard, CSV)")
     t.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
@@ -203,13 +205,18 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     t.add_argument("--method", default="davs", choices=METHODS)
     t.add_argument("--omega", type=float, default=1.0, help="DAVS sector parameter in [0, 1]")
     t.add_argument("--steps", type=int_at_least(1), default=None,
-                   help="total env-step budget (default 300000; with --resume: the saved one)")
+                   help=f"total env-step budget (default {TrainConfig().total_steps}; with "
+                        f"--resume: the saved one)")
     t.add_argument("--seed", type=int_at_least(0), default=0, help="training seed")
     t.add_argument("--out", type=out_dir, required=True, help="run folder")
     t.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     t.add_argument("--init-from", help="checkpoint whose policy initialises this run")
-    t.add_argument("--n-envs", type=int_at_least(1), default=2, help="env worker processes")
-    t.add_argument("--checkpoint-minutes", type=float, default=3.0)
+    t.add_argument("--n-envs", type=int_at_least(1), default=None,
+                   help=f"env worker processes (default {TrainConfig().n_envs}; with --resume: "
+                        f"the saved number)")
+    t.add_argument("--checkpoint-minutes", type=float, default=None,
+                   help=f"minutes between checkpoints (default "
+                        f"{TrainConfig().checkpoint_minutes:g}; with --resume: the saved value)")
     t.add_argument("--image-size", type=int, default=64)
     t.add_argument("--n-steps", type=int_at_least(1), default=None,
                    help="PPO rollout length per worker")

@@ -39,7 +39,9 @@ __all__ = [
     "CheckpointError",
     "CheckpointInfo",
     "check_compatible",
+    "clean_torn",
     "find_latest",
+    "list_checkpoints",
     "load_ppo",
     "load_vecnormalize",
     "read_checkpoint",
@@ -194,23 +196,35 @@ def _candidates(run_dir: Path) -> list[Path]:
     return out
 
 
-def find_latest(run_dir: str | Path) -> CheckpointInfo | None:
-    """The complete checkpoint of ``run_dir`` with the most timesteps (None if there is none).
-
-    Ties prefer ``final`` over periodic checkpoints. Incomplete or corrupt ones are skipped
-    with a warning.
-    """
-    best: CheckpointInfo | None = None
+def list_checkpoints(run_dir: str | Path) -> list[CheckpointInfo]:
+    """The complete checkpoints of ``run_dir``, best first: most timesteps, and at equal
+    timesteps a full-state checkpoint (with Adam's moments, under ``checkpoints/``) before
+    the slim ``final/``. Incomplete or corrupt ones are skipped with a warning."""
+    found = []
     for p in _candidates(Path(run_dir)):
         try:
-            info = read_checkpoint(p)
+            found.append(read_checkpoint(p))
         except CheckpointError as exc:
             log.warning("skipping checkpoint %s: %s", p, exc)
-            continue
-        rank = (info.num_timesteps, info.kind == "final")
-        if best is None or rank > (best.num_timesteps, best.kind == "final"):
-            best = info
-    return best
+    return sorted(found, key=lambda c: (c.num_timesteps, c.kind != "final"), reverse=True)
+
+
+def find_latest(run_dir: str | Path) -> CheckpointInfo | None:
+    """The first of :func:`list_checkpoints` (None if there is none)."""
+    found = list_checkpoints(run_dir)
+    return found[0] if found else None
+
+
+def clean_torn(run_dir: str | Path) -> list[Path]:
+    """Delete the ``*.tmp`` / ``*.old`` folders an interrupted save leaves behind; returns
+    them."""
+    run_dir = Path(run_dir)
+    torn = [p for folder in (run_dir, run_dir / "checkpoints") if folder.is_dir()
+            for p in folder.iterdir() if p.is_dir() and p.name.endswith((".tmp", ".old"))]
+    for p in torn:
+        shutil.rmtree(p, ignore_errors=True)
+        log.warning("removed a torn checkpoint folder %s", p)
+    return torn
 
 
 def resolve_checkpoint(path: str | Path) -> CheckpointInfo:

@@ -38,9 +38,12 @@ from davs.experiments.checkpoint import (
     CheckpointError,
     CheckpointInfo,
     check_compatible,
+    clean_torn,
     find_latest,
+    list_checkpoints,
     load_ppo,
     load_vecnormalize,
+    prune_checkpoints,
     resolve_checkpoint,
     save_checkpoint,
 )
@@ -309,6 +312,7 @@ def _prepare_run_dir(cfg: TrainConfig, run_dir: Path, resume: bool,
             diff = sorted(k for k in a if a[k] != b.get(k))
             raise ValueError(f"--resume: the config differs from {run_dir}/config.json in "
                              f"{diff}; resume with the saved settings")
+    clean_torn(run_dir)
     latest = find_latest(run_dir)
     if latest is None:
         log.warning("no checkpoint in %s: starting from scratch", run_dir)
@@ -334,10 +338,25 @@ def _load_or_build(cfg: TrainConfig, venv, run_dir: Path, latest: CheckpointInfo
     tb = str(run_dir / "tb")
     monitor_path = run_dir / "monitor.csv"
     if latest is not None:
-        vn = load_vecnormalize(latest.vecnormalize_path, venv) \
-            if latest.vecnormalize_path.exists() else _wrap_vecnormalize(venv, cfg)
+        model = vn = None
+        # The newest checkpoint first; a corrupt one falls back to the previous intact one.
+        for ck in [latest] + [c for c in list_checkpoints(run_dir) if c.path != latest.path]:
+            try:
+                vn = load_vecnormalize(ck.vecnormalize_path, venv) \
+                    if ck.vecnormalize_path.exists() else _wrap_vecnormalize(venv, cfg)
+                model = load_ppo(ck.model_path, env=vn)
+            except CheckpointError as exc:
+                log.warning("cannot resume from %s (%s); trying the previous checkpoint",
+                            ck.path, exc)
+                continue
+            latest = ck
+            break
+        if model is None:
+            raise CheckpointError(f"--resume: no checkpoint in {run_dir} can be loaded")
+        if latest.kind == "final":
+            log.warning("resuming from the slim %s: it holds no Adam moments, so the "
+                        "optimiser restarts", latest.path)
         vn.training = True
-        model = load_ppo(latest.model_path, env=vn)
         model.tensorboard_log = tb
         n_rows = truncate_monitor(monitor_path, latest.num_timesteps)
         rows = read_monitor(monitor_path) if monitor_path.exists() else []
@@ -424,6 +443,11 @@ def _save_end_checkpoint(model, vn, run_dir: Path, cfg: TrainConfig,
         return save_checkpoint(model, vn, run_dir / "checkpoints" /
                                f"step_{model.num_timesteps:09d}", config=cfg,
                                kind="interrupt", wall_seconds=session.total_wall_seconds)
+    # The full state (Adam's moments included) for extending the run with --resume, beside
+    # the slim final/ that is small enough to commit.
+    save_checkpoint(model, vn, run_dir / "checkpoints" / f"step_{model.num_timesteps:09d}",
+                    config=cfg, kind="periodic", wall_seconds=session.total_wall_seconds)
+    prune_checkpoints(run_dir, cfg.keep_checkpoints)
     return save_checkpoint(model, vn, run_dir / "final", config=cfg, kind="final",
                            wall_seconds=session.total_wall_seconds)
 

@@ -22,6 +22,7 @@ import davs  # noqa: F401 - registers the envs
 from davs.env_specs import ENV_IDS
 from davs.experiments.evaluate import Agent, EvalEpisode, run_episode, summarize
 from davs.methods.scripted import make_scripted
+from davs.viz.media import write_video
 
 __all__ = ["DemoResult", "run_demo"]
 
@@ -37,20 +38,6 @@ class DemoResult:
 
     def summary(self) -> dict[str, Any]:
         return summarize(self.episodes)
-
-
-def _write_video(frames: list[np.ndarray], out_dir: str, fps: int) -> str:
-    import imageio.v2 as imageio
-
-    path = os.path.join(out_dir, "episode0_camera.mp4")
-    try:
-        imageio.mimwrite(path, frames, fps=fps, macro_block_size=1)
-        return path
-    except Exception as exc:  # noqa: BLE001 - no ffmpeg backend: fall back to GIF
-        log.warning("MP4 writing failed (%s); writing a GIF instead", exc)
-        path = os.path.join(out_dir, "episode0_camera.gif")
-        imageio.mimwrite(path, frames, duration=1.0 / fps)
-        return path
 
 
 def _write_filmstrip(frames: list[np.ndarray], out_dir: str, n: int = 6) -> str:
@@ -135,7 +122,8 @@ def run_demo(
     if out_dir is not None:
         os.makedirs(out_dir, exist_ok=True)
         if cam_frames:
-            files["video"] = _write_video(cam_frames, out_dir, fps)
+            files["video"] = str(write_video(cam_frames,
+                                             os.path.join(out_dir, "episode0_camera.mp4"), fps))
             files["filmstrip"] = _write_filmstrip(strip, out_dir)
         path = os.path.join(out_dir, "episodes.json")
         with open(path, "w") as fh:

@@ -26,23 +26,11 @@ from typing import Any
 import numpy as np
 
 from davs.experiments.evaluate import load_agent, run_episode
+from davs.viz.media import write_video
 
 __all__ = ["record_episode"]
 
 log = logging.getLogger(__name__)
-
-
-def _write_video(frames: list[np.ndarray], path: Path, fps: int) -> Path:
-    import imageio.v2 as imageio
-
-    try:
-        imageio.mimwrite(path, frames, fps=fps, macro_block_size=1)
-        return path
-    except Exception as exc:  # noqa: BLE001 - no ffmpeg backend: GIF instead
-        log.warning("MP4 writing failed (%s); writing a GIF instead", exc)
-        gif = path.with_suffix(".gif")
-        imageio.mimwrite(gif, frames, duration=1.0 / fps)
-        return gif
 
 
 def _moves(poses: np.ndarray, max_step: float) -> np.ndarray:
@@ -167,7 +155,7 @@ def record_episode(
     files: dict[str, str] = {}
     stem = f"seed{seed}"
     video = [np.concatenate([c, t], axis=1) for c, t in zip(cams, thirds, strict=True)]
-    files["video"] = str(_write_video(video, out / f"episode_{stem}.mp4", fps))
+    files["video"] = str(write_video(video, out / f"episode_{stem}.mp4", fps))
     pose_arr = np.array(poses)
     moves = _moves(pose_arr, max_step[0])
     idx = np.unique(np.linspace(0, len(cams) - 1, min(frames, len(cams))).round().astype(int))

@@ -40,24 +40,49 @@ class DemoResult:
         return summarize(self.episodes)
 
 
-def _write_filmstrip(frames: list[np.ndarray], out_dir: str, n: int = 6) -> str:
+#: what the colours in the pictures are (the scene's colours, :mod:`davs.sim.scene`)
+LEGEND = (("cube", (0.1, 0.2, 0.9)), ("end-effector", (0.9, 0.2, 0.2)),
+          ("bag and rim", (0.2, 0.6, 0.3)), ("obstacle", (0.55, 0.55, 0.55)))
+
+
+def _stamp(frame: np.ndarray, t: int, success: bool) -> np.ndarray:
+    """The frame with its step count and, once reached, a green SUCCESS, top left."""
+    from PIL import Image, ImageDraw
+
+    img = Image.fromarray(frame)
+    draw = ImageDraw.Draw(img)
+    draw.rectangle([0, 0, 90 if success else 40, 12], fill=(0, 0, 0))
+    draw.text((2, 1), f"t={t}", fill=(255, 255, 255))
+    if success:
+        draw.text((38, 1), "SUCCESS", fill=(60, 220, 60))
+    return np.asarray(img)
+
+
+def _write_filmstrip(frames: list[tuple[np.ndarray, np.ndarray, int, bool]], out_dir: str,
+                     n: int = 6) -> str:
+    """Third-person view over the camera view at ``n`` steps, with the step count, a success
+    marker and a colour legend (the layout of ``davs record``'s filmstrip)."""
     # A bare Figure (no pyplot): library code must not switch the global backend.
     from matplotlib.figure import Figure
+    from matplotlib.patches import Patch
 
     idx = np.unique(np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int))
-    fig = Figure(figsize=(2.2 * len(idx), 4.6))
+    fig = Figure(figsize=(2.2 * len(idx), 4.9))
     axes = fig.subplots(2, len(idx), squeeze=False)
     for j, i in enumerate(idx):
-        cam, third = frames[i]
+        cam, third, t, success = frames[i]
         axes[0, j].imshow(third)
         axes[1, j].imshow(cam)
-        axes[0, j].set_title(f"t = {i}", fontsize=9)
+        axes[0, j].set_title(f"t = {t}" + ("  ✓ success" if success else ""), fontsize=9,
+                             color="green" if success else "black")
         for ax in axes[:, j]:
             ax.set_xticks([])
             ax.set_yticks([])
     axes[0, 0].set_ylabel("third person")
     axes[1, 0].set_ylabel("camera")
-    fig.tight_layout()
+    fig.legend(handles=[Patch(color=c, label=name) for name, c in LEGEND], loc="lower center",
+               ncol=len(LEGEND), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     path = os.path.join(out_dir, "episode0_filmstrip.png")
     fig.savefig(path, dpi=100)
     return path
@@ -96,7 +121,7 @@ def run_demo(
     env = gym.make(env_id, **(env_kwargs or {})).unwrapped
     results: list[EvalEpisode] = []
     cam_frames: list[np.ndarray] = []
-    strip: list[tuple[np.ndarray, np.ndarray]] = []
+    strip: list[tuple[np.ndarray, np.ndarray, int, bool]] = []
     try:
         pol = make_scripted(policy, seed=seed, obstacle=bool(env.config.obstacle),
                             task_version=env.config.task_version)
@@ -107,8 +132,9 @@ def run_demo(
             def on_step(obs: dict, info: dict, action: np.ndarray | None,
                         record: bool = record) -> None:
                 if record:
-                    strip.append((env.camera_rgb(160), env.third_person_rgb(160)))
-                    cam_frames.append(np.concatenate(strip[-1], axis=1))
+                    t, ok = int(info["t"]), bool(info["success"])
+                    strip.append((env.camera_rgb(160), env.third_person_rgb(160), t, ok))
+                    cam_frames.append(_stamp(np.concatenate(strip[-1][:2], axis=1), t, ok))
 
             ep = run_episode(agent, env, seed + k, on_step=on_step)
             results.append(ep)

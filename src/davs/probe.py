@@ -213,7 +213,7 @@ def _open_with_oracle(env, oracle: OraclePolicy, seed: int) -> str | None:
         obs, _, term, trunc, info = env.step(a)
         if info.get("sim_failure"):
             return info["sim_failure"]
-        if oracle._opened_at >= 0:
+        if oracle.opened:
             held += 1
         if held >= HOLD_ACTIONS or term or trunc:
             break

@@ -47,6 +47,13 @@ class OraclePolicy:
     _search_dir: float = field(default=0.0, init=False)
     _last_px: int = field(default=-1, init=False)
 
+    @property
+    def opened(self) -> bool:
+        """The opening move is done (v1: the EE reached its target; v0: after
+        ``open_steps``)."""
+        return self._opened_at >= 0 if self.open_offset is not None else \
+            self._t > self.open_steps
+
     def reset(self, info: dict[str, Any] | None = None) -> None:
         self._t = 0
         self._opened_at = -1

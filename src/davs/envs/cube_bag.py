@@ -428,22 +428,13 @@ class CubeBagEnv(gym.Env):
         timing = dict(self._timing)
         cam.pitch_rad, cam.yaw_rad = math.radians(p_deg), math.radians(y_deg)
         try:
-            frame = self._observe()
-            position = cam.position_world
+            info = self._info(self._observe())
         finally:
             cam.pitch_rad, cam.yaw_rad = saved
             self._timing = timing
-        cfg = self.config
-        return {
-            "success": is_success(frame.vis, cfg.success_cube_fraction, cfg.success_ring_fraction),
-            "cube_pixels": frame.cube_pixels,
-            "cube_fraction": frame.vis.cube_fraction,
-            "ring_fraction": frame.vis.ring_fraction,
-            "ring_visible": frame.vis.ring_visible,
-            "camera_world": position,
-            "pitch_deg": p_deg,
-            "yaw_deg": y_deg,
-        }
+        keys = ("success", "cube_pixels", "cube_fraction", "ring_fraction", "ring_visible",
+                "camera_world")
+        return {**{k: info[k] for k in keys}, "pitch_deg": p_deg, "yaw_deg": y_deg}
 
     # ------------------------------------------------------------------ extras
     def render(self) -> np.ndarray | None:

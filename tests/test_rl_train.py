@@ -254,3 +254,22 @@ def test_cli_resume_keeps_the_saved_workers_and_interval(tmp_path, capsys):
     cfg = json.loads((out / "config.json").read_text())
     assert (cfg["n_envs"], cfg["checkpoint_minutes"], cfg["total_steps"]) == (1, 7.0, 64)
     capsys.readouterr()
+
+
+@pytest.mark.slow
+def test_sigterm_during_set_up_exits_cleanly(tmp_path):
+    """A signal while the workers start: exit 130, no traceback, a checkpoint on a boundary."""
+    out = tmp_path / "early"
+    cmd = [sys.executable, "-m", "davs", "train", "--method", "ppo", "--steps", "2000",
+           "--n-steps", "32", "--n-envs", "2", "--image-size", "36", "--out", str(out),
+           "--no-progress"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / "config.json").exists():
+        time.sleep(0.05)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err
+    ck = find_latest(out)
+    assert ck is not None and ck.num_timesteps % 64 == 0

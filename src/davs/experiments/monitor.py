@@ -59,7 +59,8 @@ class StopFlag:
             raise KeyboardInterrupt
         self.requested = True
         self.signal = signum
-        log.warning("signal %d received: stopping after this step and saving a checkpoint",
+        log.warning("signal %d received: stopping at the next rollout boundary and saving a "
+                    "checkpoint there",
                     signum)
 
     def install(self) -> StopFlag:

@@ -119,7 +119,8 @@ class TrainResult:
 
 def _worker_env(env_id: str, env_kwargs: dict[str, Any], method: str, omega: float | None,
                 gamma: float, in_subprocess: bool):
-    """Env factory run inside each worker: one torch thread, Ctrl-C left to the learner."""
+    """Env factory run inside each worker: one torch thread; Ctrl-C and SIGTERM are left to
+    the learner, which stops the run at a rollout boundary and then closes the workers."""
     if in_subprocess:
         import signal
 
@@ -127,6 +128,7 @@ def _worker_env(env_id: str, env_kwargs: dict[str, Any], method: str, omega: flo
 
         torch.set_num_threads(1)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
     from davs.methods.wrappers import make_env
 
     return make_env(env_id, env_kwargs, method, omega, gamma)
@@ -260,15 +262,23 @@ def train(
     torch.set_num_threads(1)
     set_random_seed(cfg.seed)
     _write_run_config(run_dir, cfg, init_from, latest)
-    venv = make_vec_env(cfg)
+    # Installed before the workers start: a signal during set-up stops the run cleanly at
+    # its first rollout boundary (exit 130) instead of killing it half-built.
+    stop = StopFlag().install()
+    try:
+        venv = make_vec_env(cfg)
+    except BaseException:
+        stop.uninstall()
+        raise
     try:
         model, vn, wall_offset, episode_offset = _load_or_build(cfg, venv, run_dir, latest,
                                                                 init_from)
         session = _learn(cfg, model, run_dir, wall_offset, episode_offset, progress,
-                         resumed=latest is not None)
+                         resumed=latest is not None, stop=stop)
         final = _save_end_checkpoint(model, vn, run_dir, cfg, session)
         env_timing = [] if session.interrupted else _env_timing(venv)
     finally:
+        stop.uninstall()
         try:
             venv.close()
         except Exception:  # noqa: BLE001 - workers may already be gone after a signal
@@ -397,10 +407,9 @@ class _Session:
 
 
 def _learn(cfg: TrainConfig, model, run_dir: Path, wall_offset: float, episode_offset: int,
-           progress: bool, resumed: bool) -> _Session:
+           progress: bool, resumed: bool, stop: StopFlag) -> _Session:
     """Run PPO to the step budget with the monitor, checkpoint, timing (and progress)
-    callbacks; a signal (``StopFlag``) or a broken worker ends it as interrupted."""
-    stop = StopFlag().install()
+    callbacks; a signal (``stop``) or a broken worker ends it as interrupted."""
     monitor = MonitorCallback(run_dir / "monitor.csv", episode_offset, wall_offset)
     ckpt = CheckpointCallback(run_dir, cfg, cfg.checkpoint_minutes, cfg.keep_checkpoints,
                               lambda: monitor.wall_seconds, stop)
@@ -423,8 +432,6 @@ def _learn(cfg: TrainConfig, model, run_dir: Path, wall_offset: float, episode_o
             # SB3 skips its end-of-training hooks when learn() raises.
             monitor.close()
             timing.finish()
-        finally:
-            stop.uninstall()
     wall = time.perf_counter() - t0
     # After an exact stop the model has taken one more (discarded) step than it saved.
     end_steps = ckpt.stop_timesteps if ckpt.stop_timesteps is not None else model.num_timesteps

@@ -2,32 +2,20 @@
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 
 import numpy as np
 import pytest
 
-from davs.cli import geometry_cmds
+from davs.cli import main
 from davs.geometry import build_davs, example_ring
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def run(argv: list[str]) -> int:
-    """Run a DAVS command through the full ``davs`` CLI when it imports, else via a parser
-    that registers only the geometry commands (the env commands live in another module)."""
-    if importlib.util.find_spec("davs.cli.env_cmds") is not None:
-        from davs.cli import main
-
-        return main(argv)
-    parser = argparse.ArgumentParser(prog="davs")
-    sub = parser.add_subparsers(dest="command", required=True)
-    bench = sub.add_parser("bench")
-    bench_sub = bench.add_subparsers(dest="bench_target", required=True)
-    geometry_cmds.register(sub, bench_sub)
-    args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
+    """Run a command through the full ``davs`` CLI."""
+    return main(argv)
 
 
 def test_plot_davs_example_writes_png(tmp_path, capsys):

@@ -14,7 +14,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["int_at_least", "out_dir", "out_file"]
+__all__ = ["add_verbose", "int_at_least", "out_dir", "out_file", "setup_logging"]
 
 
 def int_at_least(low: int) -> Callable[[str], int]:
@@ -76,3 +76,17 @@ def out_file(text: str) -> str:
         raise argparse.ArgumentTypeError(f"{text} is not writable")
     _writable_parent(p)
     return text
+
+
+def add_verbose(parser: argparse.ArgumentParser) -> None:
+    """``-v/--verbose``: the same flag, with the same meaning, on every subcommand."""
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="log progress (INFO) to stderr")
+
+
+def setup_logging(verbose: bool) -> None:
+    """INFO with ``-v``, WARNING otherwise (the library only logs; the CLI configures)."""
+    import logging
+
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")

@@ -6,7 +6,7 @@ import argparse
 import json
 import logging
 
-from davs.cli.args import int_at_least, out_dir, out_file
+from davs.cli.args import add_verbose, int_at_least, out_dir, out_file, setup_logging
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS
 from davs.envs.config import ALLOWED
 
@@ -55,6 +55,7 @@ def _demo(args: argparse.Namespace) -> int:
 def _bench_env(args: argparse.Namespace) -> int:
     from davs.bench.env_bench import bench_env
 
+    setup_logging(args.verbose)
     r = bench_env(args.env, steps=args.steps, resets=args.resets, seed=args.seed)
     print(f"env {r.env_id}, random actions, rendering and reward included")
     print(f"  one process, resets excluded : {r.steps_per_s_no_reset:7.1f} steps/s")
@@ -133,6 +134,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     b.add_argument("--steps", type=int_at_least(1), default=400)
     b.add_argument("--resets", type=int_at_least(1), default=8)
     b.add_argument("--seed", type=int_at_least(0), default=0)
+    add_verbose(b)
     b.set_defaults(func=_bench_env)
 
 

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from davs.cli.args import add_verbose, int_at_least, out_file, setup_logging
+
 _NPZ_KEYS = ("soi_world", "camera_world", "center", "radius")
 
 
@@ -29,19 +31,24 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
         help="arrays soi_world (N,3), camera_world (3,), center (3,), radius (scalar)",
     )
     p.add_argument("--omega", type=float, default=1.0, help="sector parameter in [0, 1]")
-    p.add_argument("--out", type=Path, default=Path("davs.png"), metavar="PNG")
-    p.add_argument("--dpi", type=int, default=120)
+    p.add_argument("--out", type=out_file, default="davs.png", metavar="PNG",
+                   help="output file")
+    p.add_argument("--dpi", type=int_at_least(10), default=120)
+    add_verbose(p)
     p.set_defaults(func=cmd_plot_davs)
 
     b = bench_sub.add_parser(
         "davs",
         help="median time of build_davs (16/36/64 points) and karcher_mean vs pymanopt",
     )
-    b.add_argument("--repeats", type=int, default=200, help="timed calls per measurement")
+    b.add_argument("--repeats", type=int_at_least(1), default=200,
+                   help="timed calls per measurement")
     b.add_argument(
-        "--pymanopt-repeats", type=int, default=20, help="timed pymanopt solves per size"
+        "--pymanopt-repeats", type=int_at_least(1), default=20,
+        help="timed pymanopt solves per size"
     )
     b.add_argument("--no-pymanopt", action="store_true", help="skip the pymanopt comparison")
+    add_verbose(b)
     b.set_defaults(func=cmd_bench_davs)
 
 
@@ -63,6 +70,7 @@ def _load_npz(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
 
 def cmd_plot_davs(args: argparse.Namespace) -> int:
     """Build the DAVS (example ring or ``--input``) and save its picture."""
+    setup_logging(args.verbose)
     from davs.geometry import build_davs, example_ring
     from davs.viz import save_davs_png
 
@@ -86,6 +94,7 @@ def cmd_plot_davs(args: argparse.Namespace) -> int:
 
 def cmd_bench_davs(args: argparse.Namespace) -> int:
     """Run :func:`davs.bench.davs_bench.run_davs_bench` and print its medians."""
+    setup_logging(args.verbose)
     from davs.bench.davs_bench import run_davs_bench
 
     if args.repeats < 1 or args.pymanopt_repeats < 1:

@@ -16,8 +16,7 @@ def _demo(args: argparse.Namespace) -> int:
 
     from davs.demo import run_demo
 
-    if args.verbose:
-        logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    setup_logging(args.verbose)
     kwargs = {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth}
     if args.dynamics:
         kwargs["dynamics"] = args.dynamics
@@ -75,8 +74,7 @@ def _bench_env(args: argparse.Namespace) -> int:
 def _probe_task(args: argparse.Namespace) -> int:
     from davs.probe import probe_task
 
-    if args.verbose:
-        logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    setup_logging(args.verbose)
     kwargs = {k: v for k, v in (("dynamics", args.dynamics), ("shape", args.shape)) if v}
     if args.stability:
         from davs.probe import stability_check
@@ -112,7 +110,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     d.add_argument("--dynamics", choices=ALLOWED["dynamics"])
     d.add_argument("--shape", choices=ALLOWED["shape"])
     d.add_argument("--bag-mesh", help="OBJ tote to use instead of the generated one")
-    d.add_argument("-v", "--verbose", action="store_true")
+    add_verbose(d)
     d.set_defaults(func=_demo)
 
     pt = sub.add_parser("probe-task", help="measure the task properties T1-T6 (task v1)")
@@ -126,7 +124,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     pt.add_argument("--stability", action="store_true",
                     help="instead: 200 random full-speed actions per scene in each of the "
                          "4 birth modes; count simulation failures")
-    pt.add_argument("-v", "--verbose", action="store_true")
+    add_verbose(pt)
     pt.set_defaults(func=_probe_task)
 
     b = bench_sub.add_parser("env", help="env steps/s and time per part")

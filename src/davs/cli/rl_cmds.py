@@ -12,16 +12,9 @@ import logging
 import os
 import sys
 
-from davs.cli.args import int_at_least, out_dir, out_file
+from davs.cli.args import add_verbose, int_at_least, out_dir, out_file, setup_logging
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS
 from davs.envs.config import ALLOWED
-
-
-def _setup_logging(verbose: bool) -> None:
-    logging.basicConfig(
-        level=logging.INFO if verbose else logging.WARNING,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
 
 
 def _fail(msg: str) -> int:
@@ -50,7 +43,7 @@ def _print_throughput(res) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    _setup_logging(args.verbose)
+    setup_logging(args.verbose)
     import torch
 
     torch.set_num_threads(1)
@@ -108,7 +101,7 @@ def _train(args: argparse.Namespace) -> int:
 def _policy_prelude(args: argparse.Namespace) -> dict | None:
     """Shared start of ``evaluate`` and ``record``: logging, one torch thread, the env
     overrides; None if the policy source is ambiguous."""
-    _setup_logging(args.verbose)
+    setup_logging(args.verbose)
     import torch
 
     torch.set_num_threads(1)
@@ -153,7 +146,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    _setup_logging(args.verbose)
+    setup_logging(args.verbose)
     from davs.experiments.report import build_report
 
     try:
@@ -221,7 +214,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     t.add_argument("--n-steps", type=int_at_least(1), default=None,
                    help="PPO rollout length per worker")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
-    t.add_argument("-v", "--verbose", action="store_true")
+    add_verbose(t)
     t.set_defaults(func=_train)
 
     e = sub.add_parser("evaluate", help="evaluate a checkpoint or scripted policy on fixed "
@@ -235,7 +228,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
                    help="first scene seed")
     _add_env_options(e, default_none=True)
     e.add_argument("--out", type=out_file, help="JSON file for per-episode rows and summary")
-    e.add_argument("-v", "--verbose", action="store_true")
+    add_verbose(e)
     e.set_defaults(func=_evaluate)
 
     r = sub.add_parser("report", help="Markdown tables and learning curves from runs")
@@ -243,7 +236,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     r.add_argument("--out", type=out_dir, required=True, help="output folder")
     r.add_argument("--smooth", type=int_at_least(1), default=50,
                    help="episodes in the smoothing window")
-    r.add_argument("-v", "--verbose", action="store_true")
+    add_verbose(r)
     r.set_defaults(func=_report)
 
     c = sub.add_parser("record", help="video and filmstrip of one episode")
@@ -256,7 +249,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     c.add_argument("--davs-view", action="store_true", help="add the DAVS 3-D view per frame")
     c.add_argument("--frames", type=int_at_least(1), default=6, help="filmstrip frames")
     c.add_argument("--size", type=int_at_least(16), default=160, help="video frame size (px)")
-    c.add_argument("-v", "--verbose", action="store_true")
+    add_verbose(c)
     c.set_defaults(func=_record)
 
 

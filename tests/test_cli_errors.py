@@ -83,3 +83,15 @@ def test_config_rejects_a_file_descriptor_and_bad_ranges():
     with pytest.raises(ValueError, match="non-negative"):
         CubeBagConfig(new_damping_range=(-0.1, 0.2))
     assert CubeBagConfig(bag_mesh=os.path.join("a", "b.obj")).bag_mesh == "a/b.obj"
+
+
+@pytest.mark.parametrize("cmd", [["evaluate", "--policy", "oracle", "--episodes", "1"],
+                                 ["probe-task", "--episodes", "1"],
+                                 ["train", "--steps", "8", "--n-steps", "8", "--n-envs", "1"]])
+def test_bag_mesh_means_the_same_everywhere(tmp_path, capsys, cmd):
+    bad = tmp_path / "bad.obj"
+    bad.write_text("v 0 0\n")
+    extra = ["--out", str(tmp_path / "o")] if cmd[0] == "train" else []
+    code = _exit_code([*cmd, *extra, "--bag-mesh", str(bad)])
+    err = capsys.readouterr().err
+    assert code == 2 and "malformed" in err and "Traceback" not in err, err[-500:]

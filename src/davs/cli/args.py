@@ -14,7 +14,8 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["add_verbose", "int_at_least", "out_dir", "out_file", "setup_logging"]
+__all__ = ["add_bag_mesh", "add_verbose", "int_at_least", "out_dir", "out_file",
+           "setup_logging"]
 
 
 def int_at_least(low: int) -> Callable[[str], int]:
@@ -90,3 +91,10 @@ def setup_logging(verbose: bool) -> None:
 
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def add_bag_mesh(parser: argparse.ArgumentParser) -> None:
+    """``--bag-mesh``: an OBJ tote used instead of the generated one, on every command that
+    builds an env (the config's ``bag_mesh``)."""
+    parser.add_argument("--bag-mesh", default=None, metavar="OBJ",
+                        help="OBJ tote to use instead of the generated one")

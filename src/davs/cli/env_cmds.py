@@ -6,7 +6,14 @@ import argparse
 import json
 import logging
 
-from davs.cli.args import add_verbose, int_at_least, out_dir, out_file, setup_logging
+from davs.cli.args import (
+    add_bag_mesh,
+    add_verbose,
+    int_at_least,
+    out_dir,
+    out_file,
+    setup_logging,
+)
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS
 from davs.envs.config import ALLOWED
 
@@ -72,10 +79,21 @@ def _bench_env(args: argparse.Namespace) -> int:
 
 
 def _probe_task(args: argparse.Namespace) -> int:
-    from davs.probe import probe_task
+    import sys
 
     setup_logging(args.verbose)
-    kwargs = {k: v for k, v in (("dynamics", args.dynamics), ("shape", args.shape)) if v}
+    kwargs = {k: v for k, v in (("dynamics", args.dynamics), ("shape", args.shape),
+                                ("bag_mesh", args.bag_mesh)) if v}
+    try:
+        return _probe_or_stability(args, kwargs)
+    except ValueError as exc:  # a bad --bag-mesh or option value: one line, exit 2
+        print(f"davs probe-task: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _probe_or_stability(args: argparse.Namespace, kwargs: dict) -> int:
+    from davs.probe import probe_task
+
     if args.stability:
         from davs.probe import stability_check
 
@@ -109,7 +127,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     d.add_argument("--ee-birth", default="fixed", choices=ALLOWED["ee_birth"])
     d.add_argument("--dynamics", choices=ALLOWED["dynamics"])
     d.add_argument("--shape", choices=ALLOWED["shape"])
-    d.add_argument("--bag-mesh", help="OBJ tote to use instead of the generated one")
+    add_bag_mesh(d)
     add_verbose(d)
     d.set_defaults(func=_demo)
 
@@ -119,6 +137,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     pt.add_argument("--seed", type=int_at_least(0), default=0, help="first scene seed")
     pt.add_argument("--dynamics", choices=ALLOWED["dynamics"])
     pt.add_argument("--shape", choices=ALLOWED["shape"])
+    add_bag_mesh(pt)
     pt.add_argument("--out", type=out_file,
                     help="JSON file for the summary and the per-scene values")
     pt.add_argument("--stability", action="store_true",

@@ -12,7 +12,14 @@ import logging
 import os
 import sys
 
-from davs.cli.args import add_verbose, int_at_least, out_dir, out_file, setup_logging
+from davs.cli.args import (
+    add_bag_mesh,
+    add_verbose,
+    int_at_least,
+    out_dir,
+    out_file,
+    setup_logging,
+)
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS
 from davs.envs.config import ALLOWED
 
@@ -62,7 +69,7 @@ def _train(args: argparse.Namespace) -> int:
         else:
             env_kwargs = {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth,
                           "dynamics": args.dynamics, "shape": args.shape,
-                          "image_size": args.image_size}
+                          "image_size": args.image_size, "bag_mesh": args.bag_mesh}
             given = {"total_steps": args.steps, "n_envs": args.n_envs,
                      "checkpoint_minutes": args.checkpoint_minutes}
             given = {k: v for k, v in given.items() if v is not None}
@@ -108,7 +115,7 @@ def _policy_prelude(args: argparse.Namespace) -> dict | None:
     if (args.checkpoint is None) == (args.policy is None):
         return None
     return {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth,
-            "dynamics": args.dynamics, "shape": args.shape}
+            "dynamics": args.dynamics, "shape": args.shape, "bag_mesh": args.bag_mesh}
 
 
 def _evaluate(args: argparse.Namespace) -> int:
@@ -187,6 +194,7 @@ def _add_env_options(p: argparse.ArgumentParser, default_none: bool) -> None:
     for key in ("camera_birth", "ee_birth", "dynamics", "shape"):
         p.add_argument("--" + key.replace("_", "-"), choices=ALLOWED[key],
                        default=None if default_none else getattr(defaults, key))
+    add_bag_mesh(p)
 
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:

@@ -51,7 +51,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: env options that evaluation may change from the training config
-OVERRIDABLE = ("camera_birth", "ee_birth", "dynamics", "shape")
+OVERRIDABLE = ("camera_birth", "ee_birth", "dynamics", "shape", "bag_mesh")
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import davs  # noqa: F401 - registers the envs
 from davs.env_specs import ENV_IDS
 from davs.experiments.evaluate import Agent, EvalEpisode, run_episode, summarize
 from davs.methods.scripted import make_scripted
-from davs.viz.media import write_video
+from davs.viz.media import LEGEND, legend_handles, write_video
 
 __all__ = ["DemoResult", "run_demo"]
 
@@ -38,11 +38,6 @@ class DemoResult:
 
     def summary(self) -> dict[str, Any]:
         return summarize(self.episodes)
-
-
-#: what the colours in the pictures are (the scene's colours, :mod:`davs.sim.scene`)
-LEGEND = (("cube", (0.1, 0.2, 0.9)), ("end-effector", (0.9, 0.2, 0.2)),
-          ("bag and rim", (0.2, 0.6, 0.3)), ("obstacle", (0.55, 0.55, 0.55)))
 
 
 def _stamp(frame: np.ndarray, t: int, success: bool) -> np.ndarray:
@@ -64,7 +59,6 @@ def _write_filmstrip(frames: list[tuple[np.ndarray, np.ndarray, int, bool]], out
     marker and a colour legend (the layout of ``davs record``'s filmstrip)."""
     # A bare Figure (no pyplot): library code must not switch the global backend.
     from matplotlib.figure import Figure
-    from matplotlib.patches import Patch
 
     idx = np.unique(np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int))
     fig = Figure(figsize=(2.2 * len(idx), 4.9))
@@ -80,8 +74,8 @@ def _write_filmstrip(frames: list[tuple[np.ndarray, np.ndarray, int, bool]], out
             ax.set_yticks([])
     axes[0, 0].set_ylabel("third person")
     axes[1, 0].set_ylabel("camera")
-    fig.legend(handles=[Patch(color=c, label=name) for name, c in LEGEND], loc="lower center",
-               ncol=len(LEGEND), fontsize=8, frameon=False)
+    fig.legend(handles=legend_handles(), loc="lower center", ncol=len(LEGEND), fontsize=8,
+               frameon=False)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     path = os.path.join(out_dir, "episode0_filmstrip.png")
     fig.savefig(path, dpi=100)

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from davs.experiments.evaluate import load_agent, run_episode
-from davs.viz.media import write_video
+from davs.viz.media import LEGEND, legend_handles, write_video
 
 __all__ = ["record_episode"]
 
@@ -101,6 +101,8 @@ def _filmstrip(cams, thirds, moves, idx, davs_list, soi_list, omega, path: Path,
     for r, lab in enumerate(["camera view", "third person", "camera move"]):
         fig.axes[r].set_ylabel(lab, fontsize=8)
     fig.suptitle(title, fontsize=9)
+    fig.legend(handles=legend_handles(), loc="lower center", ncol=len(LEGEND), fontsize=8,
+               frameon=False, bbox_to_anchor=(0.5, -0.02))
     fig.savefig(path, dpi=100, bbox_inches="tight")
     return path
 

@@ -7,7 +7,18 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_video"]
+__all__ = ["LEGEND", "legend_handles", "write_video"]
+
+#: what the colours in the pictures are (the scene's colours, :mod:`davs.sim.scene`)
+LEGEND = (("cube", (0.1, 0.2, 0.9)), ("end-effector", (0.9, 0.2, 0.2)),
+          ("bag and rim", (0.2, 0.6, 0.3)), ("obstacle", (0.55, 0.55, 0.55)))
+
+
+def legend_handles() -> list:
+    """Matplotlib patches for :data:`LEGEND`."""
+    from matplotlib.patches import Patch
+
+    return [Patch(color=c, label=name) for name, c in LEGEND]
 
 log = logging.getLogger(__name__)
 

@@ -15,7 +15,7 @@ from davs.cli.args import (
     setup_logging,
 )
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS
-from davs.envs.config import ALLOWED
+from davs.envs.config import ALLOWED, CubeBagConfig
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -123,8 +123,10 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     d.add_argument("--seed", type=int_at_least(0), default=0, help="first scene seed")
     d.add_argument("--out", type=out_dir, default="runs/demo", help="output folder")
     d.add_argument("--no-video", action="store_true", help="skip the video and filmstrip")
-    d.add_argument("--camera-birth", default="fixed", choices=ALLOWED["camera_birth"])
-    d.add_argument("--ee-birth", default="fixed", choices=ALLOWED["ee_birth"])
+    defaults = CubeBagConfig()
+    d.add_argument("--camera-birth", default=defaults.camera_birth,
+                   choices=ALLOWED["camera_birth"])
+    d.add_argument("--ee-birth", default=defaults.ee_birth, choices=ALLOWED["ee_birth"])
     d.add_argument("--dynamics", choices=ALLOWED["dynamics"])
     d.add_argument("--shape", choices=ALLOWED["shape"])
     add_bag_mesh(d)

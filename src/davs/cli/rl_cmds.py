@@ -198,13 +198,15 @@ def _add_env_options(p: argparse.ArgumentParser, default_none: bool) -> None:
 
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
+    from davs.envs.config import CubeBagConfig
     from davs.experiments.config import METHODS, SCRIPTED_POLICIES, TrainConfig
 
     t = sub.add_parser("train", help="train a method with PPO (checkpoints, TensorBoard, CSV)")
     t.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
     _add_env_options(t, default_none=False)
     t.add_argument("--method", default="davs", choices=METHODS)
-    t.add_argument("--omega", type=float, default=1.0, help="DAVS sector parameter in [0, 1]")
+    t.add_argument("--omega", type=float, default=TrainConfig().omega,
+                   help="DAVS sector parameter in [0, 1]")
     t.add_argument("--steps", type=int_at_least(1), default=None,
                    help=f"total env-step budget (default {TrainConfig().total_steps}; with "
                         f"--resume: the saved one)")
@@ -218,7 +220,8 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     t.add_argument("--checkpoint-minutes", type=float, default=None,
                    help=f"minutes between checkpoints (default "
                         f"{TrainConfig().checkpoint_minutes:g}; with --resume: the saved value)")
-    t.add_argument("--image-size", type=int, default=64)
+    t.add_argument("--image-size", type=int, default=CubeBagConfig().image_size,
+                   help="side of the square images (px)")
     t.add_argument("--n-steps", type=int_at_least(1), default=None,
                    help="PPO rollout length per worker")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")

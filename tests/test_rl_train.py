@@ -190,20 +190,28 @@ def test_confidence_intervals():
     assert mean_ci([5.0])[1] is None
 
 
+def _train_then_sigterm(out, method: str, steps: int, n_steps: int, wait_for: str,
+                        extra_wait: float) -> tuple[list[str], subprocess.Popen, str]:
+    """Start `davs train` (2 workers) in a subprocess, SIGTERM it once ``out/wait_for``
+    exists plus ``extra_wait`` seconds; returns the command, the process and its stderr."""
+    cmd = [sys.executable, "-m", "davs", "train", "--method", method, "--steps", str(steps),
+           "--n-steps", str(n_steps), "--n-envs", "2", "--image-size", "36", "--out", str(out),
+           "--no-progress"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / wait_for).exists():
+        time.sleep(0.05)
+    time.sleep(extra_wait)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    return cmd, p, err
+
+
 @pytest.mark.slow
 def test_subproc_training_sigterm_then_resume(tmp_path):
     """Two workers; SIGTERM mid-run saves an 'interrupt' checkpoint; --resume finishes."""
     out = tmp_path / "sub"
-    cmd = [sys.executable, "-m", "davs.cli", "train", "--method", "davs", "--steps", "4000",
-           "--n-steps", "64", "--n-envs", "2", "--image-size", "36", "--out", str(out),
-           "--no-progress"]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and not (out / "monitor.csv").exists():
-        time.sleep(0.5)
-    time.sleep(8)
-    p.send_signal(signal.SIGTERM)
-    _, err = p.communicate(timeout=120)
+    cmd, p, err = _train_then_sigterm(out, "davs", 4000, 64, "monitor.csv", 8.0)
     assert p.returncode == 130, err
     ck = find_latest(out)
     assert ck is not None and ck.kind == "interrupt" and 0 < ck.num_timesteps < 4000
@@ -260,15 +268,7 @@ def test_cli_resume_keeps_the_saved_workers_and_interval(tmp_path, capsys):
 def test_sigterm_during_set_up_exits_cleanly(tmp_path):
     """A signal while the workers start: exit 130, no traceback, a checkpoint on a boundary."""
     out = tmp_path / "early"
-    cmd = [sys.executable, "-m", "davs", "train", "--method", "ppo", "--steps", "2000",
-           "--n-steps", "32", "--n-envs", "2", "--image-size", "36", "--out", str(out),
-           "--no-progress"]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and not (out / "config.json").exists():
-        time.sleep(0.05)
-    p.send_signal(signal.SIGTERM)
-    _, err = p.communicate(timeout=120)
+    _, p, err = _train_then_sigterm(out, "ppo", 2000, 32, "config.json", 0.0)
     assert p.returncode == 130, err
     assert "Traceback" not in err
     ck = find_latest(out)

@@ -1,0 +1,176 @@
+"""Experiment plans (davs.experiments.plan): the shipped plans, merging, and one-line errors."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import pytest
+
+from davs.env_specs import ENV_IDS
+from davs.experiments.plan import PlanError, load_plan, parse_plan
+
+PLANS = Path(__file__).resolve().parents[1] / "plans"
+
+
+def base_plan() -> dict:
+    return {
+        "grid": {"retries": 1},
+        "defaults": {"env": "CubeBagClean-v1", "steps": 500, "seeds": [0, 1],
+                     "ppo": {"n_steps": 64}, "env_options": {"image_size": 36},
+                     "evaluations": ["seen"]},
+        "evaluations": {"seen": {"file": "eval.json", "episodes": 5},
+                        "newdyn": {"dynamics": "new", "deferred": True}},
+        "cell": [{"name": "c", "camera_birth": "random",
+                  "methods": ["ppo", {"method": "davs", "omega": 0.5}]}],
+    }
+
+
+def test_paper_plan_is_tables_1_and_2_on_the_newest_task():
+    plan = load_plan(PLANS / "paper.toml")
+    assert len(plan.runs) == 34 and plan.n_evaluations == 66 and plan.retries == 2
+    assert {r.config.env_id for r in plan.runs} == set(ENV_IDS)
+    assert all(r.config.total_steps == 50_000 and r.config.n_envs == 2 for r in plan.runs)
+    # Table 1's four CubeBagClean cells come first: their 16 runs (ppo and davs, 2 seeds)
+    # get seen, new-dynamics and unseen-shape evaluations, the last two deferred.
+    t1 = plan.runs[:16]
+    assert [r.cell for r in t1[::4]] == ["clean_fixcam_fixee", "clean_randcam_fixee",
+                                         "clean_fixcam_randee", "clean_randcam_randee"]
+    assert {(r.config.method, r.config.omega) for r in t1} == {("ppo", None), ("davs", 1.0)}
+    for r in t1:
+        assert [(e.file, e.deferred, dict(e.overrides)) for e in r.evaluations] == [
+            ("eval.json", False, {}), ("eval_newdyn.json", True, {"dynamics": "new"}),
+            ("eval_unseen.json", True, {"shape": "unseen"})]
+        assert (r.config.env.dynamics, r.config.env.shape) == ("seen", "train")
+    assert all([e.file for e in r.evaluations] == ["eval.json"] for r in plan.runs[16:])
+    # the order of the file: cell by cell, method by method, seed by seed
+    assert [r.key for r in plan.runs[:4]] == [
+        "clean_fixcam_fixee/ppo_seed0", "clean_fixcam_fixee/ppo_seed1",
+        "clean_fixcam_fixee/davs_seed0", "clean_fixcam_fixee/davs_seed1"]
+    births = {(r.cell, r.config.env.camera_birth, r.config.env.ee_birth) for r in plan.runs}
+    assert ("clean_randcam_fixee", "random", "fixed") in births
+    assert ("clean_fixcam_randee", "fixed", "random") in births
+    # Table 2: 5 methods x 2 envs, random births; Fig. 4's static run on the obstacle env.
+    t2 = {(r.config.env.obstacle, r.name) for r in plan.runs
+          if (r.config.env.camera_birth, r.config.env.ee_birth) == ("random", "random")}
+    names = {"ppo", "davs", "davs_w0", "davs_w0.5", "vs"}
+    assert t2 == {(o, n) for o in (False, True) for n in names}
+    omegas = {r.name: r.config.omega for r in plan.runs if r.config.method == "davs"}
+    assert omegas == {"davs": 1.0, "davs_w0": 0.0, "davs_w0.5": 0.5}
+    static = [r for r in plan.runs if r.config.method == "static"]
+    assert len(static) == 2 and all(r.config.env.obstacle for r in static)
+    assert len({r.rel_dir for r in plan.runs}) == 34
+
+
+def test_smoke_plan_is_two_tiny_runs():
+    plan = load_plan(PLANS / "smoke.toml")
+    assert [r.key for r in plan.runs] == ["smoke/ppo_seed0", "smoke/davs_seed0"]
+    for r in plan.runs:
+        assert r.config.n_envs == 1 and r.config.total_steps <= 1024
+        assert [(e.file, e.episodes) for e in r.evaluations] == [("eval.json", 2)]
+        assert r.config.env.image_size == 36 and r.config.ppo.n_steps == 64
+
+
+def test_settings_merge_defaults_then_cell_then_method():
+    d = base_plan()
+    d["cell"][0]["ppo"] = {"batch_size": 32}
+    d["cell"][0]["steps"] = 700
+    d["cell"][0]["methods"][1]["steps"] = 900
+    d["cell"][0]["methods"][1]["seeds"] = [3]
+    d["cell"][0]["methods"][1]["evaluations"] = ["seen", "newdyn"]
+    plan = parse_plan(d, "p.toml")
+    assert plan.path == "p.toml" and plan.retries == 1
+    assert [r.key for r in plan.runs] == ["c/ppo_seed0", "c/ppo_seed1", "c/davs_w0.5_seed3"]
+    ppo0, _, davs = plan.runs
+    assert (ppo0.config.ppo.n_steps, ppo0.config.ppo.batch_size) == (64, 32)
+    assert (ppo0.config.total_steps, davs.config.total_steps) == (700, 900)
+    assert davs.config.omega == 0.5 and davs.config.seed == 3 and ppo0.config.omega is None
+    assert ppo0.config.env.camera_birth == "random" and ppo0.config.env.ee_birth == "fixed"
+    assert ppo0.config.env.image_size == 36
+    assert [e.name for e in ppo0.evaluations] == ["seen"]
+    assert [e.name for e in davs.evaluations] == ["seen", "newdyn"]
+    assert davs.evaluations[1].file == "eval_newdyn.json" and davs.evaluations[1].episodes == 100
+
+
+def _set(d: dict, path: str, value) -> dict:
+    d = copy.deepcopy(d)
+    *head, last = path.split(".")
+    node = d
+    for k in head:
+        node = node[int(k)] if isinstance(node, list) else node[k]
+    if isinstance(node, list):
+        node[int(last)] = value
+    else:
+        node[last] = value
+    return d
+
+
+@pytest.mark.parametrize("path,value,needle", [
+    ("cells", [], "unknown key 'cells'"),
+    ("grid.retry", 3, "[grid]: unknown key 'retry'"),
+    ("defaults.stepz", 3, "[defaults]: unknown key 'stepz'"),
+    ("cell.0.omega", 1.0, "cell 'c': unknown key 'omega'"),
+    ("cell.0.methods.1.omgea", 1.0, "cell 'c', method 'davs': unknown key 'omgea'"),
+    ("evaluations.seen.episode", 3, "[evaluations.seen]: unknown key 'episode'"),
+    ("cell.0.methods.0", "ppo2", "unknown method 'ppo2'"),
+    ("cell.0.methods.1.method", "DAVS", "unknown method 'DAVS'"),
+    ("cell.0.env", "CubeBagFoo-v1", "unknown env id 'CubeBagFoo-v1'"),
+    ("defaults.evaluations", ["seen", "unseen"], "unknown evaluation 'unseen'"),
+    ("defaults.steps", 0, "steps must be an integer >= 1, got 0"),
+    ("defaults.steps", 1.5e4, "steps must be an integer >= 1, got 15000.0"),
+    ("defaults.steps", "100", "steps must be an integer >= 1, got '100'"),
+    ("defaults.seeds", [-1], "a seed must be an integer >= 0, got -1"),
+    ("defaults.seeds", [0, 0], "a seed is listed twice"),
+    ("defaults.seeds", 0, "seeds must be a non-empty list"),
+    ("defaults.n_envs", 0, "n_envs must be an integer >= 1, got 0"),
+    ("defaults.checkpoint_minutes", -1, "checkpoint_minutes must be a positive number"),
+    ("grid.retries", -1, "[grid] retries must be an integer >= 0, got -1"),
+    ("evaluations.seen.episodes", 0, "[evaluations.seen] episodes must be an integer >= 1"),
+    ("evaluations.seen.seed_start", -2, "seed_start must be an integer >= 0, got -2"),
+    ("evaluations.seen.dynamics", "old", "dynamics='old' is not allowed"),
+    ("evaluations.seen.file", "results.json", "file must be a file name eval*.json"),
+    ("evaluations.newdyn.file", "eval.json", "two evaluations write eval.json"),
+    ("cell.0.methods.1.omega", 1.5, "omega must be in [0, 1], got 1.5"),
+    ("cell.0.methods.0", {"method": "ppo", "omega": 0.5}, "omega is for davs only"),
+    ("cell.0.camera_birth", "sometimes", "camera_birth='sometimes' is not allowed"),
+    ("defaults.ppo", {"n_steps": 0}, "n_steps must be a positive int, got 0"),
+    ("defaults.ppo", {"n_step": 64}, "unknown PPOConfig options: ['n_step']"),
+    ("defaults.env_options", {"image_size": 10}, "image_size must be an int in [36, 512]"),
+    ("defaults.env_options", {"camera_birth": "random"}, "may not set 'camera_birth'"),
+    ("cell.0.name", "a/b", "name must be a folder name"),
+    ("cell.0.methods", [], "methods must be a non-empty list"),
+    ("cell.0.methods.1", {"method": "ppo"}, "two runs write to c/ppo_seed0"),
+])
+def test_bad_plans_are_one_line_errors(path, value, needle):
+    with pytest.raises(PlanError) as info:
+        parse_plan(_set(base_plan(), path, value), "p.toml")
+    msg = str(info.value)
+    assert needle in msg and msg.startswith("plan p.toml: ") and "\n" not in msg
+
+
+def test_a_plan_needs_a_cell_and_an_env():
+    d = base_plan()
+    del d["cell"]
+    with pytest.raises(PlanError, match="no \\[\\[cell\\]\\]"):
+        parse_plan(d)
+    d = base_plan()
+    del d["defaults"]["env"]
+    with pytest.raises(PlanError, match="cell 'c': no env"):
+        parse_plan(d)
+    d = base_plan()
+    d["cell"].append(copy.deepcopy(d["cell"][0]))
+    with pytest.raises(PlanError, match="cell 'c' appears twice"):
+        parse_plan(d)
+
+
+def test_unreadable_and_malformed_files(tmp_path):
+    with pytest.raises(PlanError, match="cannot read it"):
+        load_plan(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[grid]\nretries = = 2\n")
+    with pytest.raises(PlanError) as info:
+        load_plan(bad)
+    assert "not valid TOML" in str(info.value) and "line 2" in str(info.value)
+    assert "\n" not in str(info.value)
+    with pytest.raises(PlanError, match="cannot read it"):
+        load_plan(tmp_path)  # a folder

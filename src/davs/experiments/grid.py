@@ -1,0 +1,791 @@
+"""Run a plan's training runs and evaluations on Ray, resumably (``davs grid``).
+
+**Ray core tasks, not Tune trials.** The grid is a fixed list of jobs with one dependency
+(a run's evaluations wait for its training); it has no search space, scheduler or early
+stopping, which is what Tune adds. Its resume state is the run folders themselves (exact
+resume of :func:`davs.experiments.train.train`, checkpoints that travel by git). Tune keeps
+a second record of the experiment (``Tuner.restore``) on one machine's storage: a fresh clone
+would not have it, and it could disagree with the run folders. With core tasks this driver
+decides from the files alone what is left, starts each job as one task, lets a run's
+evaluations start as soon as it is trained while other runs still train, and retries by
+re-submitting (a retried training resumes from its newest checkpoint). Core tasks also run
+in the worker's main thread, where ``train()`` installs its SIGTERM/SIGINT handler: a
+``ray.cancel`` then stops a run at a rollout boundary with a checkpoint (a Tune function
+trainable runs in a thread, where no signal handler can be installed). And it starts faster.
+
+**Layout** (what ``davs report`` reads): ``DIR/<cell>/<run>_seed<k>/`` with ``config.json``,
+``monitor.csv``, ``checkpoints/``, ``final/``, ``eval*.json`` (see
+:mod:`davs.experiments.checkpoint`), plus ``grid_errors.log`` with the full error of each
+failed attempt.
+
+**What is finished** (:func:`grid_status`, from the files only, nothing is changed):
+
+* a run is *finished* when ``final/`` is a complete checkpoint with at least the plan's step
+  budget; *unfinished* when its folder holds anything else (it resumes from its newest
+  intact checkpoint, or starts again if there is none); *pending* when it has no folder or an
+  empty one; a *conflict* when its ``config.json`` differs from the plan in more than the
+  budget, workers or checkpoint interval (``train(resume=True)`` would refuse it): the grid
+  then stops before it starts, and moves or deletes nothing;
+* an evaluation is *finished* when its file is an evaluation JSON with the plan's settings
+  (env, births, dynamics, shape, episodes, first seed, method, omega, training seed) of the
+  run's final checkpoint's step count; *stale* when it is of another step count (the budget
+  grew: it is redone); *pending* when missing or unreadable; a *conflict* when it holds an
+  evaluation with other settings.
+
+**Order of work.** Jobs start in the plan's order, greedily, up to ``max_concurrent`` at a
+time: run i's training, then its undeferred evaluations, before run i + 1; deferred
+evaluations start only when no other job is ready.
+
+**Retries and failures.** A failed job (an exception, or its worker process dying) is
+submitted again up to ``plan.retries`` times (default 2: three attempts); a training resumes
+from its newest checkpoint. A job that keeps failing is reported, its evaluations are not
+run, and the others go on.
+
+**Threads.** Every task reserves ``cpus_per_trial`` CPUs; its process starts with
+``OMP_NUM_THREADS``, ``MKL_NUM_THREADS`` and ``OPENBLAS_NUM_THREADS`` set to that number (the
+job's runtime environment) and calls ``torch.set_num_threads`` with it. ``train()`` then
+keeps the learner and each env worker at one torch thread (the workers are the share).
+PyBullet envs are built inside the task (``train``'s vec env, ``evaluate``'s env); the driver
+never imports pybullet or torch.
+
+**Clusters.** Without ``address`` a local Ray is started, sized to this machine's CPUs, on
+the loopback address, without usage statistics or dashboard. With ``address`` (``auto``,
+``HOST:PORT``, ``ray://HOST:PORT``) the grid joins that cluster; then ``out`` must be a
+folder every node sees at the same path (shared storage), and ``davs`` must be installed on
+every node.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import signal
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from davs.experiments.checkpoint import CheckpointError, find_latest, read_checkpoint
+from davs.experiments.config import TrainConfig
+from davs.experiments.plan import EvalSpec, Plan, RunSpec
+
+__all__ = [
+    "EvalStatus",
+    "GridError",
+    "GridEvent",
+    "GridResult",
+    "GridStatus",
+    "Job",
+    "RunStatus",
+    "drive",
+    "eval_status",
+    "grid_status",
+    "pick_next",
+    "pin_threads",
+    "run_grid",
+    "run_status",
+    "scan_status",
+    "thread_env",
+    "todo",
+]
+
+log = logging.getLogger(__name__)
+
+#: config keys a resumed run may change (as ``train(resume=True)`` allows)
+RESUMABLE_CHANGES = frozenset({"total_steps", "n_envs", "checkpoint_minutes",
+                               "keep_checkpoints", "version"})
+#: BLAS / OpenMP thread counts set to a trial's CPU share
+THREAD_ENV_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+ERROR_LOG = "grid_errors.log"
+
+
+class GridError(Exception):
+    """The grid cannot start: a conflict in the output folder, no Ray, a bad cluster."""
+
+
+# ------------------------------------------------------------------------ status
+@dataclass(frozen=True)
+class RunStatus:
+    """What a run's folder holds.
+
+    Attributes:
+        run: the plan's run.
+        path: its folder.
+        state: ``finished``, ``unfinished``, ``pending`` or ``conflict``.
+        steps: step count of ``final/`` (finished) or of the newest intact checkpoint
+            (unfinished; 0 without one).
+        checkpoint: that checkpoint's folder (None: none).
+        detail: why (for a conflict: the keys that differ).
+    """
+
+    run: RunSpec
+    path: Path
+    state: str
+    steps: int = 0
+    checkpoint: Path | None = None
+    detail: str = ""
+
+    @property
+    def budget(self) -> int:
+        return self.run.config.total_steps
+
+
+@dataclass(frozen=True)
+class EvalStatus:
+    """What an evaluation's file holds.
+
+    Attributes:
+        run: the plan's run.
+        spec: the evaluation.
+        path: its file.
+        state: ``finished``, ``stale``, ``pending`` or ``conflict``.
+        detail: why.
+        summary: the file's summary (finished and stale files).
+    """
+
+    run: RunSpec
+    spec: EvalSpec
+    path: Path
+    state: str
+    detail: str = ""
+    summary: dict[str, Any] | None = None
+
+
+@dataclass
+class GridStatus:
+    """The state of every run and evaluation of a plan (or of a folder) under ``out``."""
+
+    out: Path
+    plan: Plan | None
+    runs: list[RunStatus]
+    evals: list[EvalStatus]
+
+    def count(self, state: str, evals: bool = False) -> int:
+        return sum(s.state == state for s in (self.evals if evals else self.runs))
+
+    @property
+    def conflicts(self) -> list[RunStatus | EvalStatus]:
+        return [s for s in [*self.runs, *self.evals] if s.state == "conflict"]
+
+    @property
+    def nothing_to_do(self) -> bool:
+        return (all(s.state == "finished" for s in self.runs)
+                and all(s.state == "finished" for s in self.evals))
+
+    def evals_of(self, run: RunSpec) -> list[EvalStatus]:
+        return [e for e in self.evals if e.run.rel_dir == run.rel_dir]
+
+    def files_to_commit(self) -> list[Path]:
+        """What a fresh clone needs to go on where this folder stands: per finished run its
+        ``config.json``, ``monitor.csv``, ``throughput.jsonl``, ``final/`` and finished
+        evaluations; per unfinished run the same files and its newest checkpoint folder
+        (git-ignored under ``checkpoints/``: add it with ``git add -f``)."""
+        out: list[Path] = []
+        for rs in self.runs:
+            if rs.state not in ("finished", "unfinished") or rs.checkpoint is None:
+                continue
+            for name in ("config.json", "monitor.csv", "throughput.jsonl"):
+                if (rs.path / name).is_file():
+                    out.append(rs.path / name)
+            out.append(rs.checkpoint)
+            if rs.state == "finished":
+                out += [e.path for e in self.evals_of(rs.run) if e.state == "finished"]
+        return out
+
+
+def _saved_config(run_dir: Path) -> dict[str, Any] | None:
+    """The run's ``config.json`` as :meth:`TrainConfig.to_dict` writes it (None: absent).
+    Read here, not with ``train.read_config``, so that status imports neither torch nor
+    SB3."""
+    p = run_dir / "config.json"
+    if not p.is_file():
+        return None
+    with open(p) as fh:
+        d = json.load(fh)
+    d = {k: v for k, v in d.items() if k != "init_from"}
+    return TrainConfig.from_dict(d).to_dict()
+
+
+def _config_diff(saved: dict[str, Any], want: TrainConfig) -> list[str]:
+    b = want.to_dict()
+    return sorted(k for k in set(saved) | set(b)
+                  if k not in RESUMABLE_CHANGES and saved.get(k) != b.get(k))
+
+
+def run_status(run: RunSpec, out: str | Path) -> RunStatus:
+    """The state of ``run`` under ``out`` (see the module docstring)."""
+    d = run.run_dir(out)
+    if not d.is_dir() or not any(d.iterdir()):
+        return RunStatus(run, d, "pending", detail="not started")
+    try:
+        saved = _saved_config(d)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return RunStatus(run, d, "conflict", detail=f"unreadable config.json ({exc})")
+    latest = find_latest(d)
+    if saved is None and latest is not None:
+        saved = latest.config.to_dict()
+    if saved is not None:
+        diff = _config_diff(saved, run.config)
+        if diff:
+            return RunStatus(run, d, "conflict",
+                             detail=f"holds a run whose config differs from the plan in {diff}")
+    try:
+        final = read_checkpoint(d / "final") if (d / "final").is_dir() else None
+    except CheckpointError:
+        final = None
+    if final is not None and final.num_timesteps >= run.config.total_steps:
+        return RunStatus(run, d, "finished", final.num_timesteps, final.path)
+    if latest is None:
+        return RunStatus(run, d, "unfinished", 0, None, "no intact checkpoint: starts again")
+    return RunStatus(run, d, "unfinished", latest.num_timesteps, latest.path,
+                     f"resumes from {latest.path.relative_to(d)}")
+
+
+def expected_eval_meta(run: RunSpec, spec: EvalSpec) -> dict[str, Any]:
+    """The ``meta`` fields an evaluation file of ``spec`` on ``run`` must have."""
+    env = run.config.env.to_dict()
+    env.update(dict(spec.overrides))
+    return {"env_id": run.config.env_id, "camera_birth": env["camera_birth"],
+            "ee_birth": env["ee_birth"], "dynamics": env["dynamics"], "shape": env["shape"],
+            "method": run.config.method, "omega": run.config.omega,
+            "train_seed": run.config.seed, "episodes": spec.episodes,
+            "seed_start": spec.seed_start}
+
+
+def eval_status(run: RunSpec, spec: EvalSpec, out: str | Path,
+                final_steps: int | None) -> EvalStatus:
+    """The state of evaluation ``spec`` of ``run`` (``final_steps``: the step count of the
+    run's final checkpoint, None while the run is not finished)."""
+    p = run.run_dir(out) / spec.file
+    if not p.is_file():
+        return EvalStatus(run, spec, p, "pending", "not run")
+    try:
+        with open(p) as fh:
+            d = json.load(fh)
+        meta, summary = d["meta"], d["summary"]
+        float(summary["success_rate"])
+        steps = meta["num_timesteps"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return EvalStatus(run, spec, p, "pending", "unreadable: it is redone")
+    want = expected_eval_meta(run, spec)
+    diff = [f"{k} {meta.get(k)!r} (plan: {v!r})" for k, v in want.items() if meta.get(k) != v]
+    if diff:
+        return EvalStatus(run, spec, p, "conflict",
+                          "holds an evaluation with other settings: " + ", ".join(diff))
+    if final_steps is None:
+        return EvalStatus(run, spec, p, "pending", f"of step {steps}; redone after training",
+                          summary)
+    if steps != final_steps:
+        return EvalStatus(run, spec, p, "stale",
+                          f"of step {steps}, the final checkpoint is at {final_steps}", summary)
+    return EvalStatus(run, spec, p, "finished", "", summary)
+
+
+def grid_status(plan: Plan, out: str | Path) -> GridStatus:
+    """The state of every run and evaluation of ``plan`` under ``out``."""
+    out = Path(out)
+    runs = [run_status(r, out) for r in plan.runs]
+    evals = [eval_status(rs.run, spec, out, rs.steps if rs.state == "finished" else None)
+             for rs in runs for spec in rs.run.evaluations]
+    return GridStatus(out, plan, runs, evals)
+
+
+def scan_status(out: str | Path) -> GridStatus:
+    """The state of every run folder (``config.json``) under ``out``, without a plan: each
+    run's own config is its plan, and its ``eval*.json`` files are its evaluations.
+
+    Raises:
+        GridError: ``out`` is not a folder.
+    """
+    out = Path(out)
+    if not out.is_dir():
+        raise GridError(f"{out} is not a folder")
+    runs, evals = [], []
+    for cfg_path in sorted(out.rglob("config.json")):
+        d = cfg_path.parent
+        try:
+            cfg = TrainConfig.from_dict(_saved_config(d))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            log.warning("skipping %s: %s", cfg_path, exc)
+            continue
+        specs = []
+        for p in sorted(d.glob("eval*.json")):
+            try:
+                with open(p) as fh:
+                    meta = json.load(fh)["meta"]
+                ov = {k: meta[k] for k in ("camera_birth", "ee_birth", "dynamics", "shape")
+                      if meta.get(k) != getattr(cfg.env, k)}
+                specs.append(EvalSpec(p.stem, p.name, int(meta["episodes"]),
+                                      int(meta["seed_start"]), tuple(sorted(ov.items()))))
+            except (OSError, ValueError, KeyError, TypeError):
+                specs.append(EvalSpec(p.stem, p.name))
+        rel = d.relative_to(out)
+        run = RunSpec(str(rel.parent), d.name, cfg, tuple(specs), str(rel))
+        rs = run_status(run, out)
+        runs.append(rs)
+        evals += [eval_status(run, s, out, rs.steps if rs.state == "finished" else None)
+                  for s in specs]
+    return GridStatus(out, None, runs, evals)
+
+
+# ------------------------------------------------------------------------ jobs
+@dataclass
+class Job:
+    """One task of the grid: a training run or one evaluation.
+
+    Attributes:
+        kind: ``train`` or ``eval``.
+        run: the run.
+        spec: the evaluation (eval jobs).
+        order: position in the order of work (smaller first).
+        after: key of the training job it waits for (None: ready).
+        resume_steps: a training's checkpoint step it resumes from (None: a new run).
+        note: what the start line says about it.
+        attempts: how often it was submitted.
+    """
+
+    kind: str
+    run: RunSpec
+    spec: EvalSpec | None
+    order: tuple[int, int, int]
+    after: str | None = None
+    resume_steps: int | None = None
+    note: str = ""
+    attempts: int = 0
+
+    @property
+    def key(self) -> str:
+        if self.kind == "train":
+            return f"train {self.run.key}"
+        return f"eval  {self.run.key}/{self.spec.file}"
+
+
+def todo(status: GridStatus) -> list[Job]:
+    """The jobs left, in the order of work (see the module docstring)."""
+    jobs: list[Job] = []
+    index = {rs.run.rel_dir: i for i, rs in enumerate(status.runs)}
+    train_key: dict[str, str] = {}
+    for i, rs in enumerate(status.runs):
+        if rs.state not in ("pending", "unfinished"):
+            continue
+        resume = rs.steps if rs.checkpoint is not None else None
+        note = (f"resumes from step {rs.steps} of {rs.budget}" if resume is not None
+                else f"new run, {rs.budget} steps")
+        job = Job("train", rs.run, None, (0, i, 0), resume_steps=resume, note=note)
+        jobs.append(job)
+        train_key[rs.run.rel_dir] = job.key
+    for es in status.evals:
+        if es.state not in ("pending", "stale"):
+            continue
+        i = index[es.run.rel_dir]
+        j = es.run.evaluations.index(es.spec) if es.spec in es.run.evaluations else 0
+        order = (1, i, j) if es.spec.deferred else (0, i, 1 + j)
+        note = f"{es.spec.episodes} episodes" + (f"; redone: {es.detail}"
+                                                  if es.state == "stale" else "")
+        jobs.append(Job("eval", es.run, es.spec, order, after=train_key.get(es.run.rel_dir),
+                        note=note))
+    return sorted(jobs, key=lambda j: j.order)
+
+
+def pick_next(waiting: list[Job], done: set[str]) -> Job | None:
+    """The first job of ``waiting`` (in the order of work) whose training is done."""
+    ready = [j for j in waiting if j.after is None or j.after in done]
+    return min(ready, key=lambda j: j.order) if ready else None
+
+
+# ------------------------------------------------------------------------ trials
+def thread_env(cpus: int) -> dict[str, str]:
+    """The BLAS / OpenMP thread variables for a CPU share of ``cpus``."""
+    return {k: str(int(cpus)) for k in THREAD_ENV_VARS}
+
+
+def pin_threads(cpus: int) -> None:
+    """Pin this process (and the processes it starts) to ``cpus`` threads: the BLAS /
+    OpenMP variables (read by libraries loaded from now on and by child processes) and
+    torch's intra-op threads."""
+    os.environ.update(thread_env(cpus))
+    import torch
+
+    torch.set_num_threads(int(cpus))
+
+
+def _node() -> str:
+    try:
+        import ray
+
+        return ray.util.get_node_ip_address()
+    except Exception:  # noqa: BLE001 - only for the finish line
+        return "?"
+
+
+def train_trial(config: dict[str, Any], run_dir: str, cpus: int) -> dict[str, Any]:
+    """One training run, inside a Ray worker: :func:`davs.experiments.train.train`, resumed
+    from the run folder's newest checkpoint when it has one."""
+    pin_threads(cpus)
+    from davs.experiments.train import train
+
+    cfg = TrainConfig.from_dict(config)
+    d = Path(run_dir)
+    resume = (d / "monitor.csv").exists() or find_latest(d) is not None
+    res = train(cfg, d, resume=resume)
+    return {"num_timesteps": res.num_timesteps, "session_steps": res.session_steps,
+            "wall_seconds": res.wall_seconds, "steps_per_second": res.steps_per_second,
+            "interrupted": res.interrupted, "node": _node(), "pid": os.getpid()}
+
+
+def eval_trial(run_dir: str, spec: dict[str, Any], cpus: int) -> dict[str, Any]:
+    """One evaluation, inside a Ray worker: :func:`davs.experiments.evaluate.evaluate` of
+    the run's final checkpoint, written atomically to the run folder."""
+    pin_threads(cpus)
+    from davs.experiments.evaluate import evaluate
+
+    s = EvalSpec.from_dict(spec)
+    t0 = time.perf_counter()
+    res = evaluate(run_dir, episodes=s.episodes, seed_start=s.seed_start,
+                   overrides=dict(s.overrides))
+    p = Path(run_dir) / s.file
+    tmp = p.with_name(p.name + ".tmp")
+    with open(tmp, "w") as fh:
+        json.dump(res, fh, indent=1)
+    os.replace(tmp, p)
+    return {"summary": res["summary"], "num_timesteps": res["meta"]["num_timesteps"],
+            "wall_seconds": time.perf_counter() - t0, "node": _node(), "pid": os.getpid()}
+
+
+# ------------------------------------------------------------------------ driver
+@dataclass(frozen=True)
+class GridEvent:
+    """Something the driver did or saw, for the caller to show.
+
+    Attributes:
+        kind: ``ray`` (the cluster is up), ``start``, ``finish``, ``retry``, ``failed``,
+            ``not_run`` (its training failed), ``stopping`` (a signal), ``stopped``.
+        job: the job's key ("" for ``ray`` and ``stopping``).
+        message: the details.
+        attempt: the job's attempt (1 = first).
+        attempts: attempts allowed.
+        done, total: jobs ended so far (finished, failed or not run) and jobs in all.
+        running: jobs running now.
+        result: a finished trial's return value.
+    """
+
+    kind: str
+    job: str
+    message: str = ""
+    attempt: int = 0
+    attempts: int = 0
+    done: int = 0
+    total: int = 0
+    running: int = 0
+    result: dict[str, Any] | None = None
+
+
+@dataclass
+class GridResult:
+    """What a ``run_grid`` call did.
+
+    Attributes:
+        trained, evaluated: keys of the jobs that finished.
+        failed: ``(key, error)`` of the jobs that kept failing.
+        not_run: keys of evaluations whose training failed.
+        stopped: keys of the jobs stopped by a signal (resumable).
+        retries: re-submissions made.
+        wall_seconds: driver wall time from Ray's start to the end.
+        address, cpus, cpus_per_trial, max_concurrent: the cluster used.
+        train_results: the finished trainings' return values (steps, wall time, steps/s).
+    """
+
+    trained: list[str] = field(default_factory=list)
+    evaluated: list[str] = field(default_factory=list)
+    failed: list[tuple[str, str]] = field(default_factory=list)
+    not_run: list[str] = field(default_factory=list)
+    stopped: list[str] = field(default_factory=list)
+    retries: int = 0
+    wall_seconds: float = 0.0
+    address: str = "local"
+    cpus: int = 0
+    cpus_per_trial: int = 0
+    max_concurrent: int = 0
+    train_results: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed and not self.not_run and not self.stopped
+
+    @property
+    def steps_per_second_summed(self) -> float:
+        """Sum over the finished trainings of each one's env steps/s (PPO included)."""
+        return float(sum(r["steps_per_second"] for r in self.train_results
+                         if math.isfinite(r["steps_per_second"])))
+
+
+class _DriverStop:
+    """SIGINT/SIGTERM in the driver: the first asks every running trial to stop at a
+    checkpoint; a second one gives up waiting."""
+
+    def __init__(self) -> None:
+        self.requested = 0
+        self._old: dict[int, Any] = {}
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.requested += 1
+        if self.requested > 1:
+            raise KeyboardInterrupt
+
+    def install(self) -> _DriverStop:
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self._old[s] = signal.signal(s, self._handler)
+        return self
+
+    def uninstall(self) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        self._old.clear()
+
+
+def _one_line(exc: BaseException) -> str:
+    cause = getattr(exc, "cause", None)  # ray.exceptions.RayTaskError wraps the task's error
+    e = cause if isinstance(cause, BaseException) else exc
+    lines = [x for x in str(e).strip().splitlines() if x.strip()]
+    return f"{type(e).__name__}: {lines[0] if lines else ''}".strip()[:300]
+
+
+def _log_error(run_dir: Path, job: Job, exc: BaseException) -> Path:
+    p = run_dir / ERROR_LOG
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with open(p, "a") as fh:
+            fh.write(f"--- {time.strftime('%Y-%m-%dT%H:%M:%S')} {job.key} attempt "
+                     f"{job.attempts}\n{exc}\n")
+            if not getattr(exc, "cause", None):
+                fh.write("".join(traceback.format_exception(exc)))
+    except OSError as err:
+        log.warning("cannot write %s: %s", p, err)
+    return p
+
+
+def _import_ray(local: bool):
+    if local:
+        # Read when ray is imported: the node's address is the loopback one (not found by
+        # asking the network), and no usage statistics are sent.
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    try:
+        import ray
+    except ImportError:
+        raise GridError("davs grid needs Ray: pip install 'davs[grid]' (in a clone: "
+                        "pip install -e '.[grid]')") from None
+    return ray
+
+
+def local_cpus() -> int:
+    """CPUs this process may use (what a local Ray is sized to)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def run_grid(
+    status: GridStatus,
+    *,
+    address: str | None = None,
+    cpus_per_trial: int | None = None,
+    max_concurrent: int | None = None,
+    on_event: Callable[[GridEvent], None] | None = None,
+    log_to_driver: bool = False,
+    stop_grace_seconds: float = 300.0,
+) -> GridResult:
+    """Run what ``status`` (of a plan) has left, on Ray; see the module docstring.
+
+    Args:
+        status: :func:`grid_status` of the plan and output folder.
+        address: None (start a local Ray), ``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``.
+        cpus_per_trial: CPUs of each task (default: the largest ``n_envs`` of the runs left,
+            at least 1).
+        max_concurrent: tasks at once (default: the cluster's CPUs // ``cpus_per_trial``).
+        on_event: called with each :class:`GridEvent`.
+        log_to_driver: show the workers' output (logs) in this process's stderr.
+        stop_grace_seconds: after a signal, how long to wait for trials to save.
+
+    Raises:
+        GridError: conflicts in the output folder, Ray missing or unreachable, or a trial
+            share larger than the cluster.
+    """
+    if status.plan is None:
+        raise GridError("run_grid needs the status of a plan")
+    if status.conflicts:
+        c = status.conflicts[0]
+        more = len(status.conflicts) - 1
+        raise GridError(f"{c.path} {c.detail}; move it away or change the plan"
+                        + (f" ({more} more conflict(s): see davs grid --status)" if more else ""))
+    emit = on_event or (lambda e: None)
+    result = GridResult()
+    jobs = todo(status)
+    if not jobs:
+        return result
+    retries = status.plan.retries
+    train_jobs = [j for j in jobs if j.kind == "train"]
+    cpus = int(cpus_per_trial or max([j.run.config.n_envs for j in train_jobs] or [1]))
+    local = address is None
+    ray = _import_ray(local)
+    t0 = time.perf_counter()
+    init: dict[str, Any] = {"include_dashboard": False, "log_to_driver": log_to_driver,
+                            "logging_level": logging.WARNING,
+                            "runtime_env": {"env_vars": thread_env(cpus)}}
+    try:
+        if local:
+            ray.init(address="local", num_cpus=local_cpus(),
+                     object_store_memory=256 * 2**20, **init)
+        else:
+            ray.init(address=address, **init)
+    except Exception as exc:  # noqa: BLE001 - connection, version and config errors alike
+        raise GridError(f"cannot start Ray ({address or 'local'}): {_one_line(exc)}") from None
+    stop = _DriverStop().install()
+    try:
+        total_cpus = int(ray.cluster_resources().get("CPU", 0))
+        if cpus > total_cpus:
+            raise GridError(f"--cpus-per-trial {cpus} is more than the cluster's "
+                            f"{total_cpus} CPUs")
+        k = int(max_concurrent or max(1, total_cpus // cpus))
+        result.address, result.cpus = address or "local", total_cpus
+        result.cpus_per_trial, result.max_concurrent = cpus, k
+        emit(GridEvent("ray", "", f"{result.address}, {total_cpus} CPUs, {cpus} per trial, "
+                       f"at most {k} at once, {retries} retries per trial", total=len(jobs)))
+        drive(ray, jobs, status.out, cpus, k, retries, emit, result, stop, stop_grace_seconds)
+    finally:
+        stop.uninstall()
+        result.wall_seconds = time.perf_counter() - t0
+        ray.shutdown()
+    return result
+
+
+def drive(ray, jobs: list[Job], out: Path, cpus: int, k: int, retries: int,
+          emit: Callable[[GridEvent], None], result: GridResult, stop: _DriverStop,
+          grace: float, train_fn: Callable = train_trial, eval_fn: Callable = eval_trial
+          ) -> None:
+    """The scheduling loop: submit ready jobs up to ``k`` at a time, collect results,
+    retry, report (into ``result`` and through ``emit``).
+
+    Args:
+        ray: the ``ray`` module (or a stand-in with ``remote``, ``wait``, ``get``,
+            ``cancel``).
+        jobs: :func:`todo`'s jobs.
+        out: the output folder.
+        cpus: CPUs of each task.
+        k: tasks at once.
+        retries: re-submissions of a failed job.
+        emit: called with each :class:`GridEvent`.
+        result: filled in.
+        stop: the driver's signal flag.
+        grace: seconds to wait for trials to save after a stop.
+        train_fn, eval_fn: the task functions (:func:`train_trial`, :func:`eval_trial`).
+    """
+    train_remote = ray.remote(num_cpus=cpus, max_retries=0)(train_fn)
+    eval_remote = ray.remote(num_cpus=cpus, max_retries=0)(eval_fn)
+    attempts = 1 + retries
+    total = len(jobs)
+    waiting = list(jobs)
+    running: dict[Any, Job] = {}
+    done: set[str] = set()
+    ended = 0
+    cancel_deadline: float | None = None
+
+    def event(kind: str, job: Job | None, message: str = "", res=None) -> None:
+        emit(GridEvent(kind, job.key if job else "", message, job.attempts if job else 0,
+                       attempts, ended, total, len(running), res))
+
+    def submit(job: Job) -> None:
+        job.attempts += 1
+        d = str(job.run.run_dir(out).resolve())
+        if job.kind == "train":
+            ref = train_remote.remote(job.run.config.to_dict(), d, cpus)
+        else:
+            ref = eval_remote.remote(d, job.spec.to_dict(), cpus)
+        running[ref] = job
+        what = job.note if job.attempts == 1 else f"attempt {job.attempts} of {attempts}"
+        event("start", job, what)
+
+    def drop_dependents(job: Job) -> None:
+        nonlocal ended
+        for j in [j for j in waiting if j.after == job.key]:
+            waiting.remove(j)
+            ended += 1
+            result.not_run.append(j.key)
+            event("not_run", j, "its training failed")
+
+    while waiting or running:
+        if stop.requested and cancel_deadline is None:
+            cancel_deadline = time.monotonic() + grace
+            event("stopping", None, f"{len(running)} running trial(s) stop at their next "
+                                    f"checkpoint (waiting up to {grace:.0f} s)")
+            waiting.clear()
+            for ref in running:
+                ray.cancel(ref, force=False)  # SIGINT in the worker: train() saves and returns
+        while cancel_deadline is None and len(running) < k:
+            job = pick_next(waiting, done)
+            if job is None:
+                break
+            waiting.remove(job)
+            submit(job)
+        if not running:
+            break  # what is left waits for trainings that failed (already reported)
+        try:
+            ready, _ = ray.wait(list(running), num_returns=1, timeout=0.5)
+        except KeyboardInterrupt:  # a second signal: stop waiting
+            for job in running.values():
+                result.stopped.append(job.key)
+                event("stopped", job, "not saved: gave up waiting")
+            running.clear()
+            break
+        for ref in ready:
+            job = running.pop(ref)
+            try:
+                res = ray.get(ref)
+                if job.kind == "train" and res.get("interrupted") and cancel_deadline is None:
+                    raise RuntimeError(f"training stopped early at step {res['num_timesteps']} "
+                                       "(an env worker broke?)")
+            except Exception as exc:  # noqa: BLE001 - any failure of the trial is retried
+                if cancel_deadline is not None:
+                    result.stopped.append(job.key)
+                    event("stopped", job, "stopped")
+                    continue
+                _log_error(job.run.run_dir(out), job, exc)
+                if job.attempts < attempts:
+                    result.retries += 1
+                    waiting.append(job)
+                    event("retry", job, _one_line(exc))
+                else:
+                    ended += 1
+                    result.failed.append((job.key, _one_line(exc)))
+                    event("failed", job, f"{_one_line(exc)}; details in "
+                                         f"{job.run.run_dir(out) / ERROR_LOG}")
+                    if job.kind == "train":
+                        drop_dependents(job)
+                continue
+            if cancel_deadline is not None and job.kind == "train" and res.get("interrupted"):
+                result.stopped.append(job.key)
+                event("stopped", job, f"saved a checkpoint at step {res['num_timesteps']}", res)
+                continue
+            ended += 1
+            done.add(job.key)
+            if job.kind == "train":
+                result.trained.append(job.key)
+                result.train_results.append(res)
+            else:
+                result.evaluated.append(job.key)
+            event("finish", job, "", res)
+        if cancel_deadline is not None and running and time.monotonic() > cancel_deadline:
+            for ref, job in running.items():
+                ray.cancel(ref, force=True)
+                result.stopped.append(job.key)
+                event("stopped", job, "killed after the grace period; it resumes from its "
+                                      "last periodic checkpoint")
+            running.clear()
+            break

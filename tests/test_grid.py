@@ -1,0 +1,494 @@
+"""The grid's status, skip/resume rules, order of work and scheduling loop (no Ray: run
+folders are written by hand and Ray is replaced by an in-process stand-in), and the
+``davs grid`` command's errors and ``--status``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from davs.cli import main
+from davs.experiments.grid import (
+    ERROR_LOG,
+    GridError,
+    GridResult,
+    _DriverStop,
+    drive,
+    grid_status,
+    pick_next,
+    run_grid,
+    scan_status,
+    thread_env,
+    todo,
+)
+from davs.experiments.plan import load_plan, parse_plan
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "plans" / "smoke.toml"
+
+
+def two_run_plan(deferred: bool = True):
+    return parse_plan({
+        "defaults": {"env": "CubeBagClean-v1", "steps": 256, "seeds": [0], "n_envs": 1},
+        "evaluations": {"seen": {"file": "eval.json", "episodes": 2},
+                        "newdyn": {"dynamics": "new", "episodes": 3, "deferred": deferred}},
+        "cell": [{"name": "c", "methods": ["ppo", "vs"], "evaluations": ["seen", "newdyn"]}],
+    })
+
+
+def write_checkpoint(d: Path, cfg, steps: int, kind: str = "periodic") -> Path:
+    """A checkpoint folder as checkpoint.save_checkpoint lays it out (the model is a
+    stand-in: status reads only meta.json and checks that model.zip exists)."""
+    d.mkdir(parents=True)
+    (d / "model.zip").write_bytes(b"PK")
+    (d / "meta.json").write_text(json.dumps({"num_timesteps": steps, "kind": kind,
+                                             "wall_seconds": 1.0, "config": cfg.to_dict()}))
+    return d
+
+
+def write_run(out: Path, run, checkpoints=(), final: int | None = None, config=None) -> Path:
+    d = run.run_dir(out)
+    d.mkdir(parents=True)
+    cfg = config or run.config
+    (d / "config.json").write_text(json.dumps(cfg.to_dict()))
+    (d / "monitor.csv").write_text("timesteps,episode\n")
+    (d / "tb").mkdir()
+    for s in checkpoints:
+        write_checkpoint(d / "checkpoints" / f"step_{s:09d}", cfg, s)
+    if final is not None:
+        write_checkpoint(d / "final", cfg, final, kind="final")
+    return d
+
+
+def write_eval(path: Path, *, steps: int, episodes: int = 2, method: str = "ppo",
+               dynamics: str = "seen", seed: int = 0) -> None:
+    meta = {"env_id": "CubeBagClean-v1", "camera_birth": "fixed", "ee_birth": "fixed",
+            "dynamics": dynamics, "shape": "train", "method": method, "omega": None,
+            "train_seed": seed, "episodes": episodes, "seed_start": 0, "num_timesteps": steps}
+    path.write_text(json.dumps({"meta": meta, "summary": {
+        "success_rate": 0.5, "mean_length": 40.0, "episodes": episodes}, "episodes": []}))
+
+
+# ------------------------------------------------------------------------ status
+def test_empty_folder_everything_to_do_in_order(tmp_path):
+    st = grid_status(two_run_plan(), tmp_path / "none")
+    assert [rs.state for rs in st.runs] == ["pending", "pending"]
+    assert [e.state for e in st.evals] == ["pending"] * 4
+    assert not st.nothing_to_do and st.files_to_commit() == []
+    jobs = todo(st)
+    # run 0's training and undeferred evaluation, then run 1's, then the deferred ones
+    assert [j.key for j in jobs] == [
+        "train c/ppo_seed0", "eval  c/ppo_seed0/eval.json",
+        "train c/vs_seed0", "eval  c/vs_seed0/eval.json",
+        "eval  c/ppo_seed0/eval_newdyn.json", "eval  c/vs_seed0/eval_newdyn.json"]
+    assert [j.after for j in jobs] == [None, "train c/ppo_seed0", None, "train c/vs_seed0",
+                                       "train c/ppo_seed0", "train c/vs_seed0"]
+    assert jobs[0].resume_steps is None and jobs[0].note == "new run, 256 steps"
+
+
+def test_pick_next_follows_the_order_and_the_dependencies(tmp_path):
+    jobs = todo(grid_status(two_run_plan(), tmp_path))
+    t0, e0, t1, e1, d0, d1 = jobs
+    waiting = list(jobs)
+    assert pick_next(waiting, set()) is t0
+    waiting.remove(t0)
+    # run 0 still training: its evaluations wait, run 1 is next
+    assert pick_next(waiting, set()) is t1
+    waiting.remove(t1)
+    assert pick_next(waiting, set()) is None
+    # run 0 trained: its undeferred evaluation before its deferred one
+    assert pick_next(waiting, {t0.key}) is e0
+    waiting.remove(e0)
+    # nothing else ready: a deferred evaluation fills the slot
+    assert pick_next(waiting, {t0.key}) is d0
+    waiting.remove(d0)
+    assert pick_next(waiting, {t0.key, t1.key}) is e1
+    # without deferral, an evaluation's place is right after its training
+    plain = todo(grid_status(two_run_plan(deferred=False), tmp_path))
+    assert [j.key for j in plain][:3] == ["train c/ppo_seed0", "eval  c/ppo_seed0/eval.json",
+                                          "eval  c/ppo_seed0/eval_newdyn.json"]
+
+
+def test_finished_run_is_skipped_and_only_its_missing_evaluation_runs(tmp_path):
+    plan = two_run_plan()
+    ppo, vs = plan.runs
+    d = write_run(tmp_path, ppo, checkpoints=(128, 256), final=256)
+    write_eval(d / "eval.json", steps=256)
+    st = grid_status(plan, tmp_path)
+    assert [(rs.state, rs.steps) for rs in st.runs] == [("finished", 256), ("pending", 0)]
+    assert st.runs[0].checkpoint == d / "final"
+    assert [e.state for e in st.evals_of(ppo)] == ["finished", "pending"]
+    jobs = {j.key: j for j in todo(st)}
+    assert "train c/ppo_seed0" not in jobs and "eval  c/ppo_seed0/eval.json" not in jobs
+    assert jobs["eval  c/ppo_seed0/eval_newdyn.json"].after is None  # ready: run is trained
+    assert jobs["eval  c/vs_seed0/eval.json"].after == "train c/vs_seed0"
+    # what a fresh clone needs: config, monitor, final/ and the finished evaluation only
+    assert st.files_to_commit() == [d / "config.json", d / "monitor.csv", d / "final",
+                                    d / "eval.json"]
+
+
+def test_unfinished_run_resumes_from_its_newest_intact_checkpoint(tmp_path):
+    plan = two_run_plan()
+    ppo, vs = plan.runs
+    d = write_run(tmp_path, ppo, checkpoints=(64, 128, 192))
+    (d / "checkpoints" / "step_000000192" / "meta.json").write_text("{torn")  # corrupt newest
+    (d / "checkpoints" / "step_000000256.tmp").mkdir()  # a torn save
+    st = grid_status(plan, tmp_path)
+    rs = st.runs[0]
+    assert (rs.state, rs.steps) == ("unfinished", 128)
+    assert rs.checkpoint == d / "checkpoints" / "step_000000128"
+    job = todo(st)[0]
+    assert job.key == "train c/ppo_seed0" and job.resume_steps == 128
+    assert job.note == "resumes from step 128 of 256"
+    # the newest intact checkpoint travels, not the older ones nor TensorBoard logs
+    assert st.files_to_commit() == [d / "config.json", d / "monitor.csv",
+                                    d / "checkpoints" / "step_000000128"]
+    # a run folder without any checkpoint starts again, and has nothing to commit
+    write_run(tmp_path, vs)
+    st = grid_status(plan, tmp_path)
+    assert (st.runs[1].state, st.runs[1].checkpoint) == ("unfinished", None)
+    assert todo(st)[2].key == "train c/vs_seed0" and todo(st)[2].resume_steps is None
+
+
+def test_a_grown_budget_resumes_a_finished_run_and_redoes_its_evaluations(tmp_path):
+    plan = two_run_plan()
+    d = write_run(tmp_path, plan.runs[0], checkpoints=(256,), final=256)
+    write_eval(d / "eval.json", steps=256)
+    bigger = parse_plan({**_plan_dict(), "defaults": {**_plan_dict()["defaults"],
+                                                      "steps": 512}})
+    st = grid_status(bigger, tmp_path)
+    rs = st.runs[0]
+    # the full-state checkpoint at the same step is preferred over the slim final/
+    assert (rs.state, rs.steps, rs.checkpoint.name) == ("unfinished", 256, "step_000000256")
+    assert st.evals_of(rs.run)[0].state == "pending"
+    assert "redone after training" in st.evals_of(rs.run)[0].detail
+    # once the run is at 512, the evaluation of step 256 is stale
+    write_checkpoint(d / "final.new", plan.runs[0].config, 512, "final")
+    (d / "final").rename(d / "final.prev")
+    (d / "final.new").rename(d / "final")
+    st = grid_status(bigger, tmp_path)
+    assert st.runs[0].state == "finished"
+    e = st.evals_of(st.runs[0].run)[0]
+    assert e.state == "stale" and "of step 256" in e.detail
+    assert "eval  c/ppo_seed0/eval.json" in [j.key for j in todo(st)]
+
+
+def _plan_dict():
+    return {
+        "defaults": {"env": "CubeBagClean-v1", "steps": 256, "seeds": [0], "n_envs": 1},
+        "evaluations": {"seen": {"file": "eval.json", "episodes": 2},
+                        "newdyn": {"dynamics": "new", "episodes": 3, "deferred": True}},
+        "cell": [{"name": "c", "methods": ["ppo", "vs"], "evaluations": ["seen", "newdyn"]}],
+    }
+
+
+def test_conflicts_stop_the_grid_before_it_starts(tmp_path):
+    plan = two_run_plan()
+    ppo, vs = plan.runs
+    write_run(tmp_path, ppo, config=ppo.config.replace(seed=5))
+    d = write_run(tmp_path, vs, final=256)
+    write_eval(d / "eval.json", steps=256, episodes=50, method="vs")  # other settings
+    st = grid_status(plan, tmp_path)
+    assert st.runs[0].state == "conflict" and "['seed']" in st.runs[0].detail
+    assert st.evals_of(vs)[0].state == "conflict" and "episodes 50 (plan: 2)" in \
+        st.evals_of(vs)[0].detail
+    with pytest.raises(GridError, match="differs from the plan in \\['seed'\\]"):
+        run_grid(st)
+    # budget, workers and checkpoint interval may change (train(resume=True) allows it)
+    write_run(tmp_path / "b", ppo, config=ppo.config.replace(n_envs=3, total_steps=9,
+                                                             checkpoint_minutes=1.0))
+    assert grid_status(plan, tmp_path / "b").runs[0].state == "unfinished"
+
+
+def test_unreadable_evaluation_is_redone(tmp_path):
+    plan = two_run_plan()
+    d = write_run(tmp_path, plan.runs[0], final=256)
+    (d / "eval.json").write_text('{"meta": ')
+    e = grid_status(plan, tmp_path).evals[0]
+    assert e.state == "pending" and "unreadable" in e.detail
+
+
+def test_everything_finished_means_nothing_to_do(tmp_path):
+    plan = two_run_plan()
+    for run in plan.runs:
+        d = write_run(tmp_path, run, final=256)
+        write_eval(d / "eval.json", steps=256, method=run.config.method)
+        write_eval(d / "eval_newdyn.json", steps=256, episodes=3, method=run.config.method,
+                   dynamics="new")
+    st = grid_status(plan, tmp_path)
+    assert st.nothing_to_do and todo(st) == []
+    assert run_grid(st).trained == []  # returns without importing or starting Ray
+
+
+def test_scan_status_without_a_plan(tmp_path):
+    plan = two_run_plan()
+    d = write_run(tmp_path, plan.runs[0], final=256)
+    write_eval(d / "eval.json", steps=256)
+    write_run(tmp_path, plan.runs[1], checkpoints=(64,))
+    st = scan_status(tmp_path)
+    assert {rs.run.key: (rs.state, rs.steps) for rs in st.runs} == {
+        "c/ppo_seed0": ("finished", 256), "c/vs_seed0": ("unfinished", 64)}
+    assert [(e.spec.file, e.state) for e in st.evals] == [("eval.json", "finished")]
+    with pytest.raises(GridError, match="is not a folder"):
+        scan_status(tmp_path / "missing")
+
+
+def test_thread_env_names_the_share():
+    assert thread_env(3) == {"OMP_NUM_THREADS": "3", "MKL_NUM_THREADS": "3",
+                             "OPENBLAS_NUM_THREADS": "3"}
+
+
+# ------------------------------------------------------------------------ scheduling
+class FakeRay:
+    """In-process stand-in for the ``ray`` calls of :func:`drive`: a task runs when its
+    result is asked for, tasks end in the order they were submitted."""
+
+    def __init__(self):
+        self.tasks: dict[int, tuple] = {}
+        self.cancelled: list[int] = []
+        self.max_running = 0
+        self._n = 0
+
+    def remote(self, num_cpus, max_retries):
+        assert max_retries == 0  # retries are the driver's
+
+        def wrap(fn):
+            fake = self
+
+            class Remote:
+                def remote(self, *args):
+                    fake._n += 1
+                    fake.tasks[fake._n] = (fn, args)
+                    return fake._n
+            return Remote()
+        return wrap
+
+    def wait(self, refs, num_returns, timeout):
+        self.max_running = max(self.max_running, len(refs))
+        return [min(refs)], []
+
+    def get(self, ref):
+        fn, args = self.tasks.pop(ref)
+        return fn(*args)
+
+    def cancel(self, ref, force):
+        self.cancelled.append(ref)
+
+
+def _drive(tmp_path, plan, train_fn, eval_fn, k=2, retries=2, stop=None):
+    st = grid_status(plan, tmp_path)
+    events, result, fake = [], GridResult(), FakeRay()
+    drive(fake, todo(st), tmp_path, 1, k, retries, events.append, result,
+          stop or _DriverStop(), 60.0, train_fn, eval_fn)
+    return result, events, fake
+
+
+def _ok_train(config, run_dir, cpus):
+    return {"num_timesteps": config["total_steps"], "session_steps": config["total_steps"],
+            "wall_seconds": 2.0, "steps_per_second": config["total_steps"] / 2.0,
+            "interrupted": False}
+
+
+def _ok_eval(run_dir, spec, cpus):
+    return {"summary": {"success_rate": 1.0}, "num_timesteps": 256}
+
+
+def test_drive_runs_every_job_at_most_k_at_once(tmp_path):
+    calls = []
+
+    def train_fn(config, run_dir, cpus):
+        calls.append(("train", Path(run_dir).name))
+        return _ok_train(config, run_dir, cpus)
+
+    def eval_fn(run_dir, spec, cpus):
+        calls.append(("eval", Path(run_dir).name, spec["file"]))
+        return _ok_eval(run_dir, spec, cpus)
+
+    result, events, fake = _drive(tmp_path, two_run_plan(), train_fn, eval_fn, k=2)
+    assert result.ok and result.trained == ["train c/ppo_seed0", "train c/vs_seed0"]
+    assert len(result.evaluated) == 4 and result.retries == 0
+    assert fake.max_running == 2
+    assert calls[:2] == [("train", "ppo_seed0"), ("train", "vs_seed0")]
+    assert result.steps_per_second_summed == pytest.approx(256.0)
+    starts = [e.job for e in events if e.kind == "start"]
+    finishes = [e.job for e in events if e.kind == "finish"]
+    assert sorted(starts) == sorted(finishes) and len(starts) == 6
+    assert [e.done for e in events if e.kind == "finish"] == [1, 2, 3, 4, 5, 6]
+    # with one slot, strictly in the order of work
+    calls.clear()
+    _drive(tmp_path, two_run_plan(), train_fn, eval_fn, k=1)
+    assert calls == [("train", "ppo_seed0"), ("eval", "ppo_seed0", "eval.json"),
+                     ("train", "vs_seed0"), ("eval", "vs_seed0", "eval.json"),
+                     ("eval", "ppo_seed0", "eval_newdyn.json"),
+                     ("eval", "vs_seed0", "eval_newdyn.json")]
+
+
+def test_a_failing_trial_is_retried_then_succeeds(tmp_path):
+    fails = {"n": 0}
+
+    def train_fn(config, run_dir, cpus):
+        if config["method"] == "ppo" and fails["n"] < 2:
+            fails["n"] += 1
+            raise OSError(f"disk hiccup {fails['n']}\nsecond line")
+        return _ok_train(config, run_dir, cpus)
+
+    result, events, _ = _drive(tmp_path, two_run_plan(), train_fn, _ok_eval, retries=2)
+    assert result.ok and result.retries == 2 and len(result.trained) == 2
+    retry = [e for e in events if e.kind == "retry"]
+    assert [(e.attempt, e.attempts, e.message) for e in retry] == [
+        (1, 3, "OSError: disk hiccup 1"), (2, 3, "OSError: disk hiccup 2")]
+    assert [e.message for e in events if e.kind == "start" and "ppo" in e.job
+            and e.job.startswith("train")] == ["new run, 256 steps", "attempt 2 of 3",
+                                               "attempt 3 of 3"]
+    log = (tmp_path / "c" / "ppo_seed0" / ERROR_LOG).read_text()
+    assert "attempt 1" in log and "attempt 2" in log and "second line" in log
+
+
+def test_a_trial_that_keeps_failing_is_reported_and_the_others_go_on(tmp_path):
+    def train_fn(config, run_dir, cpus):
+        if config["method"] == "ppo":
+            raise ValueError("bad luck")
+        return _ok_train(config, run_dir, cpus)
+
+    result, events, _ = _drive(tmp_path, two_run_plan(), train_fn, _ok_eval, retries=1)
+    assert result.failed == [("train c/ppo_seed0", "ValueError: bad luck")]
+    assert sorted(result.not_run) == ["eval  c/ppo_seed0/eval.json",
+                                      "eval  c/ppo_seed0/eval_newdyn.json"]
+    assert result.trained == ["train c/vs_seed0"] and len(result.evaluated) == 2
+    assert not result.ok and result.retries == 1
+    failed = [e for e in events if e.kind == "failed"]
+    assert len(failed) == 1 and failed[0].attempt == 2 and ERROR_LOG in failed[0].message
+    assert max(e.done for e in events) == 6  # every job ended: 3 ran, 1 failed, 2 not run
+
+
+def test_training_that_returns_interrupted_unasked_is_a_failure(tmp_path):
+    seen = []
+
+    def train_fn(config, run_dir, cpus):
+        seen.append(config["method"])
+        res = _ok_train(config, run_dir, cpus)
+        res["interrupted"] = seen.count(config["method"]) == 1  # a broken worker, once
+        res["num_timesteps"] = 64 if res["interrupted"] else res["num_timesteps"]
+        return res
+
+    result, events, _ = _drive(tmp_path, two_run_plan(), train_fn, _ok_eval)
+    assert result.ok and result.retries == 2
+    assert all("stopped early at step 64" in e.message for e in events if e.kind == "retry")
+
+
+def test_a_stop_cancels_the_running_trials_and_starts_nothing_more(tmp_path):
+    stop = _DriverStop()
+
+    def train_fn(config, run_dir, cpus):
+        if config["method"] == "ppo":
+            stop.requested = 1  # a SIGTERM arrives while ppo finishes
+            return _ok_train(config, run_dir, cpus)
+        return {**_ok_train(config, run_dir, cpus), "interrupted": True, "num_timesteps": 128}
+
+    result, events, fake = _drive(tmp_path, two_run_plan(), train_fn, _ok_eval, stop=stop)
+    assert result.trained == ["train c/ppo_seed0"] and result.evaluated == []
+    assert result.stopped == ["train c/vs_seed0"] and fake.cancelled == [2]
+    assert [e.message for e in events if e.kind == "stopped"] == [
+        "saved a checkpoint at step 128"]
+
+
+# ------------------------------------------------------------------------ CLI
+def _run(argv, capsys):
+    try:
+        rc = main(argv)
+    except SystemExit as exc:
+        rc = int(exc.code)
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["grid"], "give --plan PLAN.toml (or --status)"),
+    (["grid", "--plan", "missing.toml"], "cannot read it"),
+    (["grid", "--plan", str(SMOKE), "--address", "nonsense"], "is not 'auto', HOST:PORT"),
+    (["grid", "--plan", str(SMOKE), "--address", "host:99999"], "is not 'auto', HOST:PORT"),
+    (["grid", "--plan", str(SMOKE), "--cpus-per-trial", "0"], "must be >= 1, got 0"),
+    (["grid", "--plan", str(SMOKE), "--max-concurrent", "-1"], "must be >= 1, got -1"),
+    (["grid", "--status", "--address", "auto"], "--status takes --plan and --out only"),
+    (["grid", "--status", "--out", "/nonexistent/grid"], "is not a folder"),
+])
+def test_cli_errors_are_one_line_exit_2(argv, needle, capsys):
+    rc, out, err = _run(argv, capsys)
+    assert rc == 2 and needle in err and "Traceback" not in err
+    # one error line (argparse puts its usage lines before it)
+    errors = [x for x in err.splitlines() if "error:" in x]
+    assert len(errors) == 1 and needle in errors[0]
+
+
+def test_cli_bad_plan_and_out_and_conflict(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SMOKE.read_text().replace("steps = 256", "stepz = 256"))
+    rc, _, err = _run(["grid", "--plan", str(bad), "--out", str(tmp_path / "o")], capsys)
+    assert rc == 2 and err.count("\n") == 1 and "[defaults]: unknown key 'stepz'" in err
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    rc, _, err = _run(["grid", "--plan", str(SMOKE), "--out", str(a_file)], capsys)
+    assert rc == 2 and "is a file; --out takes a folder" in err
+    plan = load_plan(SMOKE)
+    write_run(tmp_path / "o", plan.runs[0], config=plan.runs[0].config.replace(method="static"))
+    rc, out, err = _run(["grid", "--plan", str(SMOKE), "--out", str(tmp_path / "o")], capsys)
+    assert rc == 2 and err.count("\n") == 1
+    assert "smoke/ppo_seed0 holds a run whose config differs from the plan in ['method']" in err
+    assert "Ray:" not in out
+
+
+def test_cli_status_lists_runs_and_the_files_to_commit(tmp_path, capsys):
+    plan = load_plan(SMOKE)
+    ppo, davs = plan.runs
+    out = tmp_path / "o"
+    d0 = write_run(out, ppo, checkpoints=(192, 256), final=256)
+    write_eval(d0 / "eval.json", steps=256)
+    d1 = write_run(out, davs, checkpoints=(64, 128))
+    rc, text, err = _run(["grid", "--status", "--plan", str(SMOKE), "--out", str(out)], capsys)
+    assert rc == 0 and err == ""
+    lines = text.splitlines()
+    assert "runs: 1 finished, 1 unfinished, 0 not started, 0 conflict(s)" in lines
+    assert "evaluations: 1 finished, 0 stale, 1 to run, 0 conflict(s)" in lines
+    assert any(x.split()[:3] == ["finished", "smoke/ppo_seed0", "256/256"] for x in lines)
+    assert any(x.split()[:3] == ["unfinished", "smoke/davs_seed0", "128/256"] for x in lines)
+    files = lines[lines.index(next(x for x in lines if x.startswith("files to commit"))) + 1:]
+    assert files == [f"{d0}/config.json", f"{d0}/monitor.csv", f"{d0}/final/",
+                     f"{d0}/eval.json", f"{d1}/config.json", f"{d1}/monitor.csv",
+                     f"{d1}/checkpoints/step_000000128/"]
+    # without a plan: the runs found under --out
+    rc, text, _ = _run(["grid", "--status", "--out", str(out)], capsys)
+    assert rc == 0 and "runs: 1 finished, 1 unfinished" in text
+
+
+def test_cli_status_and_nothing_to_do_import_neither_torch_nor_ray(tmp_path):
+    plan = load_plan(SMOKE)
+    for run in plan.runs:
+        d = write_run(tmp_path, run, final=256)
+        write_eval(d / "eval.json", steps=256, method=run.config.method)
+    # the davs run's evaluation needs its omega
+    meta = json.loads((tmp_path / "smoke/davs_seed0/eval.json").read_text())
+    meta["meta"]["omega"] = 1.0
+    (tmp_path / "smoke/davs_seed0/eval.json").write_text(json.dumps(meta))
+    args = f"'--plan', {str(SMOKE)!r}, '--out', {str(tmp_path)!r}"
+    code = ("import sys; from davs.cli import main; "
+            f"rc1 = main(['grid', '--status', {args}]); rc2 = main(['grid', {args}]); "
+            "print('RESULT', rc1, rc2, 'torch' in sys.modules, 'ray' in sys.modules, "
+            "'pybullet' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "skipping 2 finished run(s) and 2 finished evaluation(s)" in p.stdout
+    assert "nothing left to do" in p.stdout
+    assert p.stdout.strip().splitlines()[-1] == "RESULT 0 0 False False False"
+
+
+def test_cli_status_of_the_paper_plan_on_an_empty_folder(tmp_path, capsys):
+    rc, text, _ = _run(["grid", "--status", "--plan", str(ROOT / "plans" / "paper.toml"),
+                        "--out", str(tmp_path)], capsys)
+    assert rc == 0
+    assert "runs: 0 finished, 0 unfinished, 34 not started, 0 conflict(s)" in text
+    assert "evaluations: 0 finished, 0 stale, 66 to run, 0 conflict(s)" in text
+    assert text.count("not started  ") == 34 and "files to commit: none yet" in text

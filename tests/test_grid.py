@@ -342,8 +342,9 @@ def test_a_failing_trial_is_retried_then_succeeds(tmp_path):
     assert [(e.attempt, e.attempts, e.message) for e in retry] == [
         (1, 3, "OSError: disk hiccup 1"), (2, 3, "OSError: disk hiccup 2")]
     assert [e.message for e in events if e.kind == "start" and "ppo" in e.job
-            and e.job.startswith("train")] == ["new run, 256 steps", "attempt 2 of 3",
-                                               "attempt 3 of 3"]
+            and e.job.startswith("train")] == [
+        "new run, 256 steps", "attempt 2 of 3, starts again: no checkpoint yet",
+        "attempt 3 of 3, starts again: no checkpoint yet"]
     log = (tmp_path / "c" / "ppo_seed0" / ERROR_LOG).read_text()
     assert "attempt 1" in log and "attempt 2" in log and "second line" in log
 
@@ -426,7 +427,7 @@ def test_cli_errors_are_one_line_exit_2(argv, needle, capsys):
 
 def test_cli_bad_plan_and_out_and_conflict(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
-    bad.write_text(SMOKE.read_text().replace("steps = 256", "stepz = 256"))
+    bad.write_text(SMOKE.read_text().replace("steps = 512", "stepz = 512"))
     rc, _, err = _run(["grid", "--plan", str(bad), "--out", str(tmp_path / "o")], capsys)
     assert rc == 2 and err.count("\n") == 1 and "[defaults]: unknown key 'stepz'" in err
     a_file = tmp_path / "file"
@@ -445,16 +446,16 @@ def test_cli_status_lists_runs_and_the_files_to_commit(tmp_path, capsys):
     plan = load_plan(SMOKE)
     ppo, davs = plan.runs
     out = tmp_path / "o"
-    d0 = write_run(out, ppo, checkpoints=(192, 256), final=256)
-    write_eval(d0 / "eval.json", steps=256)
+    d0 = write_run(out, ppo, checkpoints=(192, 512), final=512)
+    write_eval(d0 / "eval.json", steps=512)
     d1 = write_run(out, davs, checkpoints=(64, 128))
     rc, text, err = _run(["grid", "--status", "--plan", str(SMOKE), "--out", str(out)], capsys)
     assert rc == 0 and err == ""
     lines = text.splitlines()
     assert "runs: 1 finished, 1 unfinished, 0 not started, 0 conflict(s)" in lines
     assert "evaluations: 1 finished, 0 stale, 1 to run, 0 conflict(s)" in lines
-    assert any(x.split()[:3] == ["finished", "smoke/ppo_seed0", "256/256"] for x in lines)
-    assert any(x.split()[:3] == ["unfinished", "smoke/davs_seed0", "128/256"] for x in lines)
+    assert any(x.split()[:3] == ["finished", "smoke/ppo_seed0", "512/512"] for x in lines)
+    assert any(x.split()[:3] == ["unfinished", "smoke/davs_seed0", "128/512"] for x in lines)
     files = lines[lines.index(next(x for x in lines if x.startswith("files to commit"))) + 1:]
     assert files == [f"{d0}/config.json", f"{d0}/monitor.csv", f"{d0}/final/",
                      f"{d0}/eval.json", f"{d1}/config.json", f"{d1}/monitor.csv",
@@ -467,8 +468,8 @@ def test_cli_status_lists_runs_and_the_files_to_commit(tmp_path, capsys):
 def test_cli_status_and_nothing_to_do_import_neither_torch_nor_ray(tmp_path):
     plan = load_plan(SMOKE)
     for run in plan.runs:
-        d = write_run(tmp_path, run, final=256)
-        write_eval(d / "eval.json", steps=256, method=run.config.method)
+        d = write_run(tmp_path, run, final=512)
+        write_eval(d / "eval.json", steps=512, method=run.config.method)
     # the davs run's evaluation needs its omega
     meta = json.loads((tmp_path / "smoke/davs_seed0/eval.json").read_text())
     meta["meta"]["omega"] = 1.0

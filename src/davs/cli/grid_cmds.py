@@ -185,6 +185,10 @@ def _grid(args: argparse.Namespace) -> int:
     except GridError as exc:
         printer.close()
         return _fail(str(exc))
+    except KeyboardInterrupt:  # a second signal before the trials started
+        printer.close()
+        print("stopped before the trials started; run the same command to continue")
+        return 130
     printer.close()
     n_steps = sum(r["session_steps"] for r in res.train_results)
     print(f"grid: {len(res.trained)} run(s) trained ({n_steps} env steps, "

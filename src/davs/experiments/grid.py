@@ -687,105 +687,133 @@ def drive(ray, jobs: list[Job], out: Path, cpus: int, k: int, retries: int,
         grace: seconds to wait for trials to save after a stop.
         train_fn, eval_fn: the task functions (:func:`train_trial`, :func:`eval_trial`).
     """
-    train_remote = ray.remote(num_cpus=cpus, max_retries=0)(train_fn)
-    eval_remote = ray.remote(num_cpus=cpus, max_retries=0)(eval_fn)
-    attempts = 1 + retries
-    total = len(jobs)
-    waiting = list(jobs)
-    running: dict[Any, Job] = {}
-    done: set[str] = set()
-    ended = 0
-    cancel_deadline: float | None = None
+    _Scheduler(ray, jobs, out, cpus, k, retries, emit, result, stop, grace, train_fn,
+               eval_fn).run()
 
-    def event(kind: str, job: Job | None, message: str = "", res=None) -> None:
-        emit(GridEvent(kind, job.key if job else "", message, job.attempts if job else 0,
-                       attempts, ended, total, len(running), res))
 
-    def submit(job: Job) -> None:
-        job.attempts += 1
-        d = str(job.run.run_dir(out).resolve())
-        if job.kind == "train":
-            ref = train_remote.remote(job.run.config.to_dict(), d, cpus)
-        else:
-            ref = eval_remote.remote(d, job.spec.to_dict(), cpus)
-        running[ref] = job
-        what = job.note if job.attempts == 1 else f"attempt {job.attempts} of {attempts}"
-        event("start", job, what)
+class _Scheduler:
+    """The state of :func:`drive`: jobs waiting, running (by Ray object ref) and done."""
 
-    def drop_dependents(job: Job) -> None:
-        nonlocal ended
-        for j in [j for j in waiting if j.after == job.key]:
-            waiting.remove(j)
-            ended += 1
-            result.not_run.append(j.key)
-            event("not_run", j, "its training failed")
+    def __init__(self, ray, jobs, out, cpus, k, retries, emit, result, stop, grace,
+                 train_fn, eval_fn) -> None:
+        self.ray, self.out, self.cpus, self.k = ray, out, cpus, k
+        self.attempts = 1 + retries
+        self.emit, self.result, self.stop, self.grace = emit, result, stop, grace
+        self.train_remote = ray.remote(num_cpus=cpus, max_retries=0)(train_fn)
+        self.eval_remote = ray.remote(num_cpus=cpus, max_retries=0)(eval_fn)
+        self.total = len(jobs)
+        self.waiting = list(jobs)
+        self.running: dict[Any, Job] = {}
+        self.done: set[str] = set()
+        self.ended = 0
+        self.cancel_deadline: float | None = None
 
-    while waiting or running:
-        if stop.requested and cancel_deadline is None:
-            cancel_deadline = time.monotonic() + grace
-            event("stopping", None, f"{len(running)} running trial(s) stop at their next "
-                                    f"checkpoint (waiting up to {grace:.0f} s)")
-            waiting.clear()
-            for ref in running:
-                ray.cancel(ref, force=False)  # SIGINT in the worker: train() saves and returns
-        while cancel_deadline is None and len(running) < k:
-            job = pick_next(waiting, done)
-            if job is None:
-                break
-            waiting.remove(job)
-            submit(job)
-        if not running:
-            break  # what is left waits for trainings that failed (already reported)
+    def event(self, kind: str, job: Job | None, message: str = "", res=None) -> None:
+        self.emit(GridEvent(kind, job.key if job else "", message, job.attempts if job else 0,
+                            self.attempts, self.ended, self.total, len(self.running), res))
+
+    def run(self) -> None:
         try:
-            ready, _ = ray.wait(list(running), num_returns=1, timeout=0.5)
-        except KeyboardInterrupt:  # a second signal: stop waiting
-            for job in running.values():
-                result.stopped.append(job.key)
-                event("stopped", job, "not saved: gave up waiting")
-            running.clear()
-            break
-        for ref in ready:
-            job = running.pop(ref)
-            try:
-                res = ray.get(ref)
-                if job.kind == "train" and res.get("interrupted") and cancel_deadline is None:
-                    raise RuntimeError(f"training stopped early at step {res['num_timesteps']} "
-                                       "(an env worker broke?)")
-            except Exception as exc:  # noqa: BLE001 - any failure of the trial is retried
-                if cancel_deadline is not None:
-                    result.stopped.append(job.key)
-                    event("stopped", job, "stopped")
-                    continue
-                _log_error(job.run.run_dir(out), job, exc)
-                if job.attempts < attempts:
-                    result.retries += 1
-                    waiting.append(job)
-                    event("retry", job, _one_line(exc))
-                else:
-                    ended += 1
-                    result.failed.append((job.key, _one_line(exc)))
-                    event("failed", job, f"{_one_line(exc)}; details in "
-                                         f"{job.run.run_dir(out) / ERROR_LOG}")
-                    if job.kind == "train":
-                        drop_dependents(job)
-                continue
-            if cancel_deadline is not None and job.kind == "train" and res.get("interrupted"):
-                result.stopped.append(job.key)
-                event("stopped", job, f"saved a checkpoint at step {res['num_timesteps']}", res)
-                continue
-            ended += 1
-            done.add(job.key)
+            while self.waiting or self.running:
+                if self.stop.requested and self.cancel_deadline is None:
+                    self.cancel_all()
+                while self.cancel_deadline is None and len(self.running) < self.k:
+                    job = pick_next(self.waiting, self.done)
+                    if job is None:
+                        break
+                    self.waiting.remove(job)
+                    self.submit(job)
+                if not self.running:
+                    break  # what is left waits for trainings that failed (reported)
+                ready, _ = self.ray.wait(list(self.running), num_returns=1, timeout=0.5)
+                for ref in ready:
+                    self.collect(ref, self.running.pop(ref))
+                if (self.cancel_deadline is not None and self.running
+                        and time.monotonic() > self.cancel_deadline):
+                    self.kill_all()
+        except KeyboardInterrupt:  # a second signal: stop waiting for the trials to save
+            for job in self.running.values():
+                self.result.stopped.append(job.key)
+                self.event("stopped", job, "not saved: gave up waiting")
+            self.running.clear()
+
+    def submit(self, job: Job) -> None:
+        job.attempts += 1
+        d = str(job.run.run_dir(self.out).resolve())
+        if job.kind == "train":
+            ref = self.train_remote.remote(job.run.config.to_dict(), d, self.cpus)
+        else:
+            ref = self.eval_remote.remote(d, job.spec.to_dict(), self.cpus)
+        self.running[ref] = job
+        what = job.note
+        if job.attempts > 1:
+            what = f"attempt {job.attempts} of {self.attempts}"
             if job.kind == "train":
-                result.trained.append(job.key)
-                result.train_results.append(res)
+                rs = run_status(job.run, self.out)
+                what += (f", resumes from step {rs.steps}" if rs.checkpoint is not None
+                         else ", starts again: no checkpoint yet")
+        self.event("start", job, what)
+
+    def collect(self, ref, job: Job) -> None:
+        """A task ended: book its result, or retry it, or report it failed."""
+        stopping = self.cancel_deadline is not None
+        try:
+            res = self.ray.get(ref)
+            if job.kind == "train" and res.get("interrupted") and not stopping:
+                raise RuntimeError(f"training stopped early at step {res['num_timesteps']} "
+                                   "(an env worker broke?)")
+        except Exception as exc:  # noqa: BLE001 - any failure of the trial is retried
+            if stopping:
+                self.result.stopped.append(job.key)
+                self.event("stopped", job, "stopped")
             else:
-                result.evaluated.append(job.key)
-            event("finish", job, "", res)
-        if cancel_deadline is not None and running and time.monotonic() > cancel_deadline:
-            for ref, job in running.items():
-                ray.cancel(ref, force=True)
-                result.stopped.append(job.key)
-                event("stopped", job, "killed after the grace period; it resumes from its "
-                                      "last periodic checkpoint")
-            running.clear()
-            break
+                self.failure(job, exc)
+            return
+        if stopping and job.kind == "train" and res.get("interrupted"):
+            self.result.stopped.append(job.key)
+            self.event("stopped", job, f"saved a checkpoint at step {res['num_timesteps']}",
+                       res)
+            return
+        self.ended += 1
+        self.done.add(job.key)
+        if job.kind == "train":
+            self.result.trained.append(job.key)
+            self.result.train_results.append(res)
+        else:
+            self.result.evaluated.append(job.key)
+        self.event("finish", job, "", res)
+
+    def failure(self, job: Job, exc: BaseException) -> None:
+        path = _log_error(job.run.run_dir(self.out), job, exc)
+        if job.attempts < self.attempts:
+            self.result.retries += 1
+            self.waiting.append(job)
+            self.event("retry", job, _one_line(exc))
+            return
+        self.ended += 1
+        self.result.failed.append((job.key, _one_line(exc)))
+        self.event("failed", job, f"{_one_line(exc)}; details in {path}")
+        if job.kind == "train":
+            for j in [j for j in self.waiting if j.after == job.key]:
+                self.waiting.remove(j)
+                self.ended += 1
+                self.result.not_run.append(j.key)
+                self.event("not_run", j, "its training failed")
+
+    def cancel_all(self) -> None:
+        """After a signal: start nothing more; ask the running trials to stop (a SIGINT in
+        the worker, on which ``train()`` saves at the next rollout boundary and returns)."""
+        self.cancel_deadline = time.monotonic() + self.grace
+        self.event("stopping", None, f"{len(self.running)} running trial(s) stop at their "
+                                     f"next checkpoint (waiting up to {self.grace:.0f} s)")
+        self.waiting.clear()
+        for ref in self.running:
+            self.ray.cancel(ref, force=False)
+
+    def kill_all(self) -> None:
+        for ref, job in self.running.items():
+            self.ray.cancel(ref, force=True)
+            self.result.stopped.append(job.key)
+            self.event("stopped", job, "killed after the grace period; it resumes from its "
+                                       "last periodic checkpoint")
+        self.running.clear()

@@ -1,0 +1,179 @@
+"""``davs grid`` on a real local Ray (loopback only): plans/smoke.toml killed with SIGKILL,
+resumed from its checkpoints to the same step count, then nothing left to do; and (slow) a
+worker killed mid-run and retried, and a SIGTERM that stops the grid at a checkpoint."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from davs.experiments.checkpoint import find_latest, read_checkpoint
+from davs.experiments.grid import grid_status
+from davs.experiments.monitor_csv import read_monitor
+from davs.experiments.plan import load_plan
+from davs.experiments.report import build_report
+
+pytest.importorskip("ray")
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "plans" / "smoke.toml"
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")])
+    env["DAVS_NO_PROGRESS"] = "1"
+    return env
+
+
+def _grid(out: Path, log: Path) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "davs", "grid", "--plan", str(SMOKE), "--out", str(out)]
+    return subprocess.Popen(cmd, stdout=open(log, "w"), stderr=subprocess.STDOUT, env=_env())
+
+
+def _wait_for_checkpoint(p: subprocess.Popen, runs: list[Path], log: Path,
+                         timeout: float = 180.0) -> None:
+    """Until a run has an intact checkpoint before its budget (the grid still running)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        assert p.poll() is None, f"the grid ended early:\n{log.read_text()}"
+        if any((ck := find_latest(d)) is not None and ck.num_timesteps < 512 for d in runs
+               if d.is_dir()):
+            return
+        time.sleep(0.2)
+    p.kill()
+    raise AssertionError(f"no checkpoint within {timeout} s:\n{log.read_text()}")
+
+
+def _trial_pids() -> list[int]:
+    """PIDs of this machine's Ray workers running a davs training (``ray::train_trial``)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if (d / "cmdline").read_bytes().startswith(b"ray::train_trial"):
+                    pids.append(int(d.name))
+            except OSError:
+                continue
+    return pids
+
+
+def _wait_until_no_trials(timeout: float = 60.0) -> None:
+    t0 = time.monotonic()
+    while _trial_pids() and time.monotonic() - t0 < timeout:
+        time.sleep(0.2)
+
+
+def _check_finished(runs: list[Path], resumed_from: dict[Path, int]) -> None:
+    for d in runs:
+        assert read_checkpoint(d / "final").num_timesteps == 512
+        rows = read_monitor(d / "monitor.csv")
+        assert [r["episode"] for r in rows] == list(range(len(rows)))
+        ts = [r["timesteps"] for r in rows]
+        assert ts == sorted(ts) and 0 < ts[-1] <= 512
+        ev = json.loads((d / "eval.json").read_text())
+        assert ev["meta"]["num_timesteps"] == 512 and ev["summary"]["episodes"] == 2
+        sessions = [json.loads(x) for x in (d / "throughput.jsonl").read_text().splitlines()]
+        # the resumed session trained exactly the steps after its checkpoint
+        assert sessions[-1]["session_steps"] == 512 - resumed_from.get(d, 0)
+
+
+def test_smoke_grid_killed_then_resumed_then_nothing_left(tmp_path):
+    out = tmp_path / "grid"
+    plan = load_plan(SMOKE)
+    runs = [r.run_dir(out) for r in plan.runs]
+    log1 = tmp_path / "first.log"
+    p = _grid(out, log1)
+    _wait_for_checkpoint(p, runs, log1)
+    p.send_signal(signal.SIGKILL)  # no chance to save: the next run uses the periodic ones
+    p.wait(timeout=30)
+    _wait_until_no_trials()
+
+    st = grid_status(plan, out)
+    assert [rs.state for rs in st.runs] == ["unfinished", "unfinished"]
+    resumed_from = {rs.path: rs.steps for rs in st.runs if rs.checkpoint is not None}
+    assert resumed_from and all(0 < s < 512 for s in resumed_from.values())
+    assert all(rs.checkpoint in st.files_to_commit() for rs in st.runs if rs.checkpoint)
+    # davs report works on the partial grid
+    assert "tables" in build_report(out, tmp_path / "report")
+
+    t0 = time.monotonic()
+    second = subprocess.run([sys.executable, "-m", "davs", "grid", "--plan", str(SMOKE),
+                             "--out", str(out)], capture_output=True, text=True, env=_env(),
+                            timeout=400)
+    text = second.stdout
+    assert second.returncode == 0, text + second.stderr
+    assert (f"resuming {len(resumed_from)} unfinished run(s) from their last checkpoint"
+            in text)
+    for d, s in resumed_from.items():
+        assert f"resume smoke/{d.name} from step {s} " in text
+        assert f"start   train smoke/{d.name} (resumes from step {s} of 512)" in text
+    for key in ("train smoke/ppo_seed0", "train smoke/davs_seed0",
+                "eval  smoke/ppo_seed0/eval.json", "eval  smoke/davs_seed0/eval.json"):
+        assert text.count(f"start   {key}") == 1 and text.count(f"finish  {key}:") == 1
+    assert "grid: 2 run(s) trained" in text and "2 evaluation(s), 0 failed" in text
+    _check_finished(runs, resumed_from)
+    print(f"resumed grid: {time.monotonic() - t0:.1f} s")
+
+    third = subprocess.run([sys.executable, "-m", "davs", "grid", "--plan", str(SMOKE),
+                            "--out", str(out)], capture_output=True, text=True, env=_env(),
+                           timeout=60)
+    assert third.returncode == 0
+    assert "skipping 2 finished run(s) and 2 finished evaluation(s)" in third.stdout
+    assert "nothing left to do" in third.stdout and "Ray:" not in third.stdout
+
+
+@pytest.mark.slow
+def test_a_killed_worker_is_retried_from_its_checkpoint(tmp_path):
+    out = tmp_path / "grid"
+    plan = load_plan(SMOKE)
+    runs = [r.run_dir(out) for r in plan.runs]
+    log = tmp_path / "grid.log"
+    p = _grid(out, log)
+    _wait_for_checkpoint(p, runs, log)
+    # the worker of a run that has a checkpoint: the one holding its monitor.csv open
+    d = next(d for d in runs if d.is_dir() and find_latest(d) is not None)
+    pid = next(pid for pid in _trial_pids() for fd in Path(f"/proc/{pid}/fd").iterdir()
+               if os.path.realpath(fd) == str((d / "monitor.csv").resolve()))
+    os.kill(pid, signal.SIGKILL)
+    assert p.wait(timeout=400) == 0, log.read_text()
+    text = log.read_text()
+    assert text.count("retry   train smoke/") == 1
+    assert f"retry   train smoke/{d.name} (attempt 1 of 2 failed: WorkerCrashedError" in text
+    m = re.search(rf"start   train smoke/{d.name} \(attempt 2 of 2, resumes from step (\d+)\)",
+                  text)
+    assert m and "1 retried" in text, text
+    step = int(m.group(1))
+    assert 0 < step < 512
+    sessions = [json.loads(x) for x in (d / "throughput.jsonl").read_text().splitlines()]
+    assert sessions[-1]["session_steps"] == 512 - step
+    for r in runs:
+        assert read_checkpoint(r / "final").num_timesteps == 512
+        assert (r / "eval.json").is_file()
+    assert "WorkerCrashedError" in (d / "grid_errors.log").read_text()
+
+
+@pytest.mark.slow
+def test_sigterm_stops_the_grid_at_a_checkpoint(tmp_path):
+    out = tmp_path / "grid"
+    plan = load_plan(SMOKE)
+    runs = [r.run_dir(out) for r in plan.runs]
+    log = tmp_path / "grid.log"
+    p = _grid(out, log)
+    _wait_for_checkpoint(p, runs, log)
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(timeout=300) == 130, log.read_text()
+    text = log.read_text()
+    assert "stop at their next checkpoint" in text and "run the same command" in text
+    kinds = [find_latest(d).kind for d in runs if find_latest(d) is not None]
+    assert "interrupt" in kinds
+    st = grid_status(plan, out)
+    assert all(rs.state == "unfinished" for rs in st.runs)

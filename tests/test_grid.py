@@ -5,6 +5,7 @@ folders are written by hand and Ray is replaced by an in-process stand-in), and 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -20,6 +21,7 @@ from davs.experiments.grid import (
     drive,
     grid_status,
     pick_next,
+    pin_threads,
     run_grid,
     scan_status,
     thread_env,
@@ -242,6 +244,19 @@ def test_thread_env_names_the_share():
                              "OPENBLAS_NUM_THREADS": "3"}
 
 
+def test_pin_threads_sets_torch_and_the_blas_variables(monkeypatch):
+    torch = pytest.importorskip("torch")
+    for k in thread_env(1):
+        monkeypatch.setenv(k, "1")
+    before = torch.get_num_threads()
+    try:
+        pin_threads(2)
+        assert torch.get_num_threads() == 2
+        assert [os.environ[k] for k in thread_env(1)] == ["2", "2", "2"]
+    finally:
+        torch.set_num_threads(before)
+
+
 # ------------------------------------------------------------------------ scheduling
 class FakeRay:
     """In-process stand-in for the ``ray`` calls of :func:`drive`: a task runs when its
@@ -423,6 +438,14 @@ def test_cli_errors_are_one_line_exit_2(argv, needle, capsys):
     # one error line (argparse puts its usage lines before it)
     errors = [x for x in err.splitlines() if "error:" in x]
     assert len(errors) == 1 and needle in errors[0]
+
+
+@pytest.mark.parametrize("text", ["auto", "10.1.2.3:6379", "head-node:6379",
+                                  "ray://head:10001", "[::1]:6379"])
+def test_addresses_that_parse(text):
+    from davs.cli.grid_cmds import address
+
+    assert address(text) == text  # checked, never connected to
 
 
 def test_cli_bad_plan_and_out_and_conflict(tmp_path, capsys):

@@ -71,6 +71,12 @@ def test_smoke_plan_is_two_tiny_runs():
         assert r.config.env.image_size == 36 and r.config.ppo.n_steps == 64
 
 
+@pytest.mark.parametrize("path", sorted(PLANS.glob("*.toml")), ids=lambda p: p.name)
+def test_every_shipped_plan_loads(path):
+    plan = load_plan(path)
+    assert plan.runs and plan.description
+
+
 def test_settings_merge_defaults_then_cell_then_method():
     d = base_plan()
     d["cell"][0]["ppo"] = {"batch_size": 32}

@@ -8,7 +8,7 @@ import sys
 
 def build_parser() -> argparse.ArgumentParser:
     from davs import __version__
-    from davs.cli import env_cmds, geometry_cmds, rl_cmds
+    from davs.cli import env_cmds, geometry_cmds, real_cmds, rl_cmds
 
     parser = argparse.ArgumentParser(
         prog="davs",
@@ -21,6 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
     env_cmds.register(sub, bench_sub)
     geometry_cmds.register(sub, bench_sub)
     rl_cmds.register(sub, bench_sub)
+    real_cmds.register(sub, bench_sub)
     return parser
 
 

@@ -15,11 +15,12 @@ The pipeline of one step (:class:`Perceiver`):
    ``image_size`` (64) pixels, looking along the D435's optical axis. :class:`FovMap`
    samples the D435 frame at the sim pixels' rays (nearest pixel, as the sim's renderer
    point-samples). With the D435's colour intrinsics at 640 x 480 (``fx = fy = 615``, a
-   55 x 43 deg view) the sim's 45 x 45 deg square is the centred 510 x 510 px region: its
-   columns ~65-575 lie inside the frame, but it is 30 px taller than the frame, so the sim's
-   top and bottom pixel rows (1 of 64 each, 1.4 deg of view) fall outside and are filled
-   with "unknown" (far depth, no rim, no cube). The D435's wider horizontal view beyond
-   the square is cropped.
+   55.0 x 42.6 deg view) the sim's 45 x 45 deg square is the centred 509.5 x 509.5 px
+   region: horizontally it is columns 65-575 of 640 (the D435's wider view beyond is
+   cropped), vertically it is 29.5 px taller than the frame, so the centre rays of the sim's
+   two top and two bottom pixel rows (4 of 64 rows; 1.2 deg of view at each edge) fall
+   outside it and are filled with "unknown" (far depth, no rim, no cube). One sim pixel
+   spans about 8 x 8 D435 pixels.
 3. **Heat map** (channel 1): Gaussian blobs (:func:`davs.perception.soi_heatmap`) at the
    policy-image pixels of the SOI points that are visible there: in the view, and not
    behind the depth image by more than ``visibility_tolerance_units``

@@ -1,12 +1,12 @@
 """Backend ``realsense``: an Intel RealSense D435 through pyrealsense2.
 
 Colour (RGB8) and depth (Z16) at the config's size and rate; depth aligned to colour
-(``rs.align``) and then hole-filled (``rs.hole_filling_filter``); depth in metres from the
-device's depth units; intrinsics read from the colour stream (the config's are for the sim
-backend). ``playback_file`` plays a ``.db3`` recording instead of a device (not in real
-time, so no frame is dropped); :func:`write_recording` makes one from arrays with
-``rs.software_device`` + ``rs.recorder`` (the tests use it). pyrealsense2 needs the system
-library ``libusb-1.0-0``.
+(``rs.align``) and then hole-filled (``rs.hole_filling_filter``, nearest from around);
+depth in metres from the device's depth units; intrinsics read from the colour stream
+(the config's are for the sim backend). ``playback_file`` plays a ``.db3`` recording
+instead of a device (not in real time, so no frame is dropped); :func:`write_recording`
+makes one from arrays with ``rs.software_device`` + ``rs.recorder`` (the tests use it).
+pyrealsense2 needs the system library ``libusb-1.0-0``.
 """
 
 from __future__ import annotations
@@ -69,7 +69,10 @@ class RealSenseCamera(RGBDCamera):
         if playback_file is not None:
             dev.as_playback().set_real_time(False)
         self._align = rs.align(rs.stream.color)
-        self._holes = rs.hole_filling_filter()
+        # Mode 2, nearest from around: a hole takes its nearest neighbour's depth (never
+        # pushes a surface away; mode 1, the default, filled the align step's holes on a
+        # tilted plane with errors of up to 0.1 m in the recording test).
+        self._holes = rs.hole_filling_filter(2)
         self._started = True
 
     def frame(self) -> RGBDFrame:

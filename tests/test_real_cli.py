@@ -1,0 +1,116 @@
+"""``davs deploy``: one-line errors with exit 2, --print-config, the ur backend without a
+robot, and a dry run."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from davs.cli import main
+from davs.real.config import example_text
+
+pytest.importorskip("cv2")
+
+CK = "results/v0/clean_fixcam_fixee/davs_seed0"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(argv: list[str]) -> int:
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return int(exc.code)
+
+
+def _one_error_line(capsys) -> str:
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) >= 1
+    return err[-1]
+
+
+def test_print_config_prints_the_shipped_example(capsys):
+    assert _run(["deploy", "--print-config"]) == 0
+    out = capsys.readouterr().out
+    assert out == example_text()
+    assert tomllib.loads(out)["perceiver"]["host"]
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["deploy"], "give --checkpoint and --out"),
+    (["deploy", "--checkpoint", CK], "give --checkpoint and --out"),
+    (["deploy", "--print-config", "--checkpoint", CK], "--print-config takes no other"),
+    (["deploy", "--checkpoint", CK, "--out", "x.json", "--episodes", "0"],
+     "--episodes: must be >= 1"),
+    (["deploy", "--checkpoint", CK, "--out", "x.json", "--backend", "ros"],
+     "invalid choice: 'ros'"),
+    (["deploy", "--checkpoint", CK, "--out", "x.json", "--soi-source", "side"],
+     "invalid choice: 'side'"),
+    (["deploy", "--checkpoint", "no/such/run", "--out", "x.json"], "does not exist"),
+])
+def test_bad_arguments_exit_2_with_one_line(capsys, tmp_path, argv, needle):
+    argv = [a if a != "x.json" else str(tmp_path / "x.json") for a in argv]
+    assert _run(argv) == 2
+    line = _one_error_line(capsys)
+    assert needle in line
+
+
+def test_bad_config_and_output_paths_exit_2(capsys, tmp_path):
+    bad = tmp_path / "rig.toml"
+    bad.write_text(example_text().replace("radius_m = 0.6", "radius_m = -1"))
+    assert _run(["deploy", "--print-config", "--config", str(bad)]) == 2
+    assert "rig.toml: [sphere]: radius_m: must be positive" in _one_error_line(capsys)
+    assert _run(["deploy", "--checkpoint", CK, "--config", str(bad), "--out",
+                 str(tmp_path / "o.json")]) == 2
+    assert "radius_m" in _one_error_line(capsys)
+    assert _run(["deploy", "--checkpoint", CK, "--out", str(tmp_path)]) == 2
+    assert "is a folder" in _one_error_line(capsys)
+    assert not (tmp_path / "o.json").exists()
+
+
+def _port_free(host: str, port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.5)
+        return s.connect_ex((host, port)) != 0
+
+
+def test_ur_backend_without_a_robot_exits_2_naming_the_address(tmp_path):
+    if not _port_free("127.0.0.1", 30004):
+        pytest.skip("something listens on 127.0.0.1:30004")
+    cfg = tmp_path / "local.toml"
+    cfg.write_text(example_text().replace("192.168.1.10", "127.0.0.1")
+                   .replace("192.168.1.11", "127.0.0.2"))
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "davs", "deploy", "--checkpoint", CK,
+                        "--backend", "ur", "--config", str(cfg), "--out",
+                        str(tmp_path / "o.json")], capture_output=True, text=True, cwd=ROOT,
+                       env=env, timeout=60)
+    elapsed = time.monotonic() - t0
+    assert r.returncode == 2
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("davs: error:")]
+    assert errors == ["davs: error: no UR robot at 127.0.0.1:30004 (Connection refused after "
+                      "at most 3 s)"]
+    assert elapsed < 10
+    assert not (tmp_path / "o.json").exists()
+
+
+def test_dry_run_prints_the_commands_for_each_real_arm(capsys, tmp_path):
+    out = tmp_path / "dry.json"
+    assert _run(["deploy", "--checkpoint", CK, "--backend", "ur", "--dry-run", "--episodes",
+                 "1", "--seed-start", "2", "--out", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    steps = [ln for ln in lines if ln.startswith("seed 2 t ")]
+    assert steps and all("perceiver [" in ln and "actor [" in ln for ln in steps)
+    first = steps[0].split("perceiver [")[1].split("]")[0].split(",")
+    assert len(first) == 6  # x, y, z, rx, ry, rz in the perceiver's base frame
+    res = json.loads(out.read_text())
+    assert res["meta"]["dry_run"] is True and res["meta"]["backend"] == "ur"
+    assert len(steps) == res["episodes"][0]["length"]

@@ -1,0 +1,79 @@
+"""davs.real.config: the shipped example, and clear errors for bad files."""
+
+import json
+import tomllib
+
+import numpy as np
+import pytest
+
+from davs.real.config import (
+    EXAMPLE_CONFIG,
+    ConfigError,
+    example_text,
+    load_config,
+    parse_config,
+)
+
+
+def test_example_loads_and_is_json_serialisable():
+    cfg = load_config()
+    assert cfg.source == str(EXAMPLE_CONFIG)
+    assert cfg.scale_m_per_unit == 0.2 and cfg.radius_m == 0.6
+    assert cfg.radius_units == pytest.approx(3.0)  # the sim's sphere radius
+    assert cfg.perceiver.host != cfg.actor.host
+    assert cfg.soi_source == "overhead"
+    json.dumps(cfg.to_dict())
+    np.testing.assert_allclose(cfg.perceiver.T_world_base.matrix()[:3, 3], [1.0, 0.0, 0.0])
+    # The example's intrinsics are a D435's colour stream at 640 x 480.
+    h, v = cfg.camera.intrinsics().fov_deg
+    assert 54 < h < 56 and 42 < v < 43.5
+
+
+def _edit(old: str, new: str) -> dict:
+    text = example_text()
+    assert old in text, old
+    return tomllib.loads(text.replace(old, new, 1))
+
+
+@pytest.mark.parametrize("old,new,message", [
+    ("scale_m_per_unit = 0.2", "scale_m_per_unit = -0.2", "scale_m_per_unit: must be positive"),
+    ("scale_m_per_unit = 0.2", "scale_m_per_unit = nan", "must be a finite number"),
+    ("scale_m_per_unit = 0.2", "", "scale_m_per_unit: missing"),
+    ('soi_source = "overhead"', 'soi_source = "above"', "soi_source: 'above' is not allowed"),
+    ("radius_m = 0.6", 'radius_m = "0.6"', "[sphere]: radius_m: must be a finite number"),
+    ('host = "192.168.1.10"', 'host = ""', "[perceiver]: host: must name"),
+    ("speed_mps = 0.15", "speed_mps = 0.15\nspeedy = 1", "[perceiver]: unknown keys ['speedy']"),
+    ("pitch_deg = [-89.0, -30.0]", "pitch_deg = [-30.0, -89.0]", "[limits]: pitch_deg: must be"),
+    ("pitch_deg = [-89.0, -30.0]", "pitch_deg = [-89.0, 10.0]", "above the centre"),
+    ("yaw_deg = [45.0, 135.0]", "yaw_deg = [45.0]", "yaw_deg: must be a list of 2"),
+    ("xyz_m = [1.0, 0.0, 0.0]", "xyz_m = [1.0, 0.0]", "T_world_perceiverbase: xyz_m: must be"),
+    ("box_high_world_m = [0.38, 0.1, 0.55]", "box_high_world_m = [0.38, -0.2, 0.55]",
+     "[actor]: box_low_world_m: every low"),
+    ("rest_world_m = [-0.12, 0.0, 0.39]", "rest_world_m = [-0.12, 0.0, 0.9]",
+     "rest_world_m [-0.12, 0.0, 0.9] lies outside the actor's box"),
+    ("high_world_m = [1.3, -0.5, 1.5]", "high_world_m = [1.3, 0.5, 1.5]",
+     "[keep_out] contains the camera pose"),
+    ("cx = 319.5", "cx = 700.0", "[camera]: cx: must lie in [0, width=640)"),
+    ("rim_hsv_low = [40, 80, 40]", "rim_hsv_low = [40, 80, 300]", "rim_hsv_low: must be 3"),
+    ("rim_hsv_low = [40, 80, 40]", "rim_hsv_low = [90, 80, 40]", "must not exceed"),
+    ("connect_timeout_s = 3.0", "connect_timeout_s = 30.0", "connect_timeout_s: must lie"),
+    ("soi_points = 36", "soi_points = 2", "soi_points: must be an integer in [3, 720]"),
+    ("[overhead]", "[overhead2]", "top level: overhead: missing"),
+])
+def test_bad_values_name_table_and_key(old, new, message):
+    with pytest.raises(ConfigError) as exc:
+        parse_config(_edit(old, new), "rig.toml")
+    assert message in str(exc.value)
+    assert str(exc.value).startswith("rig.toml: ")
+
+
+def test_unreadable_and_malformed_files(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read the config"):
+        load_config(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("scale_m_per_unit = [")
+    with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
+        load_config(bad)
+    ok = tmp_path / "ok.toml"
+    ok.write_text(example_text())
+    assert load_config(ok).source == str(ok)

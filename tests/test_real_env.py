@@ -1,0 +1,146 @@
+"""RealCubeBagEnv on the sim backend: the sim env's spaces, sensor-only observations, the
+sim lab's cameras, and a tiny deploy."""
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("cv2")
+
+from davs.envs.config import CubeBagConfig  # noqa: E402
+from davs.real.config import load_config  # noqa: E402
+from davs.real.env import RealCubeBagEnv  # noqa: E402
+from davs.real.sim import SimLab, SimSceneReset  # noqa: E402
+
+CFG = load_config()
+
+
+def _env(env_id="CubeBagClean-v1", soi_source="overhead", **kw):
+    ec = CubeBagConfig.for_env(env_id, **kw)
+    cfg = CFG.replace(soi_source=soi_source)
+    lab = SimLab(cfg, env_id, ec)
+    return lab, RealCubeBagEnv(lab.rig(soi_source), cfg, ec, SimSceneReset(lab))
+
+
+@pytest.mark.parametrize("env_id,kw", [("CubeBagClean-v1", {}), ("CubeBagObst-v1", {}),
+                                       ("CubeBagClean-v0", {}),
+                                       ("CubeBagClean-v1", {"image_size": 48})])
+def test_spaces_equal_the_sim_envs(env_id, kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        sim = gym.make(env_id, **kw)
+        lab, env = _env(env_id, **kw)
+    try:
+        assert env.observation_space == sim.observation_space
+        assert env.action_space == sim.action_space
+    finally:
+        sim.close()
+        env.close()
+
+
+def test_radius_mismatch_is_refused():
+    ec = CubeBagConfig.for_env("CubeBagClean-v1")
+    cfg = CFG.replace(radius_m=0.7)
+    lab = SimLab(cfg, "CubeBagClean-v1", ec)
+    try:
+        with pytest.raises(ValueError, match="3.500 units"):
+            RealCubeBagEnv(lab.rig("overhead"), cfg, ec, SimSceneReset(lab))
+    finally:
+        lab.close()
+
+
+def test_sim_camera_depth_and_scale_golden():
+    lab, env = _env()
+    try:
+        env.reset(seed=0)
+        f = lab.overhead.frame()
+        assert f.color_rgb.shape == (480, 640, 3) and f.depth_m.shape == (480, 640)
+        assert f.intrinsics == CFG.overhead.intrinsics()
+        # The overhead looks straight down from 1.0 m above the sphere centre; the floor's
+        # top (PyBullet z = 0) is focus_z units below the centre: a flat depth at the corners.
+        want = 1.0 + lab.env.camera.focus_world[2] * CFG.scale_m_per_unit
+        np.testing.assert_allclose(f.depth_m[[0, 0, -1, -1], [0, -1, 0, -1]], want, atol=2e-3)
+    finally:
+        env.close()
+
+
+def test_perceived_soi_is_close_to_the_true_rim_and_obs_valid():
+    lab, env = _env("CubeBagClean-v0")
+    try:
+        obs, info = env.reset(seed=3)
+        assert env.observation_space.contains(obs)
+        gt = lab.ground_truth()
+        from davs.real.deploy import polyline_distance
+
+        soi = info["soi_world"]
+        assert len(soi) >= 30
+        assert polyline_distance(soi, gt["rim_world"]).max() < 0.08  # units
+        # In the fixed birth the cube is hidden: neither perceived nor true success.
+        assert not info["success"] and not gt["success"]
+        # The camera obs is the measured pose, normalised as in the sim (-35, 60 deg).
+        sim_cam = (2 * (-35 + 89) / 59 - 1, 2 * (60 - 45) / 90 - 1)
+        np.testing.assert_allclose(obs["camera"], sim_cam, atol=1e-5)
+        np.testing.assert_allclose(obs["ee"], [-1 + 2 * 0.1 / 1.5, 0, -1 + 2 * 0.8 / 1.2],
+                                   atol=0.02)
+        obs2, r, term, trunc, info2 = env.step(np.array([0, 0, 1.0, 1.0, 0.0], np.float32))
+        assert env.observation_space.contains(obs2)
+        # The camera climbed one 5-degree step, as the sim's would.
+        assert math.degrees(info2["camera_pitch_yaw"][0]) == pytest.approx(-40.0, abs=1e-6)
+        # The actor was sent up by a full-speed action, 2 units/s * 16 ms = 0.032 units; from
+        # rest, under the sim's force limit, it gets part of the way (the sim env's own first
+        # step: 0.008).
+        dz = info2["ee_world"][2] - info["ee_world"][2]
+        assert 0.005 < dz <= 0.0325
+        np.testing.assert_allclose(info2["ee_world"][:2], info["ee_world"][:2], atol=2e-3)
+        assert info2["commands"]["perceiver"] is not None and len(info2["commands"]["actor"]) == 6
+        with pytest.raises(ValueError, match="finite"):
+            env.step(np.array([np.nan, 0, 0, 0, 0]))
+    finally:
+        env.close()
+
+
+def test_perceiver_source_sees_a_partial_ring():
+    lab, env = _env("CubeBagClean-v0", soi_source="perceiver")
+    try:
+        obs, info = env.reset(seed=0)
+        n_own = len(info["soi_world"])
+        assert 5 <= n_own < 36  # only part of the rim from the side view
+        assert env.rig.overhead is None
+    finally:
+        env.close()
+
+
+def test_protective_stop_on_the_sim_arm_halts_the_env():
+    from davs.real.fake_ur import PROTECTIVE_STOP_BITS
+    from davs.real.interfaces import SafetyStatus
+    from davs.real.safety import SafetyStop
+
+    lab, env = _env("CubeBagClean-v0")
+    try:
+        env.reset(seed=0)
+        lab.actor.status = SafetyStatus(PROTECTIVE_STOP_BITS)
+        with pytest.raises(SafetyStop, match="actor: safety status protective_stopped"):
+            env.step(np.zeros(5, np.float32))
+        lab.actor.status = SafetyStatus(1)
+        with pytest.raises(SafetyStop):  # latched
+            env.step(np.zeros(5, np.float32))
+    finally:
+        env.close()
+
+
+def test_tiny_sim_deploy_reports_truth_and_soi_error(tmp_path):
+    from davs.real.deploy import deploy
+
+    out = tmp_path / "d.json"
+    res = deploy("results/v0/clean_fixcam_fixee/davs_seed0", backend="sim", episodes=1,
+                 seed_start=5, out=out)
+    s, row, m = res["summary"], res["episodes"][0], res["meta"]
+    assert out.is_file()
+    assert m["env_id"] == "CubeBagClean-v0" and m["task_version"] == 0  # the trained env
+    assert m["method"] == "davs" and m["backend"] == "sim"
+    assert row["seed"] == 5 and row["gt_success"] is not None
+    assert 0 < s["soi_error_mean"] <= s["soi_error_max"] < 0.2
+    assert row["length"] <= 200 and isinstance(row["success"], bool)

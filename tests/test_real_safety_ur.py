@@ -302,3 +302,22 @@ def test_fake_has_ur_rtdes_method_names():
     src = inspect.getsource(ur)
     called = set(re.findall(r"self\._[cr]\.(\w+)\(", src))
     assert called <= set(dir(rc.RTDEControlInterface)) | set(dir(rr.RTDEReceiveInterface))
+
+
+def test_deploy_connects_the_arms_first_and_releases_them_on_failure():
+    from davs.real.deploy import deploy
+
+    pc = FakeController(P_HOST, tcp_pose=ur_pose_from_matrix(_birth_pose()))
+    ac = FakeController(A_HOST, tcp_pose=ur_pose_from_matrix(_actor_rest_pose()))
+
+    def no_operator():
+        raise ValueError("no operator")
+
+    with pytest.raises(ValueError, match="no operator"):
+        deploy("results/v0/clean_fixcam_fixee/davs_seed0", backend="ur",
+               ur_modules=fake_modules(pc, ac), confirm=lambda t: True,
+               operator_check=no_operator)
+    for c in (pc, ac):  # connected, then closed without a single move
+        assert c.names()[:2] == ["RTDEControlInterface", "RTDEReceiveInterface"]
+        assert c.names()[-3:] == ["stopScript", "disconnect[control]", "disconnect[receive]"]
+        assert "moveL" not in c.names()

@@ -33,12 +33,21 @@ def _confirm_from_terminal() -> object:
             asked["shown"] = True
         ready, _, _ = select.select([sys.stdin], [], [], timeout_s)
         if ready:
-            sys.stdin.readline()
+            if not sys.stdin.readline():  # end of input: nobody is there to confirm
+                from davs.real.safety import SafetyStop
+
+                raise SafetyStop("the terminal closed while waiting for the operator")
             asked["shown"] = False
             return True
         return False
 
     return confirm
+
+
+def _need_terminal() -> None:
+    if not sys.stdin.isatty():
+        raise ValueError("the ur backend needs an operator at a terminal to confirm each scene "
+                         "(stdin is not a terminal); --dry-run tries it without the robot")
 
 
 def _fmt(pose) -> str:
@@ -67,7 +76,7 @@ def _deploy(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     from davs.experiments.checkpoint import CheckpointError
     from davs.real.deploy import deploy
-    from davs.real.ur import RobotUnreachable
+    from davs.real.interfaces import DeviceUnavailable
 
     try:
         cfg = load_config(args.config)
@@ -86,8 +95,8 @@ def _deploy(args: argparse.Namespace) -> int:
                      seed_start=args.seed_start, out=args.out, dry_run=args.dry_run,
                      soi_source=args.soi_source, on_step=show,
                      confirm=None if args.dry_run or args.backend == "sim"
-                     else _confirm_from_terminal())
-    except RobotUnreachable as exc:
+                     else _confirm_from_terminal(), operator_check=_need_terminal)
+    except DeviceUnavailable as exc:  # no robot or camera at a configured address
         return _fail(str(exc))
     except (ValueError, CheckpointError) as exc:
         return _fail(str(exc))

@@ -128,6 +128,7 @@ def deploy(
     on_step: Callable[[int, dict[str, Any]], None] | None = None,
     confirm: Callable[[float], bool] | None = None,
     ur_modules: Any = None,
+    operator_check: Callable[[], None] | None = None,
 ) -> dict[str, Any]:
     """Deploy ``checkpoint`` (module docstring); returns ``{"meta", "summary",
     "episodes"}`` and writes it to ``out``.
@@ -140,6 +141,8 @@ def deploy(
         confirm: the operator's scene confirmation (``ur`` only; see
             :class:`~davs.real.env.OperatorSceneReset`).
         ur_modules: stand-ins for ur-rtde (:func:`davs.real.fake_ur.fake_modules`).
+        operator_check: called once the arms are connected, before anything moves (``ur``
+            only); raises if no operator can confirm the scenes.
 
     Raises:
         ValueError, ConfigError, CheckpointError: bad arguments (nothing moved).
@@ -180,7 +183,14 @@ def deploy(
         perceiver, actor = connect_arms(cfg, ur_modules)  # the arms before the cameras
         from davs.real.interfaces import Rig
 
-        rig = Rig(perceiver, actor, RealSenseCamera(cfg.camera, "camera"))
+        try:
+            if operator_check is not None:
+                operator_check()
+            rig = Rig(perceiver, actor, RealSenseCamera(cfg.camera, "camera"))
+        except BaseException:
+            perceiver.close()
+            actor.close()
+            raise
         try:
             if cfg.soi_source == "overhead":
                 rig.overhead = RealSenseCamera(cfg.overhead, "overhead")

@@ -14,7 +14,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Arm", "Intrinsics", "RGBDCamera", "RGBDFrame", "Rig", "SafetyStatus"]
+__all__ = ["Arm", "DeviceUnavailable", "Intrinsics", "RGBDCamera", "RGBDFrame", "Rig",
+           "SafetyStatus"]
+
+
+class DeviceUnavailable(ConnectionError):
+    """A configured robot or camera cannot be reached (the message names it)."""
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from davs.real.config import CameraConfig
-from davs.real.interfaces import Intrinsics, RGBDCamera, RGBDFrame
+from davs.real.interfaces import DeviceUnavailable, Intrinsics, RGBDCamera, RGBDFrame
 
 __all__ = ["RealSenseCamera", "write_recording"]
 
@@ -64,7 +64,7 @@ class RealSenseCamera(RGBDCamera):
         except RuntimeError as exc:
             what = f"recording {playback_file}" if playback_file else \
                 f"D435 {cam.serial or '(first found)'}"
-            raise RuntimeError(f"{name}: cannot start the {what}: {exc}") from None
+            raise DeviceUnavailable(f"{name}: cannot start the {what}: {exc}") from None
         dev = profile.get_device()
         if playback_file is not None:
             dev.as_playback().set_real_time(False)

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from davs.real.config import ArmConfig, RealConfig, RtdeConfig
-from davs.real.interfaces import Arm, SafetyStatus
+from davs.real.interfaces import Arm, DeviceUnavailable, SafetyStatus
 from davs.real.transforms import matrix_from_ur_pose, ur_pose_from_matrix
 
 __all__ = ["RTDE_PORT", "RobotUnreachable", "URArm", "connect_arms", "probe"]
@@ -35,7 +35,7 @@ log = logging.getLogger(__name__)
 RTDE_PORT = 30004
 
 
-class RobotUnreachable(ConnectionError):
+class RobotUnreachable(DeviceUnavailable):
     """No UR controller answered at the configured address."""
 
 

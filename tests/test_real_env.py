@@ -143,4 +143,36 @@ def test_tiny_sim_deploy_reports_truth_and_soi_error(tmp_path):
     assert m["method"] == "davs" and m["backend"] == "sim"
     assert row["seed"] == 5 and row["gt_success"] is not None
     assert 0 < s["soi_error_mean"] <= s["soi_error_max"] < 0.2
+    assert 0 <= row["davs_centroid_error_deg"] < 15 and row["davs_direction_error_deg"] >= 0
     assert row["length"] <= 200 and isinstance(row["success"], bool)
+
+
+def test_rim_paint_sits_on_the_rim_and_leaves_the_physics_alone():
+    import davs  # noqa: F401
+    from davs.sim.markers import RimPaint
+
+    nodes = []
+    for paint in (False, True):
+        env = gym.make("CubeBagClean-v1").unwrapped
+        try:
+            env.reset(seed=1)
+            if paint:
+                rp = RimPaint(env.scene)
+                rp.attach()
+                rim = env.scene.bag_nodes_world()[env.scene.mesh.rim]
+                np.testing.assert_allclose(rp.points()[::rp.per_edge], rim)
+            for _ in range(5):
+                env.scene.step(np.array([1.0, 0.0, 1.0]))
+            nodes.append(env.scene.bag_nodes_world())
+        finally:
+            env.close()
+    np.testing.assert_array_equal(nodes[0], nodes[1])
+
+
+def test_polyline_distance_golden():
+    from davs.real.deploy import polyline_distance
+
+    square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.0]])
+    d = polyline_distance(np.array([[0.5, 0.5, 0], [0.5, 0, 0], [0.2, 1.0, 0.3],
+                                    [-1.0, 0.5, 0]]), square)
+    np.testing.assert_allclose(d, [0.5, 0.0, 0.3, 1.0])  # the closing edge counts too

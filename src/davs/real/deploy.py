@@ -19,7 +19,11 @@ which it held: where ``davs evaluate`` would have stopped), and the SOI error: f
 perceived SOI point its distance (sim units) to the true rim loop (a polyline through the
 rim vertices), averaged (``soi_error_mean``) and maximised (``soi_error_max``) over the
 episode's steps; ``soi_coverage_mean`` is the mean fraction of true rim vertices within
-:data:`COVERAGE_UNITS` of a perceived SOI point. The scorer reads the truth from the lab;
+:data:`COVERAGE_UNITS` of a perceived SOI point. What that does to the DAVS: at each step
+the DAVS is built twice, from the perceived SOI and from the true rim, at the same camera
+pose; ``davs_centroid_error_deg`` is the angle between their centroids O0 (seen from V0)
+and ``davs_direction_error_deg`` the angle between their ``v0`` directions at the camera
+(steps where either build fails are left out). The scorer reads the truth from the lab;
 the policy's path never sees it.
 """
 
@@ -27,6 +31,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import time
 from collections.abc import Callable
@@ -71,6 +76,23 @@ class _Scorer:
         self.events: list[str] = []
         self.gt_first: int | None = None
         self.gt_last: dict[str, Any] | None = None
+        self.centroid_deg: list[float] = []
+        self.direction_deg: list[float] = []
+
+    def _davs(self, soi: np.ndarray, rim: np.ndarray, info: dict[str, Any]) -> None:
+        from davs.geometry import sphere
+        from davs.geometry.davs import build_davs
+
+        args = (info["camera_world"], info["focus_world"], info["sphere_radius"])
+        try:
+            a, b = build_davs(soi, *args), build_davs(rim, *args)
+        except ValueError:
+            return
+        v0 = np.asarray(info["focus_world"])
+        self.centroid_deg.append(math.degrees(float(sphere.angle_between(a.centroid - v0,
+                                                                         b.centroid - v0))))
+        self.direction_deg.append(math.degrees(float(sphere.angle_between(a.forward,
+                                                                          b.forward))))
 
     def __call__(self, info: dict[str, Any]) -> None:
         soi = np.asarray(info["soi_world"], dtype=float).reshape(-1, 3)
@@ -87,6 +109,7 @@ class _Scorer:
             self.errors += polyline_distance(soi, rim).tolist()
             d = np.linalg.norm(rim[:, None, :] - soi[None, :, :], axis=2).min(axis=1)
             self.coverage.append(float(np.mean(d <= COVERAGE_UNITS)))
+            self._davs(soi, rim, info)
         else:
             self.coverage.append(0.0)
 
@@ -99,11 +122,20 @@ class _Scorer:
             "soi_error_max": float(np.max(e)) if e else None,
             "soi_coverage_mean": float(np.mean(self.coverage)) if self.coverage else None,
             "soi_points_mean": float(np.mean(self.points)) if self.points else 0.0,
+            "davs_centroid_error_deg": (float(np.mean(self.centroid_deg))
+                                        if self.centroid_deg else None),
+            "davs_direction_error_deg": (float(np.mean(self.direction_deg))
+                                         if self.direction_deg else None),
             "steps_without_soi": int(sum(k == 0 for k in self.points)),
             "safety_events": len(self.events),
             "safety_event_kinds": sorted({ev.split(" ", 2)[0] + " " + ev.split(" ", 2)[1]
                                           for ev in self.events if " " in ev}),
         }
+
+
+def _mean_of(rows: list[dict[str, Any]], key: str) -> float | None:
+    v = [r[key] for r in rows if r.get(key) is not None]
+    return float(np.mean(v)) if v else None
 
 
 def _write(out: str | Path, result: dict[str, Any]) -> None:
@@ -253,6 +285,8 @@ def deploy(
                               if r["soi_error_max"] is not None), default=None),
         "soi_coverage_mean": (float(np.mean([r["soi_coverage_mean"] for r in rows]))
                               if rows and lab is not None else None),
+        "davs_centroid_error_deg": _mean_of(rows, "davs_centroid_error_deg"),
+        "davs_direction_error_deg": _mean_of(rows, "davs_direction_error_deg"),
         "gt_success_rate": float(np.mean(gts)) if gts else None,
         "gt_success_reached_rate": (float(np.mean([r["gt_first_success_step"] is not None
                                                    for r in rows])) if gts else None),

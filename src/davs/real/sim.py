@@ -78,9 +78,7 @@ class SimLab:
         self.actor = SimArm(self, "actor")
         self.camera = SimCamera(self, cfg.camera, "camera", self.perceiver)
         self.overhead = SimCamera(self, cfg.overhead, "overhead", None)
-        self.scenes = 0
-        self.reset_scene(0)
-        self.scenes = 0
+        self.reset_scene(0)  # a scene to stand in until the first reset
         # The perceiver starts at the camera's birth pose (as an operator would jog it).
         p, y = (math.radians(v) for v in self.env_config.camera_fixed_deg)
         from davs.real.transforms import perceiver_tcp_pose
@@ -102,7 +100,6 @@ class SimLab:
         self.env.reset(seed=seed)
         self.offset_units = self.env.camera.focus_world - self.cfg.centre_world_units
         self.paint.attach()
-        self.scenes += 1
         rest = self.pybullet_to_world_m(self.env.scene.ee_world())
         log.debug("sim lab scene %s: handle rest %s m", seed, rest.round(4))
         return rest

@@ -36,7 +36,7 @@ class RimPaint:
         per_edge: spheres per rim edge (the loop is closed).
     """
 
-    def __init__(self, scene: BagScene, radius: float = 0.025, per_edge: int = 3) -> None:
+    def __init__(self, scene: BagScene, radius: float = 0.015, per_edge: int = 4) -> None:
         self.scene, self.radius, self.per_edge = scene, float(radius), int(per_edge)
         self.ids: list[int] = []
 

@@ -76,7 +76,7 @@ def test_perceived_soi_is_close_to_the_true_rim_and_obs_valid():
         from davs.real.deploy import polyline_distance
 
         soi = info["soi_world"]
-        assert len(soi) >= 30
+        assert len(soi) >= 24  # of 36 bins: the closed, pinched mouth hides some
         assert polyline_distance(soi, gt["rim_world"]).max() < 0.08  # units
         # In the fixed birth the cube is hidden: neither perceived nor true success.
         assert not info["success"] and not gt["success"]

@@ -8,7 +8,7 @@ import sys
 
 def build_parser() -> argparse.ArgumentParser:
     from davs import __version__
-    from davs.cli import env_cmds, geometry_cmds, grid_cmds, rl_cmds
+    from davs.cli import env_cmds, geometry_cmds, grid_cmds, real_cmds, rl_cmds
 
     parser = argparse.ArgumentParser(
         prog="davs",
@@ -22,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     geometry_cmds.register(sub, bench_sub)
     rl_cmds.register(sub, bench_sub)
     grid_cmds.register(sub, bench_sub)
+    real_cmds.register(sub, bench_sub)
     return parser
 
 

@@ -63,7 +63,7 @@ def test_config_versions_and_hash():
     assert CubeBagConfig.for_env("CubeBagObst-v1").obstacle
     # A dict written before v1 existed has no task_version: it is read as v0.
     old = {k: v for k, v in CubeBagConfig.for_env("CubeBagClean-v0").to_dict().items()
-           if k not in ("task_version", "flap_length", "obstacle_offset_y")}
+           if k not in ("task_version", "flap_length", "obstacle_offset", "ee_hold_position")}
     assert CubeBagConfig.from_dict(old) == CubeBagConfig.for_env("CubeBagClean-v0")
     assert CubeBagConfig.from_dict(v1.to_dict()) == v1
     assert v1.task_hash() == CubeBagConfig.for_env("CubeBagClean-v1").task_hash()
@@ -277,10 +277,82 @@ def test_focus_offset_moves_v0_and_nothing_else():
     try:
         _, ia = a.reset(seed=5)
         _, ib = b.reset(seed=5)
-        np.testing.assert_allclose(ib["focus_world"] - ia["focus_world"], [-0.3, 0.1, 0.0],
+        # v1's default V0 is 0.35 towards the pinned handle (-x) from the bottom's centre.
+        assert a.unwrapped.config.focus_offset == (-0.35, 0.0, 0.0)
+        np.testing.assert_allclose(ib["focus_world"] - ia["focus_world"], [0.05, 0.1, 0.0],
                                    atol=1e-12)
         np.testing.assert_array_equal(ia["cube_world"], ib["cube_world"])
         np.testing.assert_allclose(np.linalg.norm(ib["camera_world"] - ib["focus_world"]), 3.0)
     finally:
         a.close()
         b.close()
+
+
+@pytest.mark.parametrize("env_id, holds", [("CubeBagClean-v1", True), ("CubeBagClean-v0", False)])
+def test_v1_ee_holds_a_loaded_handle_under_zero_action_and_v0_drifts(env_id, holds):
+    """v1's EE tracks a set-point (a real arm's position hold); v0's is a pure velocity
+    controller, under which the lifted flap's load makes it sink."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        env = gym.make(env_id)
+    try:
+        cfg = env.unwrapped.config
+        assert cfg.ee_hold_position is holds
+        _, info = env.reset(seed=0)
+        sc = env.unwrapped.scene
+        # Lift the handle (loaded by the bag) 0.6 above rest and let go.
+        target = np.clip(info["ee_rest_world"] + [0.6, 0.0, 0.6], sc.ee_low, sc.ee_high)
+        _, fail = _drive_ee(env, target, hold=0)
+        assert fail is None
+        before = sc.ee_world().copy()
+        for _ in range(30):
+            env.step(np.zeros(5, np.float32))
+        drift = float(np.linalg.norm(sc.ee_world() - before))
+        if holds:
+            assert drift < 0.01
+        else:
+            assert drift > 0.05
+    finally:
+        env.close()
+
+
+def test_hold_setpoint_follows_the_commanded_motion():
+    """A held EE ends where the commands put it (no wind-up, no lag build-up): 20 actions at
+    +x full speed move it 20 * ee_max_speed * 16 ms, within the set-point leash."""
+    env = gym.make("CubeBagClean-v1")
+    try:
+        cfg = env.unwrapped.config
+        env.reset(seed=1)
+        sc = env.unwrapped.scene
+        start = sc.ee_world().copy()
+        a = np.zeros(5, np.float32)
+        a[0] = 1.0
+        for _ in range(20):
+            env.step(a)
+        for _ in range(10):
+            env.step(np.zeros(5, np.float32))
+        moved = sc.ee_world() - start
+        dt = sc.params.time_step * sc.params.substeps
+        assert moved[0] == pytest.approx(20 * cfg.ee_max_speed * dt, abs=0.05)
+        assert abs(moved[1]) < 0.02 and abs(moved[2]) < 0.02
+    finally:
+        env.close()
+
+
+def test_obstacle_offset_places_the_disc_and_is_checked():
+    import pybullet as p
+
+    assert CubeBagConfig.for_env("CubeBagObst-v1").obstacle_offset == (0.0, -0.35, 0.6)
+    assert CubeBagConfig.for_env("CubeBagObst-v0").obstacle_offset == (0.0, 0.0, 0.6)
+    for bad in ((0.0, 0.0, 0.0), (2.5, 0.0, 0.6), (0.0, 0.0), "up", (0.0, float("nan"), 1.0)):
+        with pytest.raises(ValueError, match="obstacle_offset"):
+            CubeBagConfig(obstacle_offset=bad)
+    env = gym.make("CubeBagObst-v1", obstacle_offset=(0.2, -0.5, 0.9))
+    try:
+        env.reset(seed=0)
+        sc = env.unwrapped.scene
+        centre, _ = p.getBasePositionAndOrientation(sc.obstacle_id, physicsClientId=sc.client)
+        rim_z = sc.params.bag_base_z + float(sc.mesh.vertices[sc.mesh.rim, 2].mean())
+        np.testing.assert_allclose(centre, [0.2, -0.5, rim_z + 0.9], atol=1e-9)
+    finally:
+        env.close()

@@ -60,8 +60,11 @@ log = logging.getLogger(__name__)
 
 #: T2: how far the EE is moved from its rest pose (units)
 T2_DISTANCE = 0.45
-#: T2 and T3: actions the EE is held at its target before the grid is measured
-HOLD_ACTIONS = 5
+#: T2 and T3: actions the EE is held at its target before the grid is measured. The cloth
+#: takes 20-60 actions to settle once the flap is lifted (measured: on CubeBagClean-v1 the
+#: grid poses that succeed grew from 0 to 6-8 between 5 and 60 actions of hold), so a short
+#: hold would measure a bag in motion.
+HOLD_ACTIONS = 40
 #: the largest number of actions a T2/T3 move may take before it counts as arrived
 _MAX_MOVE_ACTIONS = 120
 

@@ -48,10 +48,17 @@ class CubeBagConfig:
         task_version: the task version (0 or 1); set by the env id.
         flap_length: length of the tote's flap (units), hinged on the near wall's rim and
             lying over the mouth, its handle held by the EE; 0 is v0's tote without flap.
-        obstacle_offset_y: world-y offset of the obstacle disc's centre from the bag's axis
-            (units; v0: centred). The disc then hides the top-down views and one side.
+        obstacle_offset: ``(x, y, z)`` of the obstacle disc's centre (world frame, units):
+            ``x, y`` from the bag's axis, ``z`` above the rim's mean height at rest
+            (v0: ``(0, 0, 0.6)``, centred over the mouth).
         focus_offset: offset (world frame, units) of the camera's focus V0 from the centre
-            of the settled bag's bottom (default zero: V0 is that centre).
+            of the settled bag's bottom. v1: 0.35 towards the pinned handle (-x), so that
+            the top-down views look past the mouth's far edge and the views that succeed
+            form a band whose place depends on how the bag was opened
+            (``docs/task-calibration.md``); v0: zero, V0 is that centre.
+        ee_hold_position: the EE holds its position under a zero action, as a real arm's
+            position controller does (v1); v0's EE is a pure velocity controller, under which
+            a loaded handle drifts.
         camera_birth: ``"fixed"`` (the side pose ``camera_fixed_deg``, cube hidden) or
             ``"random"`` (uniform pitch/yaw within the limits, redrawn if already solved).
         ee_birth: ``"fixed"`` (the handle's rest pose plus ``ee_fixed_offset``, by default
@@ -88,8 +95,9 @@ class CubeBagConfig:
     obstacle: bool = False
     task_version: int = 1
     flap_length: float = 0.7
-    obstacle_offset_y: float = -0.35
-    focus_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    obstacle_offset: tuple[float, float, float] = (0.0, -0.35, 0.6)
+    focus_offset: tuple[float, float, float] = (-0.35, 0.0, 0.0)
+    ee_hold_position: bool = True
     camera_birth: str = "fixed"
     ee_birth: str = "fixed"
     dynamics: str = "seen"
@@ -110,7 +118,7 @@ class CubeBagConfig:
     ee_fixed_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     ee_random_low: tuple[float, float, float] = (-0.2, -0.25, -0.3)
     ee_random_high: tuple[float, float, float] = (0.6, 0.25, 0.3)
-    success_cube_fraction: float = 0.016
+    success_cube_fraction: float = 0.02
     success_ring_fraction: float = 0.5
     shaping_rigid: float = 5.0
     shaping_ring: float = 5.0
@@ -129,9 +137,9 @@ class CubeBagConfig:
             raise ValueError(
                 f"task_version={self.task_version!r}; choose one of {sorted(VERSION_DEFAULTS)}"
             )
-        oy = self.obstacle_offset_y
-        if not (isinstance(oy, int | float) and math.isfinite(oy) and abs(oy) <= 1.0):
-            raise ValueError(f"obstacle_offset_y must be a number in [-1, 1] units, got {oy!r}")
+        if not isinstance(self.ee_hold_position, bool):
+            raise ValueError(f"ee_hold_position must be True or False, got "
+                             f"{self.ee_hold_position!r}")
         fl = self.flap_length
         if not (isinstance(fl, int | float) and math.isfinite(fl) and 0 <= fl <= 2.0):
             raise ValueError(f"flap_length must be a number in [0, 2] units, got {fl!r}")
@@ -172,11 +180,18 @@ class CubeBagConfig:
             )
         object.__setattr__(self, "camera_fixed_deg", cam)
         for name in ("ee_box_low", "ee_box_high", "ee_fixed_offset", "ee_random_low",
-                     "ee_random_high", "focus_offset"):
-            v = tuple(float(x) for x in getattr(self, name))
+                     "ee_random_high", "focus_offset", "obstacle_offset"):
+            try:
+                v = tuple(float(x) for x in getattr(self, name))
+            except (TypeError, ValueError):
+                v = ()
             if len(v) != 3 or not all(math.isfinite(x) for x in v):
                 raise ValueError(f"{name} must be 3 finite numbers, got {getattr(self, name)!r}")
             object.__setattr__(self, name, v)
+        ox, oy, oz = self.obstacle_offset
+        if not (max(abs(ox), abs(oy)) <= 2.0 and 0.0 < oz <= 3.0):
+            raise ValueError("obstacle_offset must be (x, y, z) with |x|, |y| <= 2 and "
+                             f"0 < z <= 3 units, got {self.obstacle_offset!r}")
         for a, b, what in (
             (self.ee_box_low, self.ee_box_high, "EE box"),
             (self.ee_random_low, self.ee_random_high, "EE random birth box"),
@@ -272,8 +287,9 @@ VERSION_DEFAULTS: dict[int, dict[str, Any]] = {
     # v0: the tote without flap, a 5-degree camera step and the smaller EE boxes.
     0: {
         "flap_length": 0.0,
-        "obstacle_offset_y": 0.0,
+        "obstacle_offset": (0.0, 0.0, 0.6),
         "focus_offset": (0.0, 0.0, 0.0),
+        "ee_hold_position": False,
         "camera_max_step_deg": 5.0,
         "ee_box_low": (-0.1, -0.4, -0.8),
         "ee_box_high": (1.4, 0.4, 0.4),

@@ -1,4 +1,4 @@
-"""CubeBagClean-v0 and CubeBagObst-v0: find a cube inside a cloth bag with a moving camera.
+"""CubeBagClean and CubeBagObst: find a cube inside a cloth bag with a moving camera.
 
 The env composes a :class:`~davs.sim.scene.BagScene` (physics and rendering), a
 :class:`~davs.envs.camera.SphereCamera` (the perceiver), the end-effector controller of the
@@ -128,7 +128,8 @@ class CubeBagEnv(gym.Env):
             mesh = generate_bag(shape)
             shape_desc = {"shape_index": shape_index, **shape.__dict__}
         params = SceneParams(obstacle=cfg.obstacle,
-                             obstacle_offset_xy=(0.0, float(cfg.obstacle_offset_y)))
+                             obstacle_offset=tuple(map(float, cfg.obstacle_offset)),
+                             ee_hold_position=cfg.ee_hold_position)
         if cfg.dynamics == "new":
             params = dataclasses.replace(
                 params, elastic_stiffness=elastic, damping_stiffness=damping
@@ -494,8 +495,10 @@ class CubeBagCleanEnv(CubeBagEnv):
     far one: the cube is hidden from every camera pose. Lifting the flap's handle towards
     the camera (+x) and up, over the near wall, uncovers the mouth and pulls it open
     (about 1.6 units of travel, some 50 actions). A cube (0.28 units) is dropped into the bag
-    at reset. The camera lives on the sphere of radius ``sphere_radius`` (3) around V0, the
-    centre of the settled bag's bottom, looking at V0.
+    at reset. The camera lives on the sphere of radius ``sphere_radius`` (3) around V0,
+    looking at V0; V0 is the centre of the settled bag's bottom moved ``focus_offset`` (0.35
+    units) towards the pinned handle, so that the views into the opened mouth form a band
+    below the top of the sphere whose place depends on how the flap was lifted.
 
     **Actions** ``Box(-1, 1, (5,), float32)``; out-of-range values are clipped, NaN/inf
     raise ``ValueError``. EE and camera move simultaneously.
@@ -506,7 +509,9 @@ class CubeBagCleanEnv(CubeBagEnv):
     0-2   ee_v        EE velocity, x ``ee_max_speed`` (2 units/s) per axis, world frame;
                       held for one action (8 physics steps of 2 ms), force-limited
                       (20 N), stopped at the EE box faces (offsets ``ee_box_low`` ..
-                      ``ee_box_high`` = (-0.3, -0.4, -0.6) .. (1.8, 0.4, 0.6) from rest)
+                      ``ee_box_high`` = (-0.3, -0.4, -0.6) .. (1.8, 0.4, 0.6) from rest).
+                      A zero action holds the EE where it is, under load too
+                      (``ee_hold_position``), as a real arm does
     3     cam_up      camera tangent move toward higher elevation
     4     cam_side    camera tangent move toward increasing yaw
     ====  ==========  ================================================================
@@ -545,7 +550,7 @@ class CubeBagCleanEnv(CubeBagEnv):
     (``100 (T_max - t)`` on success). Shaping adds up to about 10 per episode.
 
     **Success / termination.** Success when the cube covers at least
-    ``success_cube_fraction`` (1.6 %, 66 of 64 x 64 pixels) of the image and at least
+    ``success_cube_fraction`` (2 %, 82 of 64 x 64 pixels) of the image and at least
     ``success_ring_fraction`` (50 %) of the rim vertices are visible: ``terminated=True``.
     ``T_max = max_steps`` (200) steps: ``truncated=True``. A simulation failure (edge
     stretch above ``max_stretch``, cube out of the bag, runaway step time) ends the episode
@@ -556,12 +561,15 @@ class CubeBagCleanEnv(CubeBagEnv):
     * v1: the tote gets the flap, and the EE holds the flap's handle instead of the near
       wall's; camera step 5 -> 2 deg; EE box and random EE birth box widened for the flap;
       the obstacle disc moves 0.35 units off the bag's axis (CubeBagObst). Measured by
-      ``davs probe-task`` (``docs/task-calibration.md``). Why: on v0 a plain PPO policy
-      solved every scene in 10 actions with one open-loop move, because the pinched mouth
-      already showed most of the cube (56-61 of the 66 pixels needed) with the EE at rest.
-      Open: v1 does not meet the issue's property T6 (a blind replay of the oracle's
-      actions solves random births) and has an open-loop solution (EE up and towards the
-      camera, camera up); no results exist on v1 yet, so it may still change.
+      ``davs probe-task`` (``docs/task-calibration.md``). The EE holds its position under a
+      zero action (v0's drifted under load); the camera's focus V0 moves 0.35 units
+      towards the pinned handle; the success threshold rises from 1.6 % to 2 % of the
+      image. Why: on v0 a plain PPO policy solved every scene in 10 actions with one
+      open-loop move, because the pinched mouth already showed most of the cube (56-61 of
+      the 66 pixels needed) with the EE at rest; the last three changes remove the
+      open-loop solution under random births (the blind replay of the oracle's actions,
+      property T6), which ended at the top of the sphere where a mouth that faces up is
+      always seen.
     * v0: initial release (deprecated; ``gym.make`` warns).
     """
 
@@ -572,9 +580,9 @@ class CubeBagObstEnv(CubeBagEnv):
     """CubeBagObst-v1: CubeBagClean-v1 plus a circular obstacle above the bag.
 
     A static grey disc of radius ``SceneParams.obstacle_radius`` (0.45 units) and thickness
-    0.04, 0.6 units above the rim's mean height and ``obstacle_offset_y`` (-0.35) units off
-    the bag's axis along world y, hides the cube from the top-down views (pitch below about
-    -80 deg) and from the -y side, so the camera must find an oblique view beside it.
+    0.04, centred ``obstacle_offset`` = (0, -0.35, 0.6) units from the rim's centre at rest
+    (0.35 off the bag's axis along world y, 0.6 above the rim), hides the cube from the
+    top-down views and from the -y side, so the camera must find an oblique view beside it.
     Everything else (actions, observations, births, reward, success) is as in
     :class:`CubeBagCleanEnv`, whose task sheet applies.
 

@@ -11,7 +11,10 @@ Layout (world frame, z up, simulation units; the tote is 2 units wide like the D
   ~45 ms per action in PyBullet 3.2.7 (measured: 3 ms without it), so the floor is visual only.
 * The end-effector is a small rigid sphere without collision shape, driven by a force-limited
   velocity controller (force = m (v_des - v) / dt + gravity compensation, clipped to
-  ``ee_max_force``) and kept inside its bounding box.
+  ``ee_max_force``) and kept inside its bounding box. With ``ee_hold_position`` (task v1)
+  the controller also tracks a set-point that integrates the commanded velocity, so that a
+  zero action holds a loaded handle where it is, as a real arm's position controller does;
+  without it (task v0) a loaded handle drifts at a speed proportional to its load.
 
 Physics (chosen for stability first; see the README's "Simulation parameters")
 * time step 1/500 s, 8 steps per action (16 ms of simulated time per action);
@@ -36,6 +39,9 @@ from davs.sim.bag_mesh import BagMesh, write_obj
 
 __all__ = ["BagScene", "SceneParams", "SimFailure"]
 
+#: largest distance (units) between the EE and its set-point (``ee_hold_position``)
+_SETPOINT_LEASH = 0.01
+
 
 @dataclass(frozen=True)
 class SceneParams:
@@ -56,10 +62,12 @@ class SceneParams:
     ee_max_force: float = 20.0
     obstacle: bool = False
     obstacle_radius: float = 0.45
-    obstacle_height_above_rim: float = 0.6
     obstacle_thickness: float = 0.04
-    #: horizontal offset of the disc's centre from the bag's axis (world frame, units)
-    obstacle_offset_xy: tuple[float, float] = (0.0, 0.0)
+    #: the disc's centre: ``(x, y)`` from the bag's axis and ``z`` above the rim's mean
+    #: height at rest (world frame, units)
+    obstacle_offset: tuple[float, float, float] = (0.0, 0.0, 0.6)
+    #: hold position under a zero action (set-point tracking; task v1) or not (task v0)
+    ee_hold_position: bool = False
 
 
 class SimFailure(RuntimeError):
@@ -85,6 +93,7 @@ class BagScene:
         self.params: SceneParams | None = None
         self.bag_id = self.cube_id = self.ee_id = self.obstacle_id = -1
         self._edges: np.ndarray | None = None
+        self._ee_setpoint = [0.0, 0.0, 0.0]
         self._rest_len: np.ndarray | None = None
         self.ee_low = np.zeros(3)
         self.ee_high = np.zeros(3)
@@ -171,6 +180,7 @@ class BagScene:
         )
         for i in mesh.right_handle:
             p.createSoftBodyAnchor(self.bag_id, int(i), self.ee_id, -1, physicsClientId=c)
+        self._ee_setpoint = [float(v) for v in handle]
         self.ee_low = np.asarray(ee_low, dtype=float)
         self.ee_high = np.asarray(ee_high, dtype=float)
         self.obstacle_id = -1
@@ -195,8 +205,9 @@ class BagScene:
                 0,
                 col,
                 vis,
-                basePosition=[*map(float, params.obstacle_offset_xy),
-                              rim_z + params.obstacle_height_above_rim],
+                basePosition=[float(params.obstacle_offset[0]),
+                              float(params.obstacle_offset[1]),
+                              rim_z + float(params.obstacle_offset[2])],
                 physicsClientId=c,
             )
         self.cube_id = -1
@@ -255,6 +266,8 @@ class BagScene:
         lo = [float(v) for v in self.ee_low]
         hi = [float(v) for v in self.ee_high]
         gain = 1.0 / (4 * dt)
+        hold = prm.ee_hold_position
+        sp = self._ee_setpoint
         ee = self.ee_id
         t0 = time.perf_counter()
         # Plain floats, not numpy: this loop runs 8x per action and numpy's per-call overhead
@@ -265,6 +278,14 @@ class BagScene:
             force = [0.0, 0.0, 0.0]
             for k in range(3):
                 v = v_in[k]
+                if hold:
+                    # Set-point: integrates the command inside the box, kept within
+                    # _SETPOINT_LEASH of the EE so that a force-limited (stalled) EE does not
+                    # wind up a spring that would fling the cloth once released.
+                    s_k = min(max(sp[k] + v * dt, lo[k]), hi[k])
+                    s_k = min(max(s_k, pos[k] - _SETPOINT_LEASH), pos[k] + _SETPOINT_LEASH)
+                    sp[k] = s_k
+                    v += (s_k - pos[k]) * gain
                 # Box: no motion outward at a face, and a proportional pull back if outside.
                 nxt = pos[k] + v * dt
                 if nxt > hi[k]:

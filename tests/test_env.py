@@ -306,3 +306,20 @@ def test_oracle_solves_a_fixed_episode():
             break
     assert term and info["success"]
     assert total == pytest.approx(100 * (200 - info["t"]), abs=25)
+
+
+def test_spaces_are_one_definition_with_the_documented_layout():
+    from davs.envs.spaces import action_space, observation_space
+
+    obs = observation_space(48)
+    assert set(obs.spaces) == {"image", "ee", "camera"}
+    assert (obs["image"].shape, obs["image"].dtype) == ((2, 48, 48), np.uint8)
+    assert obs["ee"].shape == (3,) and obs["camera"].shape == (2,)
+    assert float(obs["ee"].low.min()) == -1.0 and float(obs["camera"].high.max()) == 1.0
+    act = action_space()
+    assert act.shape == (5,) and act.dtype == np.float32
+    env = gym.make("CubeBagClean-v1", image_size=48)
+    try:
+        assert env.observation_space == obs and env.action_space == act
+    finally:
+        env.close()

@@ -18,10 +18,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from davs import perception
 from davs.env_specs import env_id_for, env_spec
+from davs.envs import spaces as env_spaces
 from davs.envs.action import check_action
 from davs.envs.camera import SphereCamera
 from davs.envs.config import CubeBagConfig
@@ -86,15 +86,8 @@ class CubeBagEnv(gym.Env):
         if cfg.bag_mesh is not None:
             self._external_mesh = load_bag_obj(cfg.bag_mesh)  # ValueError on a bad mesh
         self._unseen = unseen_shapes()
-        n = cfg.image_size
-        self.observation_space = spaces.Dict(
-            {
-                "image": spaces.Box(0, 255, (2, n, n), dtype=np.uint8),
-                "ee": spaces.Box(-1.0, 1.0, (3,), dtype=np.float32),
-                "camera": spaces.Box(-1.0, 1.0, (2,), dtype=np.float32),
-            }
-        )
-        self.action_space = spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
+        self.observation_space = env_spaces.observation_space(cfg.image_size)
+        self.action_space = env_spaces.action_space()
         self._scene = BagScene()
         self._camera: SphereCamera | None = None
         self._frame: _Frame | None = None

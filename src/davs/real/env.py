@@ -46,8 +46,8 @@ from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
+from davs.envs import spaces as env_spaces
 from davs.envs.action import check_action
 from davs.envs.config import CubeBagConfig
 from davs.envs.reward import Visibility, is_success, reward
@@ -129,14 +129,8 @@ class RealCubeBagEnv(gym.Env):
                              f"{'an' if config.soi_source == 'overhead' else 'no'} overhead "
                              f"camera in the rig")
         n = ec.image_size
-        self.observation_space = spaces.Dict(
-            {
-                "image": spaces.Box(0, 255, (2, n, n), dtype=np.uint8),
-                "ee": spaces.Box(-1.0, 1.0, (3,), dtype=np.float32),
-                "camera": spaces.Box(-1.0, 1.0, (2,), dtype=np.float32),
-            }
-        )
-        self.action_space = spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
+        self.observation_space = env_spaces.observation_space(ec.image_size)
+        self.action_space = env_spaces.action_space()
         self.sim_pitch_limits = tuple(math.radians(v) for v in ec.pitch_limits_deg)
         self.sim_yaw_limits = tuple(math.radians(v) for v in ec.yaw_limits_deg)
         self.safety = SafetyLayer(config, rig.perceiver, rig.actor, self.sim_pitch_limits,

@@ -356,3 +356,27 @@ def test_obstacle_offset_places_the_disc_and_is_checked():
         np.testing.assert_allclose(centre, [0.2, -0.5, rim_z + 0.9], atol=1e-9)
     finally:
         env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_t6_the_oracles_actions_replayed_blind_fail_under_random_births(env_id):
+    """T6 on 20 scenes: the oracle's actions of scene 0, replayed without looking on scenes
+    with random camera and EE births, succeed in at most 30 % of them."""
+    from davs.probe import _Replay, _run
+
+    obstacle = env_spec(env_id).obstacle
+    env = gym.make(env_id)
+    try:
+        actions: list = []
+        assert _run(env, make_scripted("oracle", obstacle=obstacle, task_version=1), 0,
+                    record=actions)["success"]
+    finally:
+        env.close()
+    rand = gym.make(env_id, camera_birth="random", ee_birth="random")
+    try:
+        runs = [_run(rand, _Replay(actions), s) for s in range(20)]
+    finally:
+        rand.close()
+    assert all(r["sim_failure"] is None for r in runs)
+    assert np.mean([r["success"] for r in runs]) <= 0.3

@@ -94,6 +94,14 @@ class FakeRTDEControlInterface:
         self._c.watchdog_hz = min_frequency
         return True
 
+    def getActualToolFlangePose(self) -> list[float]:  # noqa: N802
+        """The flange: the TCP pose times the inverse of the TCP offset."""
+        from davs.real.transforms import invert, matrix_from_ur_pose, ur_pose_from_matrix
+
+        self._c.record("getActualToolFlangePose")
+        offset = matrix_from_ur_pose(self._c.tcp_offset or [0.0] * 6)
+        return ur_pose_from_matrix(matrix_from_ur_pose(self._c.tcp_pose) @ invert(offset))
+
     def kickWatchdog(self) -> bool:  # noqa: N802
         self._c.record("kickWatchdog")
         return True

@@ -96,6 +96,15 @@ class Arm(abc.ABC):
     def tcp_pose(self) -> np.ndarray:
         """The actual TCP pose ``(4, 4)``."""
 
+    def flange_pose(self) -> np.ndarray:
+        """The actual flange pose ``(4, 4)`` ``T_base_flange`` (whatever TCP offset is set).
+
+        Raises:
+            NotImplementedError: the backend cannot report it.
+        """
+        raise NotImplementedError(f"{self.name}: this backend does not report its flange "
+                                  f"pose")
+
     @abc.abstractmethod
     def reachable(self, pose: np.ndarray) -> bool:
         """Whether ``pose`` has an IK solution within the arm's safety limits."""

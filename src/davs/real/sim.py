@@ -157,6 +157,10 @@ class SimArm(Arm):
         self.pose = np.eye(4)
         self._target: tuple[np.ndarray, float] | None = None
         self.status = SafetyStatus(1)
+        #: perceiver: the camera's true ``T_flange_camera`` (None: exactly the config's TCP
+        #: offset). The arm moves its flange so that flange @ config offset = the commanded
+        #: TCP; the camera renders at flange @ this (hand-eye calibration's known truth).
+        self.true_flange_camera: np.ndarray | None = None
         if name == "actor":
             self._orientation = make_transform((0, 0, 0), ac.tcp_rpy_world_deg)[:3, :3]
 
@@ -170,6 +174,15 @@ class SimArm(Arm):
         t[:3, :3] = self._orientation
         t[:3, 3] = self.lab.pybullet_to_world_m(self.lab.env.scene.ee_world())
         return invert(self.t_world_base) @ t
+
+    def flange_pose(self) -> np.ndarray:
+        return self.tcp_pose() @ invert(self.arm_cfg.tcp_offset.matrix())
+
+    def camera_pose(self) -> np.ndarray:
+        """The perceiver camera's true ``T_base_camera``."""
+        if self.true_flange_camera is None:
+            return self.pose.copy()
+        return self.flange_pose() @ self.true_flange_camera
 
     def reachable(self, pose: np.ndarray) -> bool:
         d = float(np.linalg.norm(pose[:3, 3]))
@@ -217,7 +230,7 @@ class SimCamera(RGBDCamera):
 
     def pose_world_m(self) -> np.ndarray:
         if self.arm is not None:
-            return self.arm.t_world_base @ self.arm.pose
+            return self.arm.t_world_base @ self.arm.camera_pose()
         return self.cam.T_world_camera.matrix()
 
     def frame(self) -> RGBDFrame:

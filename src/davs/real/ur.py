@@ -104,6 +104,12 @@ class URArm(Arm):
         self._same_thread()
         return matrix_from_ur_pose(self._r.getActualTCPPose())
 
+    def flange_pose(self) -> np.ndarray:
+        """``getActualToolFlangePose`` (ur-rtde has it on the control interface): the flange,
+        independent of the TCP offset."""
+        self._same_thread()
+        return matrix_from_ur_pose(self._c.getActualToolFlangePose())
+
     def reachable(self, pose: np.ndarray) -> bool:
         self._same_thread()
         p = ur_pose_from_matrix(pose)

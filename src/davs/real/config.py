@@ -22,12 +22,15 @@ import numpy as np
 from davs.real.interfaces import Intrinsics
 from davs.real.transforms import make_transform
 
-__all__ = ["BACKENDS", "EXAMPLE_CONFIG", "SOI_SOURCES", "ArmConfig", "CameraConfig",
-           "ColourConfig", "ConfigError", "PerceptionConfig", "RealConfig", "RtdeConfig",
-           "Transform", "example_text", "load_config", "parse_config"]
+__all__ = ["BACKENDS", "EXAMPLE_CONFIG", "HANDEYE_METHODS", "SOI_SOURCES", "ArmConfig",
+           "CameraConfig", "ColourConfig", "ConfigError", "HandEyeRecord", "PerceptionConfig",
+           "RealConfig", "RtdeConfig", "Transform", "example_text", "load_config",
+           "parse_config"]
 
 #: the deploy backends
 BACKENDS = ("sim", "ur")
+#: ``cv2.calibrateHandEye`` methods (the ``[handeye]`` table's ``method``)
+HANDEYE_METHODS = ("TSAI", "PARK", "HORAUD", "ANDREFF", "DANIILIDIS")
 #: where the SOI comes from
 SOI_SOURCES = ("overhead", "perceiver")
 #: the shipped example (UR10e pair + D435)
@@ -116,6 +119,21 @@ class RtdeConfig:
 
 
 @dataclass(frozen=True)
+class HandEyeRecord:
+    """The optional ``[handeye]`` table: how ``T_flange_camera`` was calibrated
+    (written by ``davs calibrate-handeye``)."""
+
+    method: str
+    residual_rotation_deg: float
+    residual_translation_mm: float
+    date_utc: str
+    backend: str
+    poses_used: int
+    pose_source: str
+    active_tcp: Transform
+
+
+@dataclass(frozen=True)
 class RealConfig:
     """The whole rig (see the example file for the meaning of each key)."""
 
@@ -135,6 +153,7 @@ class RealConfig:
     perception: PerceptionConfig
     rtde: RtdeConfig
     source: str = "<dict>"
+    handeye: HandEyeRecord | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -352,9 +371,23 @@ def parse_config(data: dict[str, Any], source: str = "<dict>") -> RealConfig:
         move_timeout_s=rt.number("move_timeout_s", high=120.0, positive=True),
     )
     rt.done()
+    handeye = None
+    if "handeye" in data:
+        he = top.table("handeye")
+        handeye = HandEyeRecord(
+            method=he.string("method", HANDEYE_METHODS),
+            residual_rotation_deg=he.number("residual_rotation_deg", low=0.0),
+            residual_translation_mm=he.number("residual_translation_mm", low=0.0),
+            date_utc=he.string("date_utc"),
+            backend=he.string("backend", BACKENDS),
+            poses_used=he.integer("poses_used", 3, 10**6),
+            pose_source=he.string("pose_source"),
+            active_tcp=he.transform("active_tcp"),
+        )
+        he.done()
     top.done()
     cfg = RealConfig(scale, soi_source, centre, radius, pitch, yaw, perceiver, actor, ko_lo,
-                     ko_hi, camera, overhead, colour, perception, rtde, source)
+                     ko_hi, camera, overhead, colour, perception, rtde, source, handeye)
     _check_geometry(cfg)
     return cfg
 

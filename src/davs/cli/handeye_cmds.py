@@ -68,6 +68,9 @@ def _calibrate(args: argparse.Namespace) -> int:
     print(f"  {'method':<11} {'rot deg':>8} {'trans mm':>9} {'score mm':>9}")
     for m in res.methods:
         mark = "  <- best" if m is res.best else ""
+        if not math.isfinite(m.score_mm):
+            print(f"  {m.method:<11} {'failed (no solution)':>28}")
+            continue
         print(f"  {m.method:<11} {m.rotation_rms_deg:8.4f} {m.translation_rms_mm:9.3f} "
               f"{m.score_mm:9.3f}{mark}")
     if not res.accepted:

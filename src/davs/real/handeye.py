@@ -274,7 +274,7 @@ def solve_handeye(t_base_flange: Sequence[np.ndarray], t_camera_board: Sequence[
                 raise ValueError("no rotation matrix")
             rot, tra = handeye_residual(x, fb, cb)
         except (cv2.error, ValueError, np.linalg.LinAlgError) as exc:
-            log.warning("hand-eye method %s failed: %s", name, exc)
+            log.info("hand-eye method %s failed: %s", name, exc)  # shown in the table
             x, rot, tra = np.full((4, 4), np.nan), math.inf, math.inf
         out.append(MethodResult(name, x, rot, tra, tra + 1e3 * d * math.radians(rot)))
     return tuple(out)

@@ -347,3 +347,11 @@ def test_cli_sim_writes_the_config_and_ends_with_the_error_json(capsys, tmp_path
     assert cfg.handeye.method == last["method"] and cfg.handeye.backend == "sim"
     assert cfg.handeye.poses_used == 12
     assert last["translation_error_mm"] < 5.0
+
+
+def test_a_residual_above_the_limits_is_not_accepted():
+    p, _, mods = _fake_rig()
+    run = run_calibration(CFG, "ur", 6, HandEyeSettings(max_translation_mm=1e-9),
+                          ur_modules=mods, camera=WarpCamera(p))
+    assert not run.result.accepted
+    assert run.errors() is None  # no truth on hardware

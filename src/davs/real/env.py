@@ -226,21 +226,7 @@ class RealCubeBagEnv(gym.Env):
         if abs(dist - cfg.radius_m) > _SPHERE_TOLERANCE_M:
             raise SafetyStop(f"reset: the camera is {dist:.3f} m from the sphere centre, not "
                              f"{cfg.radius_m:g} m; jog the perceiver to its birth pose first")
-        x = sphere.unit_from_pitch_yaw(*self._pitch_yaw())
-        y = sphere.unit_from_pitch_yaw(*target)
-        angle = float(sphere.distance(x, y))
-        step = 0.9 * min(math.radians(cfg.perceiver.max_step_deg),
-                         cfg.perceiver.max_step_m / cfg.radius_m)
-        k = max(1, math.ceil(angle / step))
-        for t in np.linspace(0, 1, k + 1)[1:]:
-            wp = sphere.pitch_yaw_from_unit(sphere.geodesic(x, y, float(t)))
-            cmd = self.safety.perceiver_command(self.rig.perceiver.tcp_pose(),
-                                                self._pitch_yaw(), (float(wp[0]),
-                                                                    float(wp[1])))
-            if cmd.pose is None:
-                raise SafetyStop("reset: the camera's path to its birth was refused: "
-                                 + "; ".join(cmd.events))
-            self.safety.execute(cmd, None)
+        self.safety.fly_camera(target, "reset (the camera's path to its birth)")
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)

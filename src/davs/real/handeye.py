@@ -34,10 +34,9 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from davs.geometry import sphere
 from davs.real.config import HANDEYE_METHODS
 from davs.real.interfaces import Arm, Intrinsics, RGBDCamera
-from davs.real.transforms import invert, pitch_yaw_of_camera, rotation_angle_deg
+from davs.real.transforms import invert, rotation_angle_deg
 
 __all__ = ["METHODS", "BoardObservation", "CalibrationRun", "CharucoSpec", "HandEyeError",
            "HandEyeResult", "HandEyeSettings", "MethodResult", "calibrate_handeye",
@@ -302,34 +301,6 @@ def plan_poses(n: int, pitch_limits_rad: tuple[float, float],
             for i in range(n)]
 
 
-def _camera_pitch_yaw(cfg: Any, t_world_pbase: np.ndarray, perceiver: Arm
-                      ) -> tuple[float, float]:
-    cam = (t_world_pbase @ perceiver.tcp_pose())[:3, 3]
-    return pitch_yaw_of_camera(cam, np.asarray(cfg.centre_world_m))
-
-
-def _fly_to(safety: Any, cfg: Any, perceiver: Arm, target: tuple[float, float]) -> None:
-    """Fly the camera along the sphere to ``target`` in steps the safety layer accepts."""
-    from davs.real.safety import SafetyStop
-
-    t_world_pbase = cfg.perceiver.T_world_base.matrix()
-    x = sphere.unit_from_pitch_yaw(*_camera_pitch_yaw(cfg, t_world_pbase, perceiver))
-    y = sphere.unit_from_pitch_yaw(*target)
-    angle = float(sphere.distance(x, y))
-    step = 0.9 * min(math.radians(cfg.perceiver.max_step_deg),
-                     cfg.perceiver.max_step_m / cfg.radius_m)
-    k = max(1, math.ceil(angle / step))
-    for t in np.linspace(0, 1, k + 1)[1:]:
-        wp = sphere.pitch_yaw_from_unit(sphere.geodesic(x, y, float(t)))
-        cmd = safety.perceiver_command(perceiver.tcp_pose(),
-                                       _camera_pitch_yaw(cfg, t_world_pbase, perceiver),
-                                       (float(wp[0]), float(wp[1])))
-        if cmd.pose is None:
-            raise SafetyStop("calibration: the camera's path was refused: "
-                             + "; ".join(cmd.events))
-        safety.execute(cmd, None)
-
-
 def calibrate_handeye(cfg: Any, perceiver: Arm, camera: RGBDCamera, safety: Any,
                       n_poses: int, settings: HandEyeSettings | None = None,
                       rng: np.random.Generator | None = None,
@@ -365,7 +336,7 @@ def calibrate_handeye(cfg: Any, perceiver: Arm, camera: RGBDCamera, safety: Any,
     poses = plan_poses(n_poses, plim, ylim)
     with safety.guard():
         for i, target in enumerate(poses):
-            _fly_to(safety, cfg, perceiver, target)
+            safety.fly_camera(target, "calibration")
             obs = detect_board(camera.frame().color_rgb, camera_intrinsics(camera), s.board,
                                s.min_corners, s.corner_noise_px, rng)
             if on_pose is not None:

@@ -41,6 +41,7 @@ from davs.real.interfaces import Arm
 from davs.real.transforms import (
     invert,
     perceiver_tcp_pose,
+    pitch_yaw_of_camera,
     rotation_angle_deg,
     ur_pose_from_matrix,
 )
@@ -281,6 +282,34 @@ class SafetyLayer:
                 arm.stop()
             except Exception:  # noqa: BLE001 - the other arm must still stop
                 log.exception("could not stop the %s", arm.name)
+
+    def camera_pitch_yaw(self) -> tuple[float, float]:
+        """The perceiver camera's ``(pitch, yaw)`` (rad) on the sphere, from its TCP pose."""
+        cam = (self.t_world_pbase @ self.perceiver.tcp_pose())[:3, 3]
+        return pitch_yaw_of_camera(cam, np.asarray(self.cfg.centre_world_m))
+
+    def fly_camera(self, target: tuple[float, float], what: str) -> None:
+        """Fly the camera along the sphere's geodesic to ``target`` ``(pitch, yaw)`` (rad),
+        in steps of 90 % of the largest step this layer accepts, each one clamped, checked
+        and executed like a policy's command.
+
+        Raises:
+            SafetyStop: a step was refused (``what`` names the caller in the message).
+        """
+        cfg = self.cfg
+        x = sphere.unit_from_pitch_yaw(*self.camera_pitch_yaw())
+        y = sphere.unit_from_pitch_yaw(*target)
+        angle = float(sphere.distance(x, y))
+        step = 0.9 * min(math.radians(cfg.perceiver.max_step_deg),
+                         cfg.perceiver.max_step_m / cfg.radius_m)
+        for t in np.linspace(0, 1, max(1, math.ceil(angle / step)) + 1)[1:]:
+            wp = sphere.pitch_yaw_from_unit(sphere.geodesic(x, y, float(t)))
+            cmd = self.perceiver_command(self.perceiver.tcp_pose(), self.camera_pitch_yaw(),
+                                         (float(wp[0]), float(wp[1])))
+            if cmd.pose is None:
+                raise SafetyStop(f"{what}: the camera's path was refused: "
+                                 + "; ".join(cmd.events))
+            self.execute(cmd, None)
 
     def execute(self, perceiver_cmd: Command | None, actor_cmd: Command | None) -> None:
         """Move both arms at once and wait for both; stop both on any error."""

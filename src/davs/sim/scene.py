@@ -39,7 +39,9 @@ from davs.sim.bag_mesh import BagMesh, write_obj
 
 __all__ = ["BagScene", "SceneParams", "SimFailure"]
 
-#: largest distance (units) between the EE and its set-point (``ee_hold_position``)
+#: largest distance (units) between the EE and its set-point (``ee_hold_position``). At 0.05
+#: the set-point ran ahead of the force-limited EE and a one-action proportional command law
+#: (the oracle's) oscillated by +-0.07 units; at 0.01 it settles (docs/task-calibration.md).
 _SETPOINT_LEASH = 0.01
 
 

@@ -98,3 +98,72 @@ def test_report_runs_without_torch_or_sb3(tmp_path):
                          timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert (tmp_path / "tables.md").exists() and list(tmp_path.glob("curves_*.png"))
+
+
+def test_variant_names_only_the_options_off_the_env_defaults():
+    from davs.envs.config import CubeBagConfig
+    from davs.experiments.report import variant
+
+    env = CubeBagConfig.for_env("CubeBagClean-v1").to_dict()
+    assert variant("CubeBagClean-v1", env) == ""
+    # births, dynamics and shape have columns of their own
+    assert variant("CubeBagClean-v1", {**env, "camera_birth": "random", "shape": "unseen"}) == ""
+    assert (variant("CubeBagClean-v1", {**env, "camera_max_step_deg": 5.0, "fov_deg": 60.0})
+            == "camera_max_step_deg=5, fov_deg=60")
+    # v1's own defaults are not a variant of v1, but they are of v0
+    assert variant("CubeBagClean-v0", env).startswith("camera_max_step_deg=2")
+    # an option this davs does not know is a difference, never dropped
+    assert variant("CubeBagClean-v1", {**env, "future_knob": 1}) == "future_knob=1"
+
+
+def test_report_keeps_a_variant_apart_from_the_paper_cell(tmp_path):
+    """A run at another camera tempo is its own group: never averaged into Table 1's cell."""
+    from davs.envs.config import CubeBagConfig
+
+    runs = tmp_path / "runs"
+    env = CubeBagConfig.for_env("CubeBagClean-v1").to_dict()
+    _eval(runs / "a" / "eval.json", "davs", 1.0, 0, 1.0, 40.0, 16000.0)
+    p = runs / "b" / "eval.json"
+    _eval(p, "davs", 1.0, 0, 0.0, 200.0, 1.0)
+    d = json.loads(p.read_text())
+    d["meta"]["train_env"] = {**env, "camera_max_step_deg": 5.0}
+    p.write_text(json.dumps(d))
+    _run(runs / "a", "davs", 1.0, 0)
+    _run(runs / "b", "davs", 1.0, 0)
+    cfg = json.loads((runs / "b" / "config.json").read_text())
+    cfg["env"] = {**env, "camera_max_step_deg": 5.0}
+    (runs / "b" / "config.json").write_text(json.dumps(cfg))
+    out = tmp_path / "report"
+    build_report(runs, out, smooth=5)
+    md = (out / "tables.md").read_text()
+    assert "| Seen | DAVS (ω=1) | 40.0 / 16000.0 / 100.0 [1] |" in md
+    assert "| default | DAVS (ω=1) | 0 | 10 | 40.0 | 16000.0 | 100.0 ± 0.0 |" in md
+    assert "| camera_max_step_deg=5 | DAVS (ω=1) | 0 | 10 | 200.0 | 1.0 | 0.0 ± 0.0 |" in md
+    names = sorted(p.name for p in out.glob("curves_*.png"))
+    assert names == ["curves_CubeBagClean-v1_fixedcam_fixedee.png",
+                     "curves_CubeBagClean-v1_fixedcam_fixedee_camera_max_step_deg-5.png"]
+
+
+def test_curves_plot_success_length_and_return_in_that_order(tmp_path, monkeypatch):
+    """The three panels read the monitor's success, length and discounted return columns."""
+    from matplotlib.axes import Axes
+
+    from davs.experiments import report
+
+    runs = tmp_path / "runs"
+    _run(runs / "davs_seed0", "davs", 1.0, 0, n=60)
+    seen = []
+    orig = Axes.plot
+
+    def spy(self, x, y, *a, **k):
+        seen.append((self.get_ylabel(), list(y)))
+        return orig(self, x, y, *a, **k)
+
+    monkeypatch.setattr(Axes, "plot", spy)
+    report.learning_curves(report.find_runs(runs), tmp_path, smooth=1)
+    assert len(seen) == 3
+    success, length, ret = (y for _, y in seen)
+    # the fixture's davs run: length 200 - 3 i (floored at 20), success once length < 200
+    assert success[0] == 0.0 and success[-1] == 1.0
+    assert length[0] == 200.0 and length[-1] == 23.0
+    assert ret[0] == 0.0 and ret[-1] == pytest.approx(50.0 * 177)

@@ -3,11 +3,18 @@
 :func:`build_report` searches a directory tree for
 
 * evaluation JSONs written by :func:`davs.experiments.evaluate.evaluate` (``meta`` + ``summary``
-  + ``episodes``), grouped by (env, camera birth, EE birth, dynamics, shape, method, omega);
-  each cell averages the per-seed summaries over the training seeds found;
+  + ``episodes``), grouped by (env, camera birth, EE birth, dynamics, shape, variant,
+  method, omega); each cell averages the per-seed summaries over the training seeds found;
 * run directories (``config.json`` + ``monitor.csv``), whose training episodes give the
-  learning curves (paper Fig. 4): episode length and total discounted reward against env
-  steps, each run smoothed by a moving average over episodes, then mean +- std over seeds.
+  learning curves (paper Fig. 4): success rate, episode length and total discounted reward
+  against env steps, each run smoothed by a moving average over episodes, then mean +- std
+  over seeds.
+
+The *variant* of a run is every env option it trained with that differs from its env id's
+defaults, other than the birth modes, dynamics and shape (which have their own columns), e.g.
+``camera_max_step_deg=5``. Runs of different variants are never averaged together, and the
+paper's two table layouts hold the default variant only; the others appear in the list of
+every group and in curves of their own.
 
 Outputs in ``out``: ``tables.md`` (Table 1 layout: rows dynamics x method, columns birth
 modes, CubeBagClean; Table 2 layout: methods x envs; and a list of every evaluation group),
@@ -30,9 +37,11 @@ from typing import Any
 import numpy as np
 
 from davs.env_specs import ALL_ENV_IDS, LATEST_VERSION, env_id_for, env_spec
+from davs.envs.config import CubeBagConfig
 from davs.experiments.config import method_label
 
-__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "build_report", "find_evals", "find_runs"]
+__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "build_report", "find_evals", "find_runs",
+           "variant"]
 
 log = logging.getLogger(__name__)
 
@@ -118,10 +127,49 @@ def find_runs(root: str | Path) -> list[tuple[dict[str, Any], Path]]:
 
 
 # ---------------------------------------------------------------------------- aggregation
+#: env options with a column of their own, so never part of the variant
+_FACTOR_FIELDS = frozenset({"camera_birth", "ee_birth", "dynamics", "shape", "obstacle",
+                            "task_version"})
+
+
+def _canon(v: Any) -> Any:
+    return [_canon(x) for x in v] if isinstance(v, list | tuple) else v
+
+
+def variant(env_id: str, env: dict[str, Any] | None) -> str:
+    """The env options of ``env`` (a :meth:`CubeBagConfig.to_dict`) that differ from
+    ``env_id``'s defaults, as ``"name=value, ..."`` sorted by name; ``""`` for none.
+
+    Options unknown to this version of davs count as differences, so that a run is never
+    silently averaged with runs of another task.
+    """
+    if not env or env_id not in _KNOWN_IDS:
+        return ""
+    defaults = CubeBagConfig.for_env(env_id).to_dict()
+    diff = []
+    for k in sorted(env):
+        if k in _FACTOR_FIELDS:
+            continue
+        v = _canon(env[k])
+        if k not in defaults or v != _canon(defaults[k]):
+            diff.append(f"{k}={_fmt_value(v)}")
+    return ", ".join(diff)
+
+
+def _fmt_value(v: Any) -> str:
+    if isinstance(v, list):
+        return "(" + ",".join(_fmt_value(x) for x in v) + ")"
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
 def _key(meta: dict[str, Any]) -> tuple:
     omega = meta.get("omega")
+    # The variant of the training env: a policy trained at another camera tempo is another
+    # cell, even when evaluated on the same env id.
+    env = meta.get("train_env") or meta.get("env")
     return (meta["env_id"], meta.get("camera_birth"), meta.get("ee_birth"),
-            meta.get("dynamics", "seen"), meta.get("shape", "train"), meta["method"],
+            meta.get("dynamics", "seen"), meta.get("shape", "train"),
+            variant(meta.get("train_env_id", meta["env_id"]), env), meta["method"],
             None if omega is None else float(omega))
 
 
@@ -137,7 +185,7 @@ def aggregate(evals: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
         mr = [float(e["summary"]["mean_reward"]) for e in es]
         out[k] = {
             "env_id": k[0], "camera_birth": k[1], "ee_birth": k[2], "dynamics": k[3],
-            "shape": k[4], "method": k[5], "omega": k[6],
+            "shape": k[4], "variant": k[5], "method": k[6], "omega": k[7],
             "n_seeds": len(es),
             "train_seeds": sorted({e["meta"].get("train_seed") for e in es},
                                   key=lambda s: (s is None, s)),
@@ -172,7 +220,7 @@ def table1(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
     """Table 1 layout (CubeBagClean at task ``version``): rows dynamics x method, columns
     birth modes."""
     env = env_id_for(False, version)
-    methods = _methods_present(agg, lambda a: a["env_id"] == env)
+    methods = _methods_present(agg, lambda a: a["env_id"] == env and not a["variant"])
     lines = [
         f"**Table 1 layout: {env}.** Episode Length ↓ / Reward ↑ / Success % ↑ "
         "[training seeds averaged]; evaluation scenes as recorded in each JSON.",
@@ -183,7 +231,8 @@ def table1(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
     any_row = False
     for label, dyn, shape in CONDITIONS:
         for m, w in methods:
-            cells = [_cell(agg.get((env, cam, ee, dyn, shape, m, w))) for cam, ee in BIRTHS]
+            cells = [_cell(agg.get((env, cam, ee, dyn, shape, "", m, w)))
+                     for cam, ee in BIRTHS]
             if all(c == "–" for c in cells):
                 continue
             any_row = True
@@ -207,8 +256,9 @@ def table2(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
     envs = (env_id_for(False, version), env_id_for(True, version))
 
     def pred(a):
-        return a["env_id"] in envs and (a["camera_birth"], a["ee_birth"], a["dynamics"],
-                                        a["shape"]) == ("random", "random", "seen", "train")
+        return a["env_id"] in envs and not a["variant"] and (
+            a["camera_birth"], a["ee_birth"], a["dynamics"], a["shape"]
+        ) == ("random", "random", "seen", "train")
 
     methods = _methods_present(agg, pred)
     lines = [
@@ -223,7 +273,7 @@ def table2(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
     if not methods:
         lines.append("| – | – | – | – |")
     for m, w in methods:
-        cells = [agg.get((e, "random", "random", "seen", "train", m, w)) for e in envs]
+        cells = [agg.get((e, "random", "random", "seen", "train", "", m, w)) for e in envs]
         total = ("–" if any(c is None for c in cells)
                  else f"{100 * np.mean([c['success_rate'] for c in cells]):.1f}")
         lines.append(f"| {method_label(m, w)} | {_cell(cells[0])} | {_cell(cells[1])} | "
@@ -237,21 +287,32 @@ def table2(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
 
 def all_groups_table(agg: dict[tuple, dict]) -> str:
     lines = ["**All evaluation groups found.**", "",
-             "| Env | Camera | EE | Dynamics | Shape | Method | Seeds | Episodes | "
+             "| Env | Camera | EE | Dynamics | Shape | Variant | Method | Seeds | Episodes | "
              "Length ↓ | Reward ↑ | Success % ↑ |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for k in sorted(agg, key=lambda k: tuple(str(x) for x in k)):
         a = agg[k]
         seeds = ",".join(str(s) for s in a["train_seeds"])
         lines.append(
             f"| {a['env_id']} | {a['camera_birth']} | {a['ee_birth']} | {a['dynamics']} | "
-            f"{a['shape']} | {method_label(a['method'], a['omega'])} | {seeds} | "
+            f"{a['shape']} | {a['variant'] or 'default'} | "
+            f"{method_label(a['method'], a['omega'])} | {seeds} | "
             f"{a['episodes']} | {a['mean_length']:.1f} | {a['mean_reward']:.1f} | "
             f"{100 * a['success_rate']:.1f} ± {100 * a['success_rate_std']:.1f} |")
     return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------------- curves
+#: monitor.csv columns of the three curve panels, left to right
+CURVE_COLUMNS = ("success", "length", "discounted_return")
+
+
+def _slug(text: str) -> str:
+    """``"camera_max_step_deg=5, x=(1,2)"`` -> ``"camera_max_step_deg-5_x-1-2"``."""
+    out = "".join(c if c.isalnum() or c in "_." else "-" for c in text.replace(", ", "_"))
+    return "-".join(p for p in out.split("-") if p).replace("_-", "_")
+
+
 def _smooth(x: np.ndarray, window: int) -> np.ndarray:
     if len(x) == 0:
         return x
@@ -265,7 +326,8 @@ def _smooth(x: np.ndarray, window: int) -> np.ndarray:
 
 
 def learning_curves(runs: list[tuple[dict, Path]], out_dir: Path, smooth: int) -> list[Path]:
-    """One PNG per (env, births, dynamics, shape): length and discounted reward vs steps."""
+    """One PNG per (env, births, dynamics, shape, variant): success rate, episode length and
+    total discounted reward against env steps."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -278,18 +340,18 @@ def learning_curves(runs: list[tuple[dict, Path]], out_dir: Path, smooth: int) -
             continue
         e = cfg["env"]
         gk = (cfg["env_id"], e["camera_birth"], e["ee_birth"], e.get("dynamics", "seen"),
-              e.get("shape", "train"))
+              e.get("shape", "train"), variant(cfg["env_id"], e))
         groups[gk][(cfg["method"], cfg.get("omega"))].append(rows)
     paths = []
     for gk, methods in sorted(groups.items(), key=lambda kv: str(kv[0])):
-        fig = Figure(figsize=(10, 3.8))
+        fig = Figure(figsize=(14, 3.8))
         FigureCanvasAgg(fig)
-        axes = fig.subplots(1, 2)
+        axes = fig.subplots(1, 3)
         for (m, w), seeds in sorted(methods.items(), key=lambda kv: str(kv[0])):
             t_max = min(r[-1]["timesteps"] for r in seeds)
             t_min = max(r[0]["timesteps"] for r in seeds)
             grid = np.linspace(t_min, max(t_max, t_min), 200)
-            for ax, col in zip(axes, ("length", "discounted_return"), strict=True):
+            for ax, col in zip(axes, CURVE_COLUMNS, strict=True):
                 curves = []
                 for rows in seeds:
                     t = np.array([r["timesteps"] for r in rows], dtype=float)
@@ -301,20 +363,25 @@ def learning_curves(runs: list[tuple[dict, Path]], out_dir: Path, smooth: int) -
                 label = f"{method_label(m, w)} (n={len(seeds)})"
                 line, = ax.plot(grid, mu, label=label)
                 ax.fill_between(grid, mu - sd, mu + sd, alpha=0.2, color=line.get_color())
-        axes[0].set_ylabel("episode length ↓")
-        axes[1].set_ylabel("total discounted reward ↑")
+        axes[0].set_ylabel("success rate ↑")
+        axes[0].set_ylim(-0.03, 1.03)
+        axes[1].set_ylabel("episode length ↓")
+        axes[2].set_ylabel("total discounted reward ↑")
         for ax in axes:
             ax.set_xlabel("env steps")
             ax.grid(alpha=0.3)
         axes[0].legend(fontsize=8)
-        env, cam, ee, dyn, shape = gk
-        fig.suptitle(f"{env}: {cam} camera, {ee} EE, {dyn} dynamics, {shape} shape "
+        env, cam, ee, dyn, shape, var = gk
+        fig.suptitle(f"{env}{f' [{var}]' if var else ''}: {cam} camera, {ee} EE, {dyn} "
+                     f"dynamics, {shape} shape "
                      f"(moving average over {smooth} episodes, mean ± std over seeds)",
                      fontsize=9)
         fig.tight_layout()
         name = f"curves_{env}_{cam}cam_{ee}ee"
         if (dyn, shape) != ("seen", "train"):
             name += f"_{dyn}_{shape}"
+        if var:
+            name += "_" + _slug(var)
         p = out_dir / f"{name}.png"
         fig.savefig(p, dpi=110)
         paths.append(p)

@@ -48,7 +48,8 @@ def test_out_paths_are_checked_before_the_work(tmp_path, capsys):
     assert _exit_code(["demo", "--out", str(a_file)]) == 2
     assert "is a file; --out takes a folder" in capsys.readouterr().err
     assert _exit_code(["evaluate", "--policy", "oracle", "--out", str(tmp_path)]) == 2
-    assert "is a folder; --out takes a file" in capsys.readouterr().err
+    assert "argument --out: " + str(tmp_path) + " is a folder, not a file" in \
+        capsys.readouterr().err
     # under an existing file: no folder can be made there
     assert _exit_code(["report", "--runs", ".", "--out", str(a_file / "sub")]) == 2
     assert "is not a folder" in capsys.readouterr().err

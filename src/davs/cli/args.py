@@ -72,7 +72,7 @@ def out_file(text: str) -> str:
     """An output file (overwritten if it exists)."""
     p = Path(text)
     if p.is_dir():
-        raise argparse.ArgumentTypeError(f"{text} is a folder; --out takes a file")
+        raise argparse.ArgumentTypeError(f"{text} is a folder, not a file")
     if p.exists() and not os.access(p, os.W_OK):
         raise argparse.ArgumentTypeError(f"{text} is not writable")
     _writable_parent(p)

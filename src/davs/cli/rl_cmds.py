@@ -135,7 +135,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     try:
         res = evaluate(args.checkpoint, policy=args.policy, env_id=args.env,
                        episodes=args.episodes, seed_start=args.seed_start, overrides=overrides,
-                       out=args.out, on_episode=show)
+                       out=args.out, on_episode=show, trace=args.trace)
     except (ValueError, CheckpointError) as exc:
         return _fail(str(exc))
     m, s = res["meta"], res["summary"]
@@ -146,6 +146,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     print(f"  success rate {100 * s['success_rate']:.1f} % (95 % CI {100 * lo:.1f}-"
           f"{100 * hi:.1f}), mean length {s['mean_length']:.1f}, mean reward "
           f"{s['mean_reward']:.1f}, sim failures {s['sim_failures']}")
+    if "behaviour" in res:
+        b = res["behaviour"]
+        print("  behaviour (mean ± std over episodes): " + "; ".join(
+            f"{k} {b[k]['mean']:.3g} ± {b[k]['std']:.2g}" for k in b if k != "episodes"))
+        print(f"wrote {args.trace}")
     if args.out:
         print(f"wrote {args.out}")
     print(json.dumps(s))
@@ -239,6 +244,9 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
                    help="first scene seed")
     _add_env_options(e, default_none=True)
     e.add_argument("--out", type=out_file, help="JSON file for per-episode rows and summary")
+    e.add_argument("--trace", type=out_file, metavar="FILE.npz",
+                   help="also write every step's camera pose, EE offset and visibilities "
+                        "(numpy .npz) and print a behaviour summary")
     add_verbose(e)
     e.set_defaults(func=_evaluate)
 

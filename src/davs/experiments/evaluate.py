@@ -36,6 +36,7 @@ from davs.env_specs import ENV_IDS, env_spec
 from davs.envs.config import CubeBagConfig
 from davs.experiments.checkpoint import CheckpointError, CheckpointInfo, resolve_checkpoint
 from davs.experiments.config import SCRIPTED_POLICIES, TrainConfig
+from davs.experiments.trace import TraceRecorder, summarize_behaviour, write_trace
 
 __all__ = [
     "Agent",
@@ -275,9 +276,14 @@ def evaluate(
     overrides: dict[str, Any] | None = None,
     out: str | Path | None = None,
     on_episode: Callable[[EvalEpisode], None] | None = None,
+    trace: str | Path | None = None,
 ) -> dict[str, Any]:
     """Evaluate; returns (and writes to ``out`` if given) ``{"meta", "summary",
     "episodes"}``. See the module docstring.
+
+    With ``trace``, every step's camera pose, EE offset and visibilities are also written
+    there (:mod:`davs.experiments.trace`), and the result gains ``"behaviour"``
+    (:func:`davs.experiments.trace.summarize_behaviour`).
 
     Raises:
         CheckpointError: unusable checkpoint.
@@ -289,11 +295,15 @@ def evaluate(
         raise ValueError(f"seed_start must be >= 0, got {seed_start}")
     agent = load_agent(checkpoint, policy, env_id, overrides, seed=seed_start)
     env = agent.make_env()
+    recorder = TraceRecorder(agent.env_config.max_steps) if trace is not None else None
     t0 = time.perf_counter()
     rows: list[EvalEpisode] = []
     try:
         for k in range(episodes):
-            ep = run_episode(agent, env, seed_start + k)
+            ep = run_episode(agent, env, seed_start + k,
+                             on_step=recorder.on_step if recorder is not None else None)
+            if recorder is not None:
+                recorder.end_episode(ep.seed, ep.length, ep.success)
             rows.append(ep)
             log.info("seed %d: success=%s length=%d reward=%.1f", ep.seed, ep.success,
                      ep.length, ep.reward)
@@ -324,6 +334,11 @@ def evaluate(
         "wall_seconds": round(time.perf_counter() - t0, 2),
     }
     result = {"meta": meta, "summary": summarize(rows), "episodes": [asdict(e) for e in rows]}
+    if recorder is not None:
+        arrays = recorder.arrays()
+        write_trace(trace, arrays)
+        result["behaviour"] = summarize_behaviour(arrays)
+        meta["trace"] = str(trace)
     if out is not None:
         p = Path(out)
         p.parent.mkdir(parents=True, exist_ok=True)

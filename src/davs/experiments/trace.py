@@ -1,0 +1,152 @@
+"""Per-step trajectories of evaluated episodes, and a summary of what the policy did.
+
+``davs evaluate --trace FILE.npz`` records, through :func:`davs.experiments.evaluate.run_episode`'s
+``on_step`` hook, what a reader needs to see *how* a policy behaves rather than only whether it
+succeeds (the v0 analysis read the EE and camera trajectories by hand):
+
+=========================  ===========  ==============================================
+key in the ``.npz``        shape        meaning
+=========================  ===========  ==============================================
+``seed``                   (E,)         scene seed of each episode
+``length``                 (E,)         steps taken (the trace holds ``length + 1`` rows)
+``success``                (E,)         the episode's success
+``camera_pitch_yaw_deg``   (E, T+1, 2)  camera pose on the viewing sphere, degrees
+``ee_offset_world``        (E, T+1, 3)  EE position minus its rest position, world frame
+                                        (z up), units
+``cube_fraction``          (E, T+1)     visible cube pixels / image pixels
+``ring_fraction``          (E, T+1)     visible rim vertices / rim vertices
+``reward``                 (E, T+1)     reward of the step that led to the row (0 at reset)
+=========================  ===========  ==============================================
+
+Row 0 is the state after ``reset``; row ``t`` the state after action ``t``. ``T`` is the env's
+``max_steps``; rows after an episode's end are NaN (``reward``: 0), so that arrays of every
+episode stack.
+
+:func:`summarize_behaviour` reduces a trace to the per-episode quantities the README reads:
+the highest EE lift above rest, the largest EE displacement, the final camera pose, and the
+largest cube and ring fractions seen, each as mean, std, min and max over episodes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["TraceRecorder", "summarize_behaviour", "write_trace"]
+
+
+@dataclass
+class _Episode:
+    camera: list[np.ndarray] = field(default_factory=list)
+    ee: list[np.ndarray] = field(default_factory=list)
+    cube: list[float] = field(default_factory=list)
+    ring: list[float] = field(default_factory=list)
+    reward: list[float] = field(default_factory=list)
+
+
+class TraceRecorder:
+    """Collects the trace of successive episodes from ``on_step(obs, info, action)`` calls.
+
+    Args:
+        max_steps: the env's ``max_steps`` (``T``): every episode is padded to ``T + 1`` rows.
+    """
+
+    def __init__(self, max_steps: int) -> None:
+        self.max_steps = int(max_steps)
+        self._episodes: list[_Episode] = []
+        self._meta: list[tuple[int, int, bool]] = []
+
+    def on_step(self, obs: dict, info: dict, action: np.ndarray | None) -> None:
+        """The hook of :func:`run_episode`: ``action is None`` marks a reset."""
+        if action is None:
+            self._episodes.append(_Episode())
+        ep = self._episodes[-1]
+        ep.camera.append(np.degrees(np.asarray(info["camera_pitch_yaw"], dtype=float)))
+        ep.ee.append(np.asarray(info["ee_world"], dtype=float)
+                     - np.asarray(info["ee_rest_world"], dtype=float))
+        ep.cube.append(float(info["cube_fraction"]))
+        ep.ring.append(float(info["ring_fraction"]))
+        ep.reward.append(0.0 if action is None else float(sum(info["reward_terms"].values())))
+
+    def end_episode(self, seed: int, length: int, success: bool) -> None:
+        """Label the episode just run (call once per episode, after it ended)."""
+        if len(self._meta) != len(self._episodes) - 1:
+            raise RuntimeError("end_episode called without a new episode")
+        self._meta.append((int(seed), int(length), bool(success)))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The trace as stacked arrays (see the module docstring)."""
+        n, rows = len(self._meta), self.max_steps + 1
+        out = {
+            "seed": np.array([m[0] for m in self._meta], dtype=np.int64),
+            "length": np.array([m[1] for m in self._meta], dtype=np.int64),
+            "success": np.array([m[2] for m in self._meta], dtype=bool),
+            "camera_pitch_yaw_deg": np.full((n, rows, 2), np.nan),
+            "ee_offset_world": np.full((n, rows, 3), np.nan),
+            "cube_fraction": np.full((n, rows), np.nan),
+            "ring_fraction": np.full((n, rows), np.nan),
+            "reward": np.zeros((n, rows)),
+        }
+        for i, ep in enumerate(self._episodes[:n]):
+            k = min(len(ep.cube), rows)
+            out["camera_pitch_yaw_deg"][i, :k] = np.array(ep.camera[:k])
+            out["ee_offset_world"][i, :k] = np.array(ep.ee[:k])
+            out["cube_fraction"][i, :k] = ep.cube[:k]
+            out["ring_fraction"][i, :k] = ep.ring[:k]
+            out["reward"][i, :k] = ep.reward[:k]
+        return out
+
+
+def _stats(x: np.ndarray) -> dict[str, float]:
+    return {"mean": float(np.mean(x)), "std": float(np.std(x)), "min": float(np.min(x)),
+            "max": float(np.max(x))}
+
+
+def _last_valid(a: np.ndarray) -> np.ndarray:
+    """(E, T+1, k) -> (E, k): the last non-NaN row of each episode."""
+    valid = ~np.isnan(a[..., 0])
+    last = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)
+    return a[np.arange(len(a)), last]
+
+
+def summarize_behaviour(trace: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Per-episode behaviour figures of a trace, as ``{name: {mean, std, min, max}}``.
+
+    * ``ee_max_lift``: highest EE z above its rest position (units);
+    * ``ee_max_displacement``: largest EE distance from rest (units);
+    * ``ee_final_offset_x/y/z``: EE offset from rest at the episode's end (units);
+    * ``camera_final_pitch_deg`` / ``camera_final_yaw_deg``: camera pose at the end;
+    * ``max_cube_fraction`` / ``max_ring_fraction``: the best view of the episode.
+
+    Raises:
+        ValueError: an empty trace.
+    """
+    if len(trace["seed"]) == 0:
+        raise ValueError("the trace holds no episode")
+    ee = trace["ee_offset_world"]
+    cam_end = _last_valid(trace["camera_pitch_yaw_deg"])
+    ee_end = _last_valid(ee)
+    return {
+        "episodes": int(len(trace["seed"])),
+        "ee_max_lift": _stats(np.nanmax(ee[..., 2], axis=1)),
+        "ee_max_displacement": _stats(np.nanmax(np.linalg.norm(ee, axis=-1), axis=1)),
+        "ee_final_offset_x": _stats(ee_end[:, 0]),
+        "ee_final_offset_y": _stats(ee_end[:, 1]),
+        "ee_final_offset_z": _stats(ee_end[:, 2]),
+        "camera_final_pitch_deg": _stats(cam_end[:, 0]),
+        "camera_final_yaw_deg": _stats(cam_end[:, 1]),
+        "max_cube_fraction": _stats(np.nanmax(trace["cube_fraction"], axis=1)),
+        "max_ring_fraction": _stats(np.nanmax(trace["ring_fraction"], axis=1)),
+    }
+
+
+def write_trace(path: str | Path, trace: dict[str, np.ndarray]) -> Path:
+    """Write ``trace`` as a compressed ``.npz`` (``np.load(path)`` reads it back)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    with open(p, "wb") as fh:  # a file object: savez would append ".npz" to other names
+        np.savez_compressed(fh, **trace)
+    return p

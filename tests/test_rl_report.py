@@ -167,3 +167,16 @@ def test_curves_plot_success_length_and_return_in_that_order(tmp_path, monkeypat
     assert success[0] == 0.0 and success[-1] == 1.0
     assert length[0] == 200.0 and length[-1] == 23.0
     assert ret[0] == 0.0 and ret[-1] == pytest.approx(50.0 * 177)
+
+
+def test_a_second_shorter_evaluation_of_a_seed_is_not_a_second_seed(tmp_path):
+    runs = tmp_path / "runs"
+    _eval(runs / "davs_seed0" / "eval.json", "davs", 1.0, 0, 1.0, 40.0, 16000.0)
+    _eval(runs / "trace" / "davs_seed0_eval20.json", "davs", 1.0, 0, 0.0, 200.0, 1.0)
+    d = json.loads((runs / "trace" / "davs_seed0_eval20.json").read_text())
+    d["summary"]["episodes"] = 5  # fewer than the 10 of the first
+    (runs / "trace" / "davs_seed0_eval20.json").write_text(json.dumps(d))
+    _eval(runs / "davs_seed1" / "eval.json", "davs", 1.0, 1, 0.5, 100.0, 8000.0)
+    build_report(runs, tmp_path / "out")
+    md = (tmp_path / "out" / "tables.md").read_text()
+    assert "| Seen | DAVS (ω=1) | 70.0 / 12000.0 / 75.0 [2] |" in md

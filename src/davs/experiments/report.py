@@ -4,7 +4,9 @@
 
 * evaluation JSONs written by :func:`davs.experiments.evaluate.evaluate` (``meta`` + ``summary``
   + ``episodes``), grouped by (env, camera birth, EE birth, dynamics, shape, variant,
-  method, omega); each cell averages the per-seed summaries over the training seeds found;
+  method, omega); each cell averages the per-seed summaries over the training seeds found,
+  one evaluation per seed (the one with the most episodes: a shorter extra evaluation of the
+  same checkpoint, e.g. a ``--trace`` run, never counts as a second seed);
 * run directories (``config.json`` + ``monitor.csv``), whose training episodes give the
   learning curves (paper Fig. 4): success rate, episode length and total discounted reward
   against env steps, each run smoothed by a moving average over episodes, then mean +- std
@@ -173,13 +175,36 @@ def _key(meta: dict[str, Any]) -> tuple:
             None if omega is None else float(omega))
 
 
+def _one_per_seed(es: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One evaluation per training seed: the one with the most episodes (then the first
+    path), so that an extra, shorter evaluation of a checkpoint never counts as a seed."""
+    best: dict[Any, dict[str, Any]] = {}
+    for e in es:
+        s = e["meta"].get("train_seed")
+        if s is None:
+            continue
+        n = int(e["summary"].get("episodes", 0))
+        if s not in best or n > int(best[s]["summary"].get("episodes", 0)):
+            if s in best:
+                log.info("report: %s supersedes %s (same seed, more episodes)", e["_path"],
+                         best[s]["_path"])
+            best[s] = e
+        else:
+            log.info("report: skipped %s (seed %s already has %s)", e["_path"], s,
+                     best[s]["_path"])
+    # Scripted policies have no training seed: every evaluation is one "seed" of its own.
+    return [e for e in es if e["meta"].get("train_seed") is None] + list(best.values())
+
+
 def aggregate(evals: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
-    """Group evaluations and average their summaries over training seeds."""
+    """Group evaluations and average their summaries over training seeds (one evaluation
+    per seed: :func:`_one_per_seed`)."""
     groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     for e in evals:
         groups[_key(e["meta"])].append(e)
     out = {}
     for k, es in groups.items():
+        es = _one_per_seed(es)
         sr = [float(e["summary"]["success_rate"]) for e in es]
         ml = [float(e["summary"]["mean_length"]) for e in es]
         mr = [float(e["summary"]["mean_reward"]) for e in es]

@@ -176,6 +176,37 @@ def test_cube_escape_and_runaway_step_end_the_episode():
     assert trunc and "runaway" in info["sim_failure"]
 
 
+def test_runaway_check_counts_cpu_time_not_wall_time(monkeypatch):
+    """A step that waits (a loaded machine) is not a runaway; one that computes as long is."""
+    import time
+
+    import davs.sim.scene as scene_mod
+
+    env = make()
+    env.reset(seed=0)
+    env.config = env.config.replace(max_step_seconds=0.2)
+    real = scene_mod.p.stepSimulation
+
+    def waiting(*a, **k):  # 8 substeps x 40 ms = 0.32 s of wall time, almost no CPU
+        time.sleep(0.04)
+        return real(*a, **k)
+
+    monkeypatch.setattr(scene_mod.p, "stepSimulation", waiting)
+    _, _, _, trunc, info = env.step(np.zeros(5, dtype=np.float32))
+    assert not trunc and info["sim_failure"] is None
+
+    def computing(*a, **k):  # 8 x 40 ms of CPU
+        t = time.process_time()
+        while time.process_time() - t < 0.04:
+            pass
+        return real(*a, **k)
+
+    monkeypatch.setattr(scene_mod.p, "stepSimulation", computing)
+    _, _, _, trunc, info = env.step(np.zeros(5, dtype=np.float32))
+    assert trunc and "runaway" in info["sim_failure"] and "CPU" in info["sim_failure"]
+    env.close()
+
+
 def test_external_obj_mesh_in_any_pose(tmp_path):
     from davs.sim.bag_mesh import generate_bag, write_obj
 

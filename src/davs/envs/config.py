@@ -88,7 +88,9 @@ class CubeBagConfig:
             thresholds (their sums over an episode telescope to about these values).
         final_scale: ``lambda_f = final_scale * (T_max - t)``.
         max_stretch: cloth edge stretch above which the step counts as a blow-up.
-        max_step_seconds: wall time of one action above which it counts as runaway.
+        max_step_seconds: CPU time (of this process) of one action's physics above which it
+            counts as runaway; CPU rather than wall time, so that the verdict does not depend
+            on what else the machine runs.
         new_elastic_range, new_damping_range: ranges for ``dynamics="new"``.
     """
 

@@ -341,16 +341,17 @@ class CubeBagEnv(gym.Env):
         t0 = time.perf_counter()
         failure: str | None = None
         prev = self._frame
-        phys0 = sc.time_physics
+        cpu0 = sc.cpu_physics
         pose0 = (self._camera.pitch_rad, self._camera.yaw_rad)
         try:
             self._camera.move(float(a[3]), float(a[4]))
             sc.step(a[:3] * cfg.ee_max_speed)
             nodes = sc.bag_nodes_world()
             sc.check(nodes, cfg.max_stretch, bag_box_margin=0.3)
-            if sc.time_physics - phys0 > cfg.max_step_seconds:
+            # CPU, not wall, time: a starved process on a loaded machine is not a blow-up.
+            if sc.cpu_physics - cpu0 > cfg.max_step_seconds:
                 raise SimFailure(
-                    f"runaway step time {sc.time_physics - phys0:.2f} s "
+                    f"runaway step time {sc.cpu_physics - cpu0:.2f} s CPU "
                     f"> {cfg.max_step_seconds:.2f} s"
                 )
             frame = self._observe(nodes)

@@ -100,6 +100,9 @@ class BagScene:
         self.ee_low = np.zeros(3)
         self.ee_high = np.zeros(3)
         self.time_physics = 0.0  # seconds of wall time spent in stepSimulation (cumulative)
+        # The same in CPU time of this process: the runaway check reads it, because wall time
+        # also counts the time a loaded machine gives to other processes.
+        self.cpu_physics = 0.0
         self.time_render = 0.0
 
     # ------------------------------------------------------------------ lifecycle
@@ -272,6 +275,7 @@ class BagScene:
         sp = self._ee_setpoint
         ee = self.ee_id
         t0 = time.perf_counter()
+        c0 = time.process_time()
         # Plain floats, not numpy: this loop runs 8x per action and numpy's per-call overhead
         # on 3-vectors cost ~1 ms per action (measured).
         for _ in range(prm.substeps if n_steps is None else n_steps):
@@ -303,6 +307,7 @@ class BagScene:
             p.applyExternalForce(ee, -1, force, pos, p.WORLD_FRAME, physicsClientId=c)
             p.stepSimulation(physicsClientId=c)
         self.time_physics += time.perf_counter() - t0
+        self.cpu_physics += time.process_time() - c0
 
     # ------------------------------------------------------------------ state
     def bag_nodes_world(self) -> np.ndarray:

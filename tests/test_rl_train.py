@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -111,6 +112,55 @@ def test_resume_continues_step_count(tmp_path):
     assert [r["episode"] for r in rows2] == list(range(len(rows2)))
     lines = (out / "throughput.jsonl").read_text().splitlines()
     assert [json.loads(x)["num_timesteps"] for x in lines] == [64, 192]
+
+
+class _SigtermAtStep(gym.Wrapper):
+    """Sends this process SIGTERM just before its ``at``-th step (a stop mid-rollout)."""
+
+    def __init__(self, env, at: int):
+        super().__init__(env)
+        self.at, self.n = at, 0
+
+    def step(self, action):
+        self.n += 1
+        if self.n == self.at:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return self.env.step(action)
+
+
+def test_stop_mid_rollout_then_resume_ends_where_an_uninterrupted_run_does(tmp_path,
+                                                                          monkeypatch):
+    """Issue 9: a 3000 budget resumed after a SIGTERM ended at 3490 (uninterrupted 3072).
+
+    Here the budget (100) is not a multiple of the rollout (32 steps), and the signal comes
+    at step 40, in the middle of the second rollout."""
+    from davs.methods import wrappers
+
+    def cfg():
+        return TrainConfig(env=TINY_ENV, method="ppo", total_steps=100, n_envs=1,
+                           ppo=PPOConfig(n_steps=32, batch_size=32, n_epochs=1))
+
+    ref = train(cfg(), tmp_path / "ref")
+    assert ref.num_timesteps == 128 == read_checkpoint(tmp_path / "ref" / "final").num_timesteps
+    real_make_env = wrappers.make_env
+    monkeypatch.setattr(wrappers, "make_env",
+                        lambda *a, **k: _SigtermAtStep(real_make_env(*a, **k), 40))
+    out = tmp_path / "cut"
+    cut = train(cfg(), out)
+    # the rollout under way (steps 33-64) is finished and trained on, then saved
+    assert cut.interrupted and cut.num_timesteps == 64 and cut.session_steps == 64
+    ck = find_latest(out)
+    assert ck.kind == "interrupt" and ck.num_timesteps == 64
+    monkeypatch.undo()
+    res = train(cfg(), out, resume=True)
+    assert res.num_timesteps == ref.num_timesteps
+    assert read_checkpoint(out / "final").num_timesteps == ref.num_timesteps
+    # no collected step dropped or counted twice
+    assert cut.session_steps + res.session_steps == ref.session_steps
+    rows = read_monitor(out / "monitor.csv")
+    assert [r["episode"] for r in rows] == list(range(len(rows)))
+    assert [r["timesteps"] for r in rows] == sorted(r["timesteps"] for r in rows)
+    assert all(r["timesteps"] <= ref.num_timesteps for r in rows)
 
 
 def test_init_from_other_env_config(davs_run, tmp_path):
@@ -273,3 +323,54 @@ def test_sigterm_during_set_up_exits_cleanly(tmp_path):
     assert "Traceback" not in err
     ck = find_latest(out)
     assert ck is not None and ck.num_timesteps % 64 == 0
+
+
+def _catches(pid: int, signum: int) -> bool:
+    """Whether process ``pid`` has a handler for ``signum`` (Linux: SigCgt in /proc)."""
+    with open(f"/proc/{pid}/status") as fh:
+        for line in fh:
+            if line.startswith("SigCgt:"):
+                return bool(int(line.split()[1], 16) & (1 << (signum - 1)))
+    return False
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads /proc")
+def test_sigterm_while_torch_imports_is_a_clean_stop(tmp_path):
+    """A SIGTERM as soon as `davs train` can catch one (torch and SB3 still importing):
+    exit 130, one line on stderr, nothing written; before, the default action killed it
+    (exit 143)."""
+    out = tmp_path / "never"
+    p = subprocess.Popen([sys.executable, "-m", "davs", "train", "--steps", "64", "--out",
+                          str(out), "--no-progress"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and p.poll() is None and not _catches(p.pid, signal.SIGTERM):
+        time.sleep(0.002)
+    assert p.poll() is None, "the command ended before it caught SIGTERM"
+    p.send_signal(signal.SIGTERM)
+    stdout, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert err.strip().splitlines() == [
+        "davs train: stopped by signal 15 before training started; nothing was written"]
+    assert stdout == "" and not out.exists()
+
+
+def test_a_stop_flag_over_one_that_caught_a_signal_starts_requested():
+    """The CLI's early flag hands a signal that came before train() installed its own."""
+    from davs.experiments.stop import StopFlag
+
+    before = signal.getsignal(signal.SIGTERM)
+    early = StopFlag(escalate=False, announce=False).install()
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        os.kill(os.getpid(), signal.SIGTERM)  # a second one is only recorded: no escalation
+        assert early.requested and early.signal == signal.SIGTERM
+        inner = StopFlag().install()
+        try:
+            assert inner.requested and inner.signal == signal.SIGTERM
+        finally:
+            inner.uninstall()
+        assert not StopFlag().requested  # a flag not installed over it starts clear
+    finally:
+        early.uninstall()
+    assert signal.getsignal(signal.SIGTERM) == before

@@ -28,9 +28,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
+    import signal
+
+    from davs.experiments.stop import StopFlag  # standard library only
+
+    # A SIGTERM or Ctrl-C while the command's modules import is held: a command that says it
+    # can stop cleanly (``holds_early_stop``: ``davs train``) gets it as ``args.early_stop``;
+    # any other command gets the signal's default action, as if it came now.
+    early = StopFlag(escalate=False, announce=False).install()
+    try:
+        args = build_parser().parse_args(argv)
+        if getattr(args, "holds_early_stop", False):
+            args.early_stop = early
+        else:
+            early.uninstall()
+            if early.requested:
+                signal.raise_signal(early.signal)
+        return int(args.func(args) or 0)
+    finally:
+        early.uninstall()
 
 
 if __name__ == "__main__":

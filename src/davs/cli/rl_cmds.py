@@ -1,7 +1,8 @@
 """CLI commands of the learning agents: ``davs train``, ``evaluate``, ``report``, ``record``.
 
 Exit codes: 0 success, 2 bad arguments or an unusable checkpoint (with a one-line message on
-stderr, no traceback), 130 training interrupted (a checkpoint was saved; ``--resume``).
+stderr, no traceback), 130 training interrupted (a checkpoint was saved; ``--resume``) or,
+for ``train``, stopped by a signal before training started (nothing was written).
 """
 
 from __future__ import annotations
@@ -51,11 +52,14 @@ def _print_throughput(res) -> None:
 
 def _train(args: argparse.Namespace) -> int:
     setup_logging(args.verbose)
+    # Held since the CLI's first line (davs.cli.main): a SIGTERM or Ctrl-C while torch and
+    # SB3 import (the first seconds) stops the command here, before any work.
+    early = args.early_stop
     import torch
 
     torch.set_num_threads(1)
     from davs.envs.config import CubeBagConfig
-    from davs.experiments.checkpoint import CheckpointError
+    from davs.experiments.checkpoint import CheckpointError, resolve_checkpoint
     from davs.experiments.config import PPOConfig, TrainConfig
     from davs.experiments.train import read_config, train
 
@@ -87,6 +91,12 @@ def _train(args: argparse.Namespace) -> int:
                 ppo=ppo,
                 **given,
             )
+        if args.init_from is not None:  # before the run folder and the workers
+            resolve_checkpoint(args.init_from)
+        if early.requested:
+            print(f"davs train: stopped by signal {early.signal} before training started; "
+                  "nothing was written", file=sys.stderr)
+            return 130
         print(f"training {cfg.method}" + (f" (omega={cfg.omega:g})" if cfg.omega is not None
                                           else "")
               + f" on {cfg.env_id} [{cfg.env.camera_birth} camera, {cfg.env.ee_birth} EE, "
@@ -226,7 +236,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
                    help="PPO rollout length per worker")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_verbose(t)
-    t.set_defaults(func=_train)
+    t.set_defaults(func=_train, holds_early_stop=True)
 
     e = sub.add_parser("evaluate", help="evaluate a checkpoint or scripted policy on fixed "
                                         "scenes")

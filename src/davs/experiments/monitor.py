@@ -18,11 +18,9 @@ from __future__ import annotations
 import csv
 import logging
 import os
-import signal
 import time
 from collections import deque
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
@@ -30,6 +28,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from davs.experiments.checkpoint import prune_checkpoints, save_checkpoint
 from davs.experiments.config import TrainConfig
 from davs.experiments.monitor_csv import MONITOR_COLUMNS, read_monitor, truncate_monitor
+from davs.experiments.stop import StopFlag
 
 __all__ = [
     "MONITOR_COLUMNS",
@@ -43,38 +42,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-
-
-class StopFlag:
-    """Set by SIGTERM/SIGINT while installed; training stops at the next env step."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self.signal: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def _handler(self, signum: int, frame: Any) -> None:
-        if self.requested:  # a second signal: give up immediately
-            raise KeyboardInterrupt
-        self.requested = True
-        self.signal = signum
-        log.warning("signal %d received: stopping at the next rollout boundary and saving a "
-                    "checkpoint there",
-                    signum)
-
-    def install(self) -> StopFlag:
-        for s in (signal.SIGTERM, signal.SIGINT):
-            try:
-                self._old[s] = signal.signal(s, self._handler)
-            except ValueError:  # not in the main thread
-                pass
-        return self
-
-    def uninstall(self) -> None:
-        for s, h in self._old.items():
-            signal.signal(s, h)
-        self._old.clear()
 
 
 class MonitorCallback(BaseCallback):

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from davs.geometry import (
@@ -127,8 +127,7 @@ def test_cone_property(scene, wa, wb):
 @given(scenes())
 def test_p1_p2_perpendicularity_and_labels(scene):
     d = build_davs(*scene)
-    if d.at_centroid:
-        return
+    assume(not d.at_centroid)
     o, c = unit(d, d.centroid), unit(d, d.camera)
     p1, p2 = unit(d, d.p1), unit(d, d.p2)
     # P1, P2 on ∂M'.

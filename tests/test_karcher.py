@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from davs.geometry import sphere
@@ -59,8 +59,7 @@ def test_agrees_with_pymanopt(points):
 
     # pymanopt's arccos-based cost has a singular gradient at p == x_i; keep off it.
     ours = karcher_mean(points).point
-    if np.min(sphere.distance(ours, points)) < 1e-6:
-        return
+    assume(np.min(sphere.distance(ours, points)) >= 1e-6)
     theirs, _ = pymanopt_karcher(points)
     assert sphere.distance(ours, theirs) < 1e-8
 

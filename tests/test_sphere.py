@@ -172,8 +172,7 @@ def test_clip_pitch_yaw_wraps_yaw():
 @SETTINGS
 @given(unit, unit, st.floats(0.0, 1.0))
 def test_geodesic_interpolates(x, y, t):
-    if x @ y < -0.999:
-        return
+    assume(x @ y >= -0.999)
     g = sphere.geodesic(x, y, t)
     d = sphere.distance(x, y)
     assert sphere.distance(x, g) == pytest.approx(t * d, abs=1e-9)

@@ -24,7 +24,7 @@ def _exit_code(argv: list[str]) -> int:
     "argv,needle",
     [
         (["demo", "--episodes", "0"], "--episodes: must be >= 1, got 0"),
-        (["demo", "--seed", "-1"], "--seed: must be >= 0, got -1"),
+        (["demo", "--seed", "-1"], "--seed/--seed-start: must be >= 0, got -1"),
         (["demo", "--episodes", "two"], "'two' is not an integer"),
         (["record", "--policy", "oracle", "--seed", "-1", "--out", "x"], "--seed: must be >= 0"),
         (["bench", "env", "--steps", "0"], "--steps: must be >= 1, got 0"),
@@ -95,3 +95,14 @@ def test_bag_mesh_means_the_same_everywhere(tmp_path, capsys, cmd):
     code = _exit_code([*cmd, *extra, "--bag-mesh", str(bad)])
     err = capsys.readouterr().err
     assert code == 2 and "malformed" in err and "Traceback" not in err, err[-500:]
+
+
+@pytest.mark.parametrize("cmd", [["demo"], ["probe-task"], ["evaluate", "--policy", "oracle"],
+                                 ["deploy"]])
+def test_the_scene_seed_flag_has_both_spellings_everywhere(cmd):
+    from davs.cli import build_parser
+
+    parser = build_parser()
+    a = vars(parser.parse_args([*cmd, "--seed", "7"]))
+    b = vars(parser.parse_args([*cmd, "--seed-start", "7"]))
+    assert a == b and 7 in a.values()

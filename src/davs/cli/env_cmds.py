@@ -16,6 +16,7 @@ from davs.cli.args import (
 )
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS
 from davs.envs.config import ALLOWED, CubeBagConfig
+from davs.experiments.config import SCRIPTED_POLICIES
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -118,9 +119,10 @@ def _probe_or_stability(args: argparse.Namespace, kwargs: dict) -> int:
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
     d = sub.add_parser("demo", help="run a scripted policy, write video, filmstrip, results")
     d.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
-    d.add_argument("--policy", default="oracle", choices=["oracle", "random"])
+    d.add_argument("--policy", default=SCRIPTED_POLICIES[0], choices=SCRIPTED_POLICIES)
     d.add_argument("--episodes", type=int_at_least(1), default=20)
-    d.add_argument("--seed", type=int_at_least(0), default=0, help="first scene seed")
+    d.add_argument("--seed", "--seed-start", dest="seed", type=int_at_least(0), default=0,
+                   help="first scene seed")
     d.add_argument("--out", type=out_dir, default="runs/demo", help="output folder")
     d.add_argument("--no-video", action="store_true", help="skip the video and filmstrip")
     defaults = CubeBagConfig()
@@ -136,7 +138,8 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     pt = sub.add_parser("probe-task", help="measure the task properties T1-T6 (task v1)")
     pt.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
     pt.add_argument("--episodes", type=int_at_least(1), default=20, help="scenes per property")
-    pt.add_argument("--seed", type=int_at_least(0), default=0, help="first scene seed")
+    pt.add_argument("--seed", "--seed-start", dest="seed", type=int_at_least(0), default=0,
+                    help="first scene seed")
     pt.add_argument("--dynamics", choices=ALLOWED["dynamics"])
     pt.add_argument("--shape", choices=ALLOWED["shape"])
     add_bag_mesh(pt)

@@ -28,3 +28,31 @@ def test_demo_random_no_video(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["episodes"] == 1
     assert not any(out.glob("episode0_camera.*"))
+
+
+def test_video_frame_has_the_filmstrips_layout_step_success_and_legend():
+    import numpy as np
+
+    from davs.viz.media import LEGEND, video_frame
+
+    top = np.full((40, 160, 3), 10, np.uint8)
+    bottom = np.full((30, 160, 3), 200, np.uint8)
+    plain, done = video_frame(top, bottom, 7, False), video_frame(top, bottom, 7, True)
+    assert plain.shape == done.shape and plain.dtype == np.uint8
+    assert plain.shape[0] % 2 == 0 and plain.shape[1] % 2 == 0
+    rows_top = np.flatnonzero((plain == 10).all(axis=(1, 2)))
+    rows_bottom = np.flatnonzero((plain == 200).all(axis=(1, 2)))
+    # the upper view over the lower one, each whole, with a header above them
+    assert len(rows_top) == 40 and len(rows_bottom) == 30
+    assert rows_top[0] > 0 and rows_top[-1] + 1 == rows_bottom[0]
+    header, legend = plain[: rows_top[0]], plain[rows_bottom[-1] + 1:]
+    assert (header < 100).any()  # the step count is drawn
+    for _, colour in LEGEND:
+        assert (legend == [round(255 * c) for c in colour]).all(axis=2).any()
+
+    def green(a):
+        return ((a[..., 1] > 120) & (a[..., 0] < 60) & (a[..., 2] < 60)).any()
+
+    assert green(done[: rows_top[0]]) and not green(header)
+    # the step count is text, so another step draws another header
+    assert not np.array_equal(video_frame(top, bottom, 8, False)[: rows_top[0]], header)

@@ -22,7 +22,7 @@ import davs  # noqa: F401 - registers the envs
 from davs.env_specs import ENV_IDS
 from davs.experiments.evaluate import Agent, EvalEpisode, run_episode, summarize
 from davs.methods.scripted import make_scripted
-from davs.viz.media import LEGEND, legend_handles, write_video
+from davs.viz.media import LEGEND, legend_handles, video_frame, write_video
 
 __all__ = ["DemoResult", "run_demo"]
 
@@ -38,19 +38,6 @@ class DemoResult:
 
     def summary(self) -> dict[str, Any]:
         return summarize(self.episodes)
-
-
-def _stamp(frame: np.ndarray, t: int, success: bool) -> np.ndarray:
-    """The frame with its step count and, once reached, a green SUCCESS, top left."""
-    from PIL import Image, ImageDraw
-
-    img = Image.fromarray(frame)
-    draw = ImageDraw.Draw(img)
-    draw.rectangle([0, 0, 90 if success else 40, 12], fill=(0, 0, 0))
-    draw.text((2, 1), f"t={t}", fill=(255, 255, 255))
-    if success:
-        draw.text((38, 1), "SUCCESS", fill=(60, 220, 60))
-    return np.asarray(img)
 
 
 def _write_filmstrip(frames: list[tuple[np.ndarray, np.ndarray, int, bool]], out_dir: str,
@@ -128,7 +115,7 @@ def run_demo(
                 if record:
                     t, ok = int(info["t"]), bool(info["success"])
                     strip.append((env.camera_rgb(160), env.third_person_rgb(160), t, ok))
-                    cam_frames.append(_stamp(np.concatenate(strip[-1][:2], axis=1), t, ok))
+                    cam_frames.append(video_frame(strip[-1][1], strip[-1][0], t, ok))
 
             ep = run_episode(agent, env, seed + k, on_step=on_step)
             results.append(ep)

@@ -3,8 +3,9 @@
 :func:`record_episode` runs the policy deterministically on scene ``seed`` and writes to
 ``out_dir``:
 
-* ``episode_seed<S>.mp4`` (GIF if no ffmpeg backend works): the camera's colour view beside a
-  third-person view, one frame per step;
+* ``episode_seed<S>.mp4`` (GIF if no ffmpeg backend works): the camera's colour view above a
+  third-person view, one frame per step, with the step count, a success marker and the colour
+  legend (:func:`davs.viz.media.video_frame`);
 * ``filmstrip_seed<S>.png``: ``frames`` intermediate frames (camera view above a
   third-person view) with an arrow under each showing how the camera moves next, drawn in the
   camera's own image frame (up = the sphere's local ``up`` tangent = image up, right = the
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from davs.experiments.evaluate import load_agent, run_episode
-from davs.viz.media import LEGEND, legend_handles, write_video
+from davs.viz.media import LEGEND, legend_handles, video_frame, write_video
 
 __all__ = ["record_episode"]
 
@@ -138,6 +139,7 @@ def record_episode(
     cams: list[np.ndarray] = []
     thirds: list[np.ndarray] = []
     poses: list[np.ndarray] = []
+    stamps: list[tuple[int, bool]] = []
     infos: list[dict[str, Any]] = []
     max_step = [math.radians(agent.env_config.camera_max_step_deg)]
 
@@ -145,6 +147,7 @@ def record_episode(
         cams.append(base.camera_rgb(size))
         thirds.append(base.third_person_rgb(size))
         poses.append(np.asarray(info["camera_pitch_yaw"], dtype=float).copy())
+        stamps.append((int(info["t"]), bool(info["success"])))
         max_step[0] = float(info.get("camera_max_step", max_step[0]))
         if davs_view:
             infos.append({k: info[k] for k in ("soi_world", "camera_world", "focus_world",
@@ -156,7 +159,8 @@ def record_episode(
         env.close()
     files: dict[str, str] = {}
     stem = f"seed{seed}"
-    video = [np.concatenate([c, t], axis=1) for c, t in zip(cams, thirds, strict=True)]
+    video = [video_frame(c, th, t, ok)  # the filmstrip's order: camera over third person
+             for c, th, (t, ok) in zip(cams, thirds, stamps, strict=True)]
     files["video"] = str(write_video(video, out / f"episode_{stem}.mp4", fps))
     pose_arr = np.array(poses)
     moves = _moves(pose_arr, max_step[0])

@@ -268,11 +268,13 @@ def test_subproc_training_sigterm_then_resume(tmp_path):
     # The stop waits for the rollout under way (64 steps x 2 workers) and its update: the
     # checkpoint sits on a rollout boundary, so no collected step is lost or counted twice.
     assert ck.num_timesteps % 128 == 0
-    rc = subprocess.run(cmd[:-1] + ["--resume", "--steps", str(ck.num_timesteps + 256),
+    # a budget that is not a multiple of the rollout (128 steps)
+    rc = subprocess.run(cmd[:-1] + ["--resume", "--steps", str(ck.num_timesteps + 200),
                                     "--no-progress"], capture_output=True, text=True,
                         env={**os.environ}, timeout=300)
     assert rc.returncode == 0, rc.stderr
-    # exactly what an uninterrupted run with this budget ends at
+    # exactly what an uninterrupted run with this budget ends at: the first rollout
+    # boundary at or past it
     assert read_checkpoint(out / "final").num_timesteps == ck.num_timesteps + 256
 
 

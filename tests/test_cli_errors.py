@@ -106,3 +106,12 @@ def test_the_scene_seed_flag_has_both_spellings_everywhere(cmd):
     a = vars(parser.parse_args([*cmd, "--seed", "7"]))
     b = vars(parser.parse_args([*cmd, "--seed-start", "7"]))
     assert a == b and 7 in a.values()
+
+
+def test_train_checks_init_from_before_it_makes_the_run_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert _exit_code(["train", "--init-from", str(tmp_path / "none"), "--steps", "8",
+                       "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "does not exist" in err and "Traceback" not in err
+    assert not out.exists()

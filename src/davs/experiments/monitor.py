@@ -33,10 +33,13 @@ from davs.experiments.monitor_csv import MONITOR_COLUMNS, read_monitor, truncate
 
 __all__ = [
     "MONITOR_COLUMNS",
+    "BudgetReached",
     "CheckpointCallback",
+    "EpisodeBudgetCallback",
     "MonitorCallback",
     "ProgressCallback",
     "StopFlag",
+    "StopTraining",
     "TimingCallback",
     "read_monitor",
     "truncate_monitor",
@@ -44,6 +47,15 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+
+class StopTraining(Exception):  # noqa: N818 - a control-flow signal, not an error
+    """Raised at a rollout start (before any env step) to end ``learn`` after a stop
+    request's checkpoint (``CheckpointCallback(stop_raises=True)``)."""
+
+
+class BudgetReached(Exception):  # noqa: N818 - a control-flow signal, not an error
+    """Raised at a rollout start (before any env step) when an episode budget is reached;
+    the run ends as finished."""
 
 
 class StopFlag:
@@ -167,10 +179,13 @@ class CheckpointCallback(BaseCallback):
         keep: periodic checkpoints kept.
         wall_seconds: callable returning the run's training wall time so far.
         stop: a :class:`StopFlag` (or None).
+        stop_raises: after the stop checkpoint raise :class:`StopTraining` at once, so that
+            the env takes no further step (a robot); otherwise SB3 takes one step, which is
+            discarded, and stops there.
     """
 
     def __init__(self, run_dir: str | Path, config: TrainConfig, minutes: float, keep: int,
-                 wall_seconds, stop: StopFlag | None = None):
+                 wall_seconds, stop: StopFlag | None = None, stop_raises: bool = False):
         super().__init__()
         self.run_dir = Path(run_dir)
         self.config = config
@@ -178,6 +193,7 @@ class CheckpointCallback(BaseCallback):
         self.keep = int(keep)
         self.wall_seconds = wall_seconds
         self.stop = stop
+        self.stop_raises = bool(stop_raises)
         self._last = time.perf_counter()
         self.saved: list[Path] = []
         #: the checkpoint saved at the rollout boundary after a stop request (None: none)
@@ -202,6 +218,8 @@ class CheckpointCallback(BaseCallback):
             if self.stop_checkpoint is None:
                 self.stop_timesteps = int(self.model.num_timesteps)
                 self.stop_checkpoint = self.save(kind="interrupt")
+            if self.stop_raises:
+                raise StopTraining
             return
         if time.perf_counter() - self._last >= self.interval and self.model.num_timesteps > 0:
             self.save()
@@ -209,6 +227,26 @@ class CheckpointCallback(BaseCallback):
     def _on_step(self) -> bool:
         # Go on to the rollout boundary; stop at the first step after the boundary save.
         return self.stop_checkpoint is None
+
+
+class EpisodeBudgetCallback(BaseCallback):
+    """End training at the first rollout boundary at which the run has finished at least
+    ``episodes`` episodes (counted by ``monitor``, over all sessions): raises
+    :class:`BudgetReached` at that rollout's start, before any env step."""
+
+    def __init__(self, monitor: MonitorCallback, episodes: int) -> None:
+        super().__init__()
+        self.monitor = monitor
+        self.episodes = int(episodes)
+
+    def _on_rollout_start(self) -> None:
+        if self.monitor.episode >= self.episodes:
+            log.info("episode budget reached: %d episodes at %d steps", self.monitor.episode,
+                     self.model.num_timesteps)
+            raise BudgetReached
+
+    def _on_step(self) -> bool:
+        return True
 
 
 class TimingCallback(BaseCallback):

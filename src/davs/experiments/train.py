@@ -49,16 +49,23 @@ from davs.experiments.checkpoint import (
 )
 from davs.experiments.config import TrainConfig
 from davs.experiments.monitor import (
+    BudgetReached,
     CheckpointCallback,
+    EpisodeBudgetCallback,
     MonitorCallback,
     ProgressCallback,
     StopFlag,
+    StopTraining,
     TimingCallback,
     read_monitor,
     truncate_monitor,
 )
 
-__all__ = ["TrainResult", "build_model", "make_vec_env", "train"]
+__all__ = ["SessionHooks", "TrainResult", "build_model", "make_vec_env", "prepare_run_dir",
+           "read_config", "run_session", "train", "write_run_config"]
+
+#: keys of ``config.json`` besides the :class:`TrainConfig`'s (what a run was started from)
+EXTRA_CONFIG_KEYS = ("init_from", "finetune")
 
 log = logging.getLogger(__name__)
 
@@ -79,6 +86,9 @@ class TrainResult:
         final_checkpoint: path of the checkpoint saved at the end.
         interrupted: the session was stopped (signal) before the budget.
         episodes: training episodes finished in this session.
+        total_episodes: training episodes of the run (all sessions, from the monitor).
+        error: the exception that interrupted ``learn`` (None: a budget or a stop request
+            ended it).
     """
 
     run_dir: Path
@@ -92,6 +102,8 @@ class TrainResult:
     final_checkpoint: Path | None = None
     interrupted: bool = False
     episodes: int = 0
+    total_episodes: int = 0
+    error: BaseException | None = None
 
     def time_split(self) -> dict[str, float]:
         """Milliseconds per env step (averaged over workers) by part, and learner split.
@@ -218,13 +230,13 @@ def write_config(run_dir: Path, cfg: TrainConfig, extra: dict[str, Any] | None =
 
 
 def read_config(run_dir: str | Path) -> TrainConfig:
-    """The :class:`TrainConfig` of ``run_dir/config.json`` (extra keys such as
-    ``init_from`` are ignored)."""
+    """The :class:`TrainConfig` of ``run_dir/config.json`` (the extra keys
+    :data:`EXTRA_CONFIG_KEYS` are ignored)."""
     p = Path(run_dir) / "config.json"
     try:
         with open(p) as fh:
             d = json.load(fh)
-        d = {k: v for k, v in d.items() if k not in ("init_from",)}
+        d = {k: v for k, v in d.items() if k not in EXTRA_CONFIG_KEYS}
         return TrainConfig.from_dict(d)
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise CheckpointError(f"cannot read the run config {p}: {exc}") from exc
@@ -258,10 +270,10 @@ def train(
     from stable_baselines3.common.utils import set_random_seed
 
     run_dir = Path(run_dir)
-    latest = _prepare_run_dir(cfg, run_dir, resume, init_from)
+    latest = prepare_run_dir(cfg, run_dir, resume, init_from)
     torch.set_num_threads(1)
     set_random_seed(cfg.seed)
-    _write_run_config(run_dir, cfg, init_from, latest)
+    write_run_config(run_dir, cfg, init_from, latest)
     # Installed before the workers start: a signal during set-up stops the run cleanly at
     # its first rollout boundary (exit 130) instead of killing it half-built.
     stop = StopFlag().install()
@@ -270,11 +282,60 @@ def train(
     except BaseException:
         stop.uninstall()
         raise
+    return run_session(cfg, run_dir, venv, latest=latest, init_from=init_from, stop=stop,
+                       progress=progress)
+
+
+@dataclass(frozen=True)
+class SessionHooks:
+    """What a caller of :func:`run_session` other than :func:`train` changes (fine-tuning
+    on the rig, :mod:`davs.real.finetune`); the defaults are :func:`train`'s behaviour.
+
+    Attributes:
+        episode_budget: end the run as finished at the first rollout boundary with at
+            least this many finished episodes (over all sessions;
+            :class:`~davs.experiments.monitor.EpisodeBudgetCallback`); None: the step
+            budget alone.
+        callbacks: extra SB3 callbacks, called after the monitor (and the budget), before
+            the checkpoints.
+        late_callbacks: extra callbacks called last (after the checkpoint callback).
+        prepare: ``(model, vecnormalize)`` once the model is built or loaded.
+        normalization_training: update the ``VecNormalize`` statistics while training.
+        interrupts: further exceptions that end ``learn`` as interrupted (a safety stop).
+        stop_raises: on a stop request, end at the rollout boundary without the extra
+            (discarded) env step (a robot must not move after a stop request).
+        rewind: called with the exception that interrupted ``learn``; returns the step
+            count of the last rollout boundary if the model (and its frozen statistics) is
+            still exactly that boundary's state, so the checkpoint saved there is labelled
+            with it (None: save the model where it stands, as :func:`train` does).
+    """
+
+    episode_budget: int | None = None
+    callbacks: tuple = ()
+    late_callbacks: tuple = ()
+    prepare: Any = None
+    normalization_training: bool = True
+    interrupts: tuple[type[BaseException], ...] = ()
+    stop_raises: bool = False
+    rewind: Any = None
+
+
+def run_session(cfg: TrainConfig, run_dir: Path, venv, *, latest: CheckpointInfo | None,
+                init_from: str | Path | None, stop: StopFlag, progress: bool = False,
+                hooks: SessionHooks | None = None) -> TrainResult:
+    """One training session of ``run_dir`` on ``venv`` (closed at the end, and ``stop``
+    uninstalled): load or build the model, learn to the budget or a stop, save the end
+    checkpoint, append the throughput. :func:`train` is this with the default hooks after
+    :func:`prepare_run_dir`, :func:`write_run_config` and :func:`make_vec_env`."""
+    hooks = hooks or SessionHooks()
     try:
         model, vn, wall_offset, episode_offset = _load_or_build(cfg, venv, run_dir, latest,
                                                                 init_from)
+        vn.training = hooks.normalization_training
+        if hooks.prepare is not None:
+            hooks.prepare(model, vn)
         session = _learn(cfg, model, run_dir, wall_offset, episode_offset, progress,
-                         resumed=latest is not None, stop=stop)
+                         resumed=latest is not None, stop=stop, hooks=hooks)
         final = _save_end_checkpoint(model, vn, run_dir, cfg, session)
         env_timing = [] if session.interrupted else _env_timing(venv)
     finally:
@@ -297,12 +358,14 @@ def train(
         final_checkpoint=final,
         interrupted=session.interrupted,
         episodes=session.monitor.episode - episode_offset,
+        total_episodes=session.monitor.episode,
+        error=session.error,
     )
     _append_throughput(run_dir, cfg, res)
     return res
 
 
-def _prepare_run_dir(cfg: TrainConfig, run_dir: Path, resume: bool,
+def prepare_run_dir(cfg: TrainConfig, run_dir: Path, resume: bool,
                      init_from: str | Path | None) -> CheckpointInfo | None:
     """Create ``run_dir`` and check that the request fits what it holds; returns the
     checkpoint to resume from (None: a new run)."""
@@ -329,16 +392,20 @@ def _prepare_run_dir(cfg: TrainConfig, run_dir: Path, resume: bool,
     return latest
 
 
-def _write_run_config(run_dir: Path, cfg: TrainConfig, init_from: str | Path | None,
-                      latest: CheckpointInfo | None) -> None:
-    """Write ``config.json``, keeping a resumed run's ``init_from``."""
-    extra = {"init_from": str(init_from)} if init_from is not None else None
+def write_run_config(run_dir: Path, cfg: TrainConfig, init_from: str | Path | None,
+                     latest: CheckpointInfo | None,
+                     extra: dict[str, Any] | None = None) -> None:
+    """Write ``config.json`` with ``extra`` keys (of :data:`EXTRA_CONFIG_KEYS`), keeping a
+    resumed run's ``init_from``."""
+    extra = dict(extra or {})
+    if init_from is not None:
+        extra["init_from"] = str(init_from)
     if latest is not None and (run_dir / "config.json").exists():
         with open(run_dir / "config.json") as fh:
             old = json.load(fh)
         if old.get("init_from"):
-            extra = {"init_from": old["init_from"]}
-    write_config(run_dir, cfg, extra)
+            extra["init_from"] = old["init_from"]
+    write_config(run_dir, cfg, extra or None)
 
 
 def _load_or_build(cfg: TrainConfig, venv, run_dir: Path, latest: CheckpointInfo | None,
@@ -404,39 +471,59 @@ class _Session:
     stop_checkpoint: Path | None = None
     #: the model's step count at the end (that of ``stop_checkpoint`` if there is one)
     end_timesteps: int = 0
+    #: the exception that interrupted ``learn`` (None: budget, stop request or finished)
+    error: BaseException | None = None
+    #: the step count the end checkpoint is labelled with when it differs from the model's
+    #: (a rewind to the last rollout boundary, :attr:`SessionHooks.rewind`)
+    rewound_to: int | None = None
 
 
 def _learn(cfg: TrainConfig, model, run_dir: Path, wall_offset: float, episode_offset: int,
-           progress: bool, resumed: bool, stop: StopFlag) -> _Session:
+           progress: bool, resumed: bool, stop: StopFlag, hooks: SessionHooks) -> _Session:
     """Run PPO to the step budget with the monitor, checkpoint, timing (and progress)
-    callbacks; a signal (``stop``) or a broken worker ends it as interrupted."""
+    callbacks; a signal (``stop``) or a broken worker ends it as interrupted; an episode
+    budget (:class:`BudgetReached`) ends it as finished."""
     monitor = MonitorCallback(run_dir / "monitor.csv", episode_offset, wall_offset)
     ckpt = CheckpointCallback(run_dir, cfg, cfg.checkpoint_minutes, cfg.keep_checkpoints,
-                              lambda: monitor.wall_seconds, stop)
+                              lambda: monitor.wall_seconds, stop, stop_raises=hooks.stop_raises)
     timing = TimingCallback()
-    callbacks = [monitor, ckpt, timing]
+    budget = ([] if hooks.episode_budget is None
+              else [EpisodeBudgetCallback(monitor, hooks.episode_budget)])
+    callbacks = [monitor, *budget, *hooks.callbacks, ckpt, timing, *hooks.late_callbacks]
     if progress:
         callbacks.append(ProgressCallback(cfg.total_steps, monitor))
     remaining = cfg.total_steps - model.num_timesteps
     start_steps = model.num_timesteps
     t0 = time.perf_counter()
     interrupted = False
+    error: BaseException | None = None
+    rewound: int | None = None
     if remaining > 0:
         try:
             model.learn(total_timesteps=remaining, callback=callbacks,
                         reset_num_timesteps=not resumed, tb_log_name="PPO",
                         progress_bar=False)
-        except (KeyboardInterrupt, EOFError, BrokenPipeError, ConnectionError) as exc:
-            log.warning("training interrupted (%s)", type(exc).__name__)
-            interrupted = True
+        except (BudgetReached, StopTraining):
+            # Raised at a rollout start, before any env step: the model is that boundary's.
+            monitor.close()
+            timing.finish()
+        except (KeyboardInterrupt, EOFError, BrokenPipeError, ConnectionError,
+                *hooks.interrupts) as exc:
+            log.warning("training interrupted (%s: %s)", type(exc).__name__, exc)
+            interrupted, error = True, exc
             # SB3 skips its end-of-training hooks when learn() raises.
             monitor.close()
             timing.finish()
+            if hooks.rewind is not None and ckpt.stop_checkpoint is None:
+                rewound = hooks.rewind(exc)
     wall = time.perf_counter() - t0
     # After an exact stop the model has taken one more (discarded) step than it saved.
     end_steps = ckpt.stop_timesteps if ckpt.stop_timesteps is not None else model.num_timesteps
+    if rewound is not None:
+        end_steps = rewound
     return _Session(monitor, timing, end_steps - start_steps, wall, wall_offset + wall,
-                    interrupted or stop.requested, ckpt.stop_checkpoint, end_steps)
+                    interrupted or stop.requested, ckpt.stop_checkpoint, end_steps, error,
+                    rewound)
 
 
 def _save_end_checkpoint(model, vn, run_dir: Path, cfg: TrainConfig,
@@ -447,6 +534,10 @@ def _save_end_checkpoint(model, vn, run_dir: Path, cfg: TrainConfig,
     if session.stop_checkpoint is not None:
         return session.stop_checkpoint
     if session.interrupted:
+        if session.rewound_to is not None:
+            # The model is the last boundary's (no update since, statistics frozen): label
+            # it so, and resume continues from there exactly.
+            model.num_timesteps = session.rewound_to
         return save_checkpoint(model, vn, run_dir / "checkpoints" /
                                f"step_{model.num_timesteps:09d}", config=cfg,
                                kind="interrupt", wall_seconds=session.total_wall_seconds)

@@ -44,7 +44,7 @@ import numpy as np
 from davs import __version__
 from davs.real.config import BACKENDS, SOI_SOURCES, RealConfig, load_config
 
-__all__ = ["COVERAGE_UNITS", "deploy", "polyline_distance"]
+__all__ = ["COVERAGE_UNITS", "deploy", "open_rig", "polyline_distance"]
 
 log = logging.getLogger(__name__)
 
@@ -147,6 +147,62 @@ def _write(out: str | Path, result: dict[str, Any]) -> None:
     os.replace(tmp, p)
 
 
+def open_rig(cfg: RealConfig, backend: str, env_id: str, env_config: Any, *,
+             dry_run: bool = False, confirm: Callable[[float], bool] | None = None,
+             ur_modules: Any = None, operator_check: Callable[[], None] | None = None,
+             cameras: Callable[[RealConfig, Any], tuple[Any, Any]] | None = None,
+             scene_reset: Any = None) -> tuple[Any, Any, Any]:
+    """The rig of ``backend`` and its scene reset: ``(rig, scene_reset, lab)``.
+
+    ``sim`` (or ``dry_run``): a :class:`~davs.real.sim.SimLab` of ``env_id`` /
+    ``env_config`` (``lab``) and its :class:`~davs.real.sim.SimSceneReset`. ``ur``: the two
+    arms connected first (:func:`davs.real.ur.connect_arms`), ``operator_check`` run before
+    anything else, then the cameras (``cameras(cfg, perceiver)`` returning ``(camera,
+    overhead or None)``; default: the D435s); the reset waits for ``confirm``
+    (:class:`~davs.real.env.OperatorSceneReset`) unless ``scene_reset`` is given. Whatever
+    fails after a connection closes what was opened.
+
+    Raises:
+        ValueError: ``ur`` without ``confirm`` or ``scene_reset``.
+        davs.real.ur.RobotUnreachable: no robot at a configured address.
+    """
+    from davs.real.env import OperatorSceneReset
+    from davs.real.interfaces import Rig
+
+    if backend == "sim" or dry_run:
+        from davs.real.sim import SimLab, SimSceneReset
+
+        lab = SimLab(cfg, env_id, env_config)
+        return lab.rig(cfg.soi_source), SimSceneReset(lab), lab
+    from davs.real.ur import connect_arms
+
+    if confirm is None and scene_reset is None:
+        raise ValueError("the ur backend needs an operator confirmation (confirm=...)")
+    perceiver, actor = connect_arms(cfg, ur_modules)  # the arms before the cameras
+    try:
+        if operator_check is not None:
+            operator_check()
+        if cameras is None:
+            from davs.real.realsense import RealSenseCamera
+
+            def cameras(c, _perceiver):
+                cam = RealSenseCamera(c.camera, "camera")
+                try:
+                    over = (RealSenseCamera(c.overhead, "overhead")
+                            if c.soi_source == "overhead" else None)
+                except BaseException:
+                    cam.close()
+                    raise
+                return cam, over
+        camera, overhead = cameras(cfg, perceiver)
+        rig = Rig(perceiver, actor, camera, overhead)
+    except BaseException:
+        perceiver.close()
+        actor.close()
+        raise
+    return rig, scene_reset or OperatorSceneReset(confirm), None
+
+
 def deploy(
     checkpoint: str | Path,
     *,
@@ -183,7 +239,7 @@ def deploy(
     from davs.experiments.checkpoint import CheckpointError, spaces_summary
     from davs.experiments.evaluate import EvalEpisode, load_agent, run_episode, summarize
     from davs.methods.wrappers import make_env
-    from davs.real.env import ENV_ID, OperatorSceneReset
+    from davs.real.env import ENV_ID
     from davs.real.safety import Interrupted, SafetyStop
     from davs.sim.scene import SimFailure
 
@@ -200,36 +256,9 @@ def deploy(
     agent = load_agent(checkpoint)
     ec = agent.env_config
     t0 = time.perf_counter()
-    lab = None
-    if backend == "sim" or dry_run:
-        from davs.real.sim import SimLab, SimSceneReset
-
-        lab = SimLab(cfg, agent.env_id, ec)
-        rig, scene_reset = lab.rig(cfg.soi_source), SimSceneReset(lab)
-    else:
-        from davs.real.realsense import RealSenseCamera
-        from davs.real.ur import connect_arms
-
-        if confirm is None:
-            raise ValueError("the ur backend needs an operator confirmation (confirm=...)")
-        perceiver, actor = connect_arms(cfg, ur_modules)  # the arms before the cameras
-        from davs.real.interfaces import Rig
-
-        try:
-            if operator_check is not None:
-                operator_check()
-            rig = Rig(perceiver, actor, RealSenseCamera(cfg.camera, "camera"))
-        except BaseException:
-            perceiver.close()
-            actor.close()
-            raise
-        try:
-            if cfg.soi_source == "overhead":
-                rig.overhead = RealSenseCamera(cfg.overhead, "overhead")
-        except BaseException:
-            rig.close()
-            raise
-        scene_reset = OperatorSceneReset(confirm)
+    rig, scene_reset, lab = open_rig(cfg, backend, agent.env_id, ec, dry_run=dry_run,
+                                     confirm=confirm, ur_modules=ur_modules,
+                                     operator_check=operator_check)
     try:
         env = make_env(ENV_ID, {"rig": rig, "config": cfg, "env_config": ec,
                                 "scene_reset": scene_reset},

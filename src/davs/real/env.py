@@ -110,13 +110,20 @@ class RealCubeBagEnv(gym.Env):
         config: the rig's config.
         env_config: the checkpoint's env config (spaces, limits, steps, thresholds).
         scene_reset: the scene-reset hook.
+        step_failures: exception types that, raised while a step moves or senses, end
+            the episode as truncated (``info["sim_failure"]`` the message, the last
+            observation again, reward 0) instead of propagating: the sim backend's
+            ``SimFailure`` for training, as the sim env ends such an episode (the safety
+            layer has stopped both arms by then). Empty (default): everything propagates.
     """
 
     metadata = {"render_modes": []}
 
     def __init__(self, rig: Rig, config: RealConfig, env_config: CubeBagConfig,
-                 scene_reset: SceneReset) -> None:
+                 scene_reset: SceneReset,
+                 step_failures: tuple[type[BaseException], ...] = ()) -> None:
         self.rig, self.cfg, self.env_config = rig, config, env_config
+        self.step_failures = tuple(step_failures)
         self.scene_reset = scene_reset
         ec = env_config
         if abs(config.radius_units - ec.sphere_radius) > 0.01 * ec.sphere_radius:
@@ -256,7 +263,7 @@ class RealCubeBagEnv(gym.Env):
         self.scene_reset.after_birth(seed, self._poll)
         self._t = 0
         obs, info, vis = self._observe()
-        self._last = {"vis": vis}
+        self._last = {"vis": vis, "obs": obs, "info": info}
         self._done = False
         info["commands"] = {"perceiver": None, "actor": None}
         info["safety"] = []
@@ -287,14 +294,24 @@ class RealCubeBagEnv(gym.Env):
         d_units = a[:3] * ec.ee_max_speed * SIM_ACTION_SECONDS
         acmd = self.safety.actor_command(self.rig.actor.tcp_pose(),
                                          self._actor_world_m() + d_units * self.scale)
-        self.safety.execute(pcmd, acmd)
-        obs, info, vis = self._observe()
+        try:
+            self.safety.execute(pcmd, acmd)
+            obs, info, vis = self._observe()
+        except self.step_failures as exc:
+            log.warning("step %d failed, the episode ends: %s", self._t, exc)
+            self._done = True
+            info = {**self._last["info"], "t": self._t, "sim_failure": str(exc),
+                    "success": False, "reward_terms": {"rigid": 0.0, "ring": 0.0, "final": 0.0},
+                    "commands": {"perceiver": pcmd.ur_pose(), "actor": acmd.ur_pose()},
+                    "safety": pcmd.events + acmd.events}
+            obs = {k: np.copy(v) for k, v in self._last["obs"].items()}
+            return obs, 0.0, False, True, info
         r, terms = reward(
             self._last["vis"], vis, self._t, t_max=ec.max_steps, radius=ec.sphere_radius,
             cube_threshold=ec.success_cube_fraction, ring_threshold=ec.success_ring_fraction,
             shaping_rigid=ec.shaping_rigid, shaping_ring=ec.shaping_ring,
             final_scale=ec.final_scale)
-        self._last = {"vis": vis}
+        self._last = {"vis": vis, "obs": obs, "info": info}
         info["reward_terms"] = terms
         info["commands"] = {"perceiver": pcmd.ur_pose(), "actor": acmd.ur_pose()}
         info["safety"] = pcmd.events + acmd.events

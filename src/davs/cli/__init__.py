@@ -8,7 +8,15 @@ import sys
 
 def build_parser() -> argparse.ArgumentParser:
     from davs import __version__
-    from davs.cli import env_cmds, geometry_cmds, grid_cmds, handeye_cmds, real_cmds, rl_cmds
+    from davs.cli import (
+        env_cmds,
+        finetune_cmds,
+        geometry_cmds,
+        grid_cmds,
+        handeye_cmds,
+        real_cmds,
+        rl_cmds,
+    )
 
     parser = argparse.ArgumentParser(
         prog="davs",
@@ -24,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     grid_cmds.register(sub, bench_sub)
     real_cmds.register(sub, bench_sub)
     handeye_cmds.register(sub, bench_sub)
+    finetune_cmds.register(sub, bench_sub)
     return parser
 
 

@@ -1,0 +1,300 @@
+"""``davs finetune``: PPO fine-tuning of a checkpoint on RealCubeBagEnv (sim backend and the
+ur backend against the ur-rtde fake), budget, resume, stops, operator reset, CLI errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import os
+import pickle
+import signal
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cv2")
+
+from _real_synth import ring_frame  # noqa: E402
+
+from davs.cli import main  # noqa: E402
+from davs.cli.finetune_cmds import PROMPT, confirm_from_stream  # noqa: E402
+from davs.envs.config import CubeBagConfig  # noqa: E402
+from davs.experiments.checkpoint import find_latest, read_checkpoint  # noqa: E402
+from davs.experiments.config import PPOConfig, TrainConfig  # noqa: E402
+from davs.experiments.monitor import read_monitor  # noqa: E402
+from davs.experiments.train import train  # noqa: E402
+from davs.real.config import load_config  # noqa: E402
+from davs.real.fake_ur import FakeController, fake_modules  # noqa: E402
+from davs.real.finetune import RigStopFlag, finetune  # noqa: E402
+from davs.real.interfaces import RGBDCamera  # noqa: E402
+from davs.real.safety import Interrupted  # noqa: E402
+from davs.real.transforms import invert, perceiver_tcp_pose, ur_pose_from_matrix  # noqa: E402
+
+MAX_STEPS = 24  # every fake-UR episode runs to the time limit (no cube in its frames)
+N_STEPS = 16
+
+
+def _small_camera(cam, k: int = 4):
+    """The D435 at 1/k of the resolution (same field of view): fast frames."""
+    return dataclasses.replace(cam, width=cam.width // k, height=cam.height // k,
+                               fx=cam.fx / k, fy=cam.fy / k, cx=(cam.cx + 0.5) / k - 0.5,
+                               cy=(cam.cy + 0.5) / k - 0.5)
+
+
+_BASE = load_config()
+CFG = _BASE.replace(camera=_small_camera(_BASE.camera), overhead=_small_camera(_BASE.overhead))
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory):
+    """A tiny davs checkpoint (36 px images, 24-step episodes) to fine-tune."""
+    out = tmp_path_factory.mktemp("src") / "davs"
+    cfg = TrainConfig(env=CubeBagConfig(image_size=36, max_steps=MAX_STEPS), method="davs",
+                      total_steps=32, n_envs=1, ppo=PPOConfig(n_steps=32, batch_size=32,
+                                                              n_epochs=1))
+    train(cfg, out)
+    return out
+
+
+class SynthCamera(RGBDCamera):
+    """The perceiver's camera on the fake arm: a green ring about the sphere centre, no cube
+    (so no episode succeeds and each one lasts ``max_steps``)."""
+
+    name = "camera"
+
+    def __init__(self, cfg, perceiver) -> None:
+        self.cfg, self.perceiver = cfg, perceiver
+        self.intr = cfg.camera.intrinsics()
+        self.frames = 0
+
+    def frame(self):
+        self.frames += 1
+        t = self.cfg.perceiver.T_world_base.matrix() @ self.perceiver.tcp_pose()
+        c = np.asarray(self.cfg.centre_world_m) + np.array([0.0, 0.0, 0.08])
+        return ring_frame(self.intr, t, c, 0.15, 0.03, floor_z=c[2] - 0.3)
+
+
+def _controllers(cfg=CFG):
+    birth = perceiver_tcp_pose(math.radians(-35.0), math.radians(60.0),
+                               np.asarray(cfg.centre_world_m), cfg.radius_m,
+                               cfg.perceiver.T_world_base.matrix())
+    rest = np.eye(4)
+    rest[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    rest[:3, 3] = cfg.actor.rest_world_m
+    rest = invert(cfg.actor.T_world_base.matrix()) @ rest
+    return (FakeController(cfg.perceiver.host, tcp_pose=ur_pose_from_matrix(birth)),
+            FakeController(cfg.actor.host, tcp_pose=ur_pose_from_matrix(rest)))
+
+
+def _ur(source, out, ctrls, **kw):
+    cams = {}
+
+    def cameras(cfg, perceiver):
+        cams["camera"] = SynthCamera(cfg, perceiver)
+        return cams["camera"], None
+
+    kw.setdefault("reset", "scripted")
+    res = finetune(source, out, backend="ur", config=CFG.replace(soi_source="perceiver"),
+                   n_steps=N_STEPS, ur_modules=fake_modules(*ctrls), cameras=cameras, **kw)
+    return res, cams
+
+
+def _stops_after_last_move(c: FakeController) -> int:
+    names = c.names()
+    last = max(i for i, n in enumerate(names) if n == "moveL")
+    return names[last:].count("stopL")
+
+
+def _vn(path):
+    with open(path, "rb") as fh:
+        return pickle.load(fh)
+
+
+def test_sim_backend_finetune_is_a_train_run(source, tmp_path):
+    out = tmp_path / "ft"
+    res = finetune(source, out, backend="sim", config=CFG, episodes=1, n_steps=N_STEPS)
+    assert res.stopped is None and res.episodes >= 1
+    final = read_checkpoint(out / "final")
+    # the first rollout boundary at or after the first episode's end
+    rows = read_monitor(out / "monitor.csv")
+    assert final.num_timesteps % N_STEPS == 0
+    assert rows[0]["timesteps"] <= final.num_timesteps < rows[0]["timesteps"] + N_STEPS
+    assert [r["episode"] for r in rows] == list(range(len(rows)))
+    # the checkpoint is the source's sim run with the fine-tuning PPO settings
+    src = read_checkpoint(source / "final")
+    assert final.config.env_id == src.config.env_id and final.config.env == src.config.env
+    assert (final.config.n_envs, final.config.ppo.n_steps, final.config.ppo.batch_size) == \
+        (1, N_STEPS, N_STEPS)
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["finetune"]["source"] == str(source) and cfg["finetune"]["backend"] == "sim"
+    assert cfg["init_from"] == str(source / "final") and cfg["finetune"]["reset"] == "scripted"
+    assert any((out / "tb").rglob("events.out.tfevents.*"))
+    # normalisation statistics kept as the source's; the policy itself changed
+    a, b = _vn(source / "final" / "vecnormalize.pkl"), _vn(out / "final" / "vecnormalize.pkl")
+    for k in a.obs_rms:
+        np.testing.assert_array_equal(a.obs_rms[k].mean, b.obs_rms[k].mean)
+    np.testing.assert_array_equal(a.ret_rms.var, b.ret_rms.var)
+    from davs.experiments.checkpoint import load_ppo
+
+    pa = load_ppo(source / "final" / "model.zip").policy.state_dict()
+    pb = load_ppo(out / "final" / "model.zip").policy.state_dict()
+    assert any(not np.array_equal(pa[k].numpy(), pb[k].numpy()) for k in pa)
+    # davs evaluate runs the fine-tuned policy in the source's sim env
+    from davs.experiments.evaluate import evaluate
+
+    ev = evaluate(out, episodes=1, seed_start=3)
+    assert ev["meta"]["checkpoint"] == str(out / "final")
+    assert ev["meta"]["env_id"] == src.config.env_id
+
+
+def test_fake_ur_finetune_goes_through_the_safety_layer(source, tmp_path):
+    ctrls = _controllers()
+    res, cams = _ur(source, tmp_path / "ur", ctrls, episodes=2)
+    assert res.stopped is None
+    rows = read_monitor(tmp_path / "ur" / "monitor.csv")
+    assert [r["length"] for r in rows] == [MAX_STEPS, MAX_STEPS]
+    assert [r["success"] for r in rows] == [0, 0]
+    # 2 x 24 steps end exactly on the boundary at 48, where the budget is checked
+    assert read_checkpoint(tmp_path / "ur" / "final").num_timesteps == 48
+    pc, ac = ctrls
+    for c in ctrls:
+        assert c.watchdog_hz == CFG.rtde.watchdog_min_hz and c.names().count("moveL") > 20
+        # finished: only the close path stops the arms (Rig.stop, then URArm.close)
+        assert _stops_after_last_move(c) == 2
+        assert c.names()[-3:] == ["stopScript", "disconnect[control]", "disconnect[receive]"]
+    # every actor target was clamped to the workspace box in the world frame
+    t = CFG.actor.T_world_base.matrix()
+    from davs.real.transforms import matrix_from_ur_pose
+
+    for name, args in ac.calls:
+        if name == "moveL":
+            p = (t @ matrix_from_ur_pose(args[0]))[:3, 3]
+            assert np.all(p >= np.asarray(CFG.actor.box_low_world_m) - 1e-9)
+            assert np.all(p <= np.asarray(CFG.actor.box_high_world_m) + 1e-9)
+    # the watchdogs were kicked during the PPO updates too (more kicks than moves + polls)
+    assert pc.names().count("kickWatchdog") > pc.names().count("getAsyncOperationProgress")
+    assert cams["camera"].frames >= 48
+
+
+def test_sigterm_mid_rollout_stops_the_arms_and_resume_ends_at_the_same_total(source,
+                                                                             tmp_path):
+    ref, _ = _ur(source, tmp_path / "ref", _controllers(), episodes=3)
+    ref_steps = read_checkpoint(tmp_path / "ref" / "final").num_timesteps
+    assert ref.stopped is None and ref_steps == 80  # episodes end at 24, 48, 72
+
+    ctrls = _controllers()
+    armed = {"on": False, "sent": 0}
+
+    def on_episode(k, st):
+        armed["on"] = k == 1  # after the second episode: SIGTERM during the next move
+
+    def on_poll(c):
+        if armed["on"] and not armed["sent"]:
+            armed["sent"] = 1
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    ctrls[0].on_poll = on_poll
+    out = tmp_path / "cut"
+    res, _ = _ur(source, out, ctrls, episodes=3, on_episode=on_episode)
+    assert armed["sent"] and res.stopped == "signal" and "SIGTERM" in res.reason
+    ck = find_latest(out)
+    # the move under way was stopped: both arms got stopL from the safety layer's execute
+    # and again from the fine-tuning's stop, before the rig's own stop and close (2)
+    for c in ctrls:
+        assert _stops_after_last_move(c) == 4
+    # the cut rollout is dropped: the checkpoint is the last boundary's, labelled so
+    assert ck.kind == "interrupt" and ck.num_timesteps == 48
+    assert len(read_monitor(out / "monitor.csv")) == 2
+    res2, _ = _ur(None, out, _controllers(), episodes=3, resume=True)
+    assert res2.stopped is None and res2.episodes == ref.episodes == 3
+    assert read_checkpoint(out / "final").num_timesteps == ref_steps
+    rows = read_monitor(out / "monitor.csv")
+    assert [r["episode"] for r in rows] == [0, 1, 2]
+    assert [r["timesteps"] for r in rows] == [24, 48, 72]
+
+
+def test_stop_request_during_an_update_stops_before_the_next_move(source, tmp_path,
+                                                                  monkeypatch):
+    import torch
+
+    ctrls = _controllers()
+    seen = {}
+    inner = torch.optim.Adam.step
+
+    def step(self, *a, **k):
+        if not seen:
+            seen["moves"] = ctrls[1].names().count("moveL")
+            os.kill(os.getpid(), signal.SIGTERM)
+        return inner(self, *a, **k)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", step)
+    res, _ = _ur(source, tmp_path / "upd", ctrls, episodes=3)
+    assert res.stopped == "signal"
+    ck = find_latest(tmp_path / "upd")
+    # the update finished and was saved at its boundary; the arms did not move again
+    assert ck.kind == "interrupt" and ck.num_timesteps == N_STEPS
+    assert ctrls[1].names().count("moveL") == seen["moves"]
+
+
+def test_rig_stop_flag_raises_while_moving_and_defers_during_updates():
+    f = RigStopFlag()
+    f.moving = False
+    f._handler(signal.SIGTERM, None)
+    assert f.requested and f.signal == signal.SIGTERM
+    with pytest.raises(Interrupted, match="SIGINT"):  # a second signal: at once
+        f._handler(signal.SIGINT, None)
+    g = RigStopFlag()
+    with pytest.raises(Interrupted, match="SIGTERM"):
+        g._handler(signal.SIGTERM, None)
+
+
+def test_operator_reset_reads_the_injected_stream(source, tmp_path):
+    stream, shown = io.StringIO("\n" * 5), io.StringIO()
+    res, _ = _ur(source, tmp_path / "op", _controllers(), episodes=2, reset="operator",
+                 confirm=confirm_from_stream(stream, shown))
+    assert res.stopped is None
+    # resets at steps 0, 24 and 48 (the one after the last episode): one line each
+    assert shown.getvalue().count(PROMPT) == 3
+    assert stream.read() == "\n" * 2
+    # the input ends before the second reset: a safety stop, the last boundary saved
+    ctrls = _controllers()
+    res, _ = _ur(source, tmp_path / "op2", ctrls, episodes=2, reset="operator",
+                 confirm=confirm_from_stream(io.StringIO("\n"), io.StringIO()))
+    assert res.stopped == "safety" and "input closed" in res.reason
+    assert find_latest(tmp_path / "op2").num_timesteps == N_STEPS
+    for c in ctrls:  # the fine-tuning's stop, then the rig's stop and close
+        assert _stops_after_last_move(c) == 3
+
+
+def _one_error_line(capsys) -> str:
+    """The error line: the only stderr line (ours), or argparse's after its usage."""
+    err = capsys.readouterr().err.strip().splitlines()
+    if err and err[0].startswith("usage:"):
+        assert err[-1].startswith("davs finetune: error:"), err
+        return err[-1]
+    assert len(err) == 1 and err[0].startswith("davs: error:"), err
+    return err[0]
+
+
+def test_cli_bad_input_exits_2_with_one_line_and_creates_nothing(source, tmp_path, capsys):
+    out = tmp_path / "o"
+    base = ["finetune", "--backend", "sim", "--out", str(out)]
+    assert main(base + ["--checkpoint", str(tmp_path / "missing")]) == 2
+    assert "does not exist" in _one_error_line(capsys)
+    assert not out.exists()
+    with pytest.raises(SystemExit) as e:
+        main(base + ["--checkpoint", str(source), "--episodes", "0"])
+    assert e.value.code == 2 and "must be >= 1" in _one_error_line(capsys)
+    f = tmp_path / "file"
+    f.write_text("keep")
+    with pytest.raises(SystemExit) as e:
+        main(["finetune", "--checkpoint", str(source), "--out", str(f)])
+    assert e.value.code == 2 and "is a file" in _one_error_line(capsys)
+    assert f.read_text() == "keep"
+    assert main(base + ["--resume"]) == 2
+    assert "holds no run" in _one_error_line(capsys)
+    # a train run is not resumed as a fine-tuning run
+    assert main(["finetune", "--resume", "--out", str(source)]) == 2
+    assert "not a fine-tuning run" in _one_error_line(capsys)

@@ -215,6 +215,26 @@ def test_sigterm_mid_rollout_stops_the_arms_and_resume_ends_at_the_same_total(so
     assert [r["timesteps"] for r in rows] == [24, 48, 72]
 
 
+def test_episodes_finished_in_a_dropped_rollout_do_not_count(source, tmp_path):
+    ctrls = _controllers()
+    armed = {"on": False}
+
+    def on_episode(k, st):
+        armed["on"] = k == 2  # episode 2 ends at step 72, inside the rollout from 64
+
+    def on_poll(c):
+        if armed["on"]:
+            armed["on"] = False
+            os.kill(os.getpid(), signal.SIGINT)
+
+    ctrls[0].on_poll = on_poll
+    res, _ = _ur(source, tmp_path / "drop", ctrls, episodes=5, on_episode=on_episode)
+    assert res.stopped == "signal" and "SIGINT" in res.reason
+    assert res.train.num_timesteps == 64 and find_latest(tmp_path / "drop").num_timesteps == 64
+    # monitor.csv still has episode 2's row (--resume drops it); the count does not
+    assert len(read_monitor(tmp_path / "drop" / "monitor.csv")) == 3 and res.episodes == 2
+
+
 def test_stop_request_during_an_update_stops_before_the_next_move(source, tmp_path,
                                                                   monkeypatch):
     import torch
@@ -264,6 +284,8 @@ def test_operator_reset_reads_the_injected_stream(source, tmp_path):
                  confirm=confirm_from_stream(io.StringIO("\n"), io.StringIO()))
     assert res.stopped == "safety" and "input closed" in res.reason
     assert find_latest(tmp_path / "op2").num_timesteps == N_STEPS
+    # episode 0's last step never returned (its reset raised): nothing was recorded
+    assert res.episodes == 0 and read_monitor(tmp_path / "op2" / "monitor.csv") == []
     for c in ctrls:  # the fine-tuning's stop, then the rig's stop and close
         assert _stops_after_last_move(c) == 3
 
@@ -298,3 +320,31 @@ def test_cli_bad_input_exits_2_with_one_line_and_creates_nothing(source, tmp_pat
     # a train run is not resumed as a fine-tuning run
     assert main(["finetune", "--resume", "--out", str(source)]) == 2
     assert "not a fine-tuning run" in _one_error_line(capsys)
+
+
+def test_cli_sigint_exits_130_with_a_checkpoint_then_resume_finishes(source, tmp_path,
+                                                                     monkeypatch, capsys):
+    from davs.real import sim
+
+    calls = {"n": 0}
+    inner = sim.SimArm.wait
+
+    def wait(self, timeout_s):
+        calls["n"] += 1
+        if calls["n"] == 40:  # during a rollout (each step waits for both arms)
+            os.kill(os.getpid(), signal.SIGINT)
+        return inner(self, timeout_s)
+
+    monkeypatch.setattr(sim.SimArm, "wait", wait)
+    out = tmp_path / "cli"
+    argv = ["finetune", "--backend", "sim", "--episodes", "1", "--n-steps", str(N_STEPS),
+            "--out", str(out)]
+    assert main(argv + ["--checkpoint", str(source)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted: SIGINT received" in err and "Traceback" not in err
+    ck = find_latest(out)
+    assert ck.kind == "interrupt" and ck.num_timesteps % N_STEPS == 0
+    monkeypatch.setattr(sim.SimArm, "wait", inner)
+    assert main(argv + ["--resume"]) == 0
+    assert read_checkpoint(out / "final").num_timesteps % N_STEPS == 0
+    assert len(read_monitor(out / "monitor.csv")) >= 1

@@ -166,8 +166,10 @@ class FinetuneResult:
 
     @property
     def episodes(self) -> int:
-        """Finished episodes of the run (all sessions)."""
-        return self.train.total_episodes
+        """Finished episodes of the run (all sessions) up to its last checkpoint: after a
+        stop mid-rollout, the episodes the dropped part finished do not count (``--resume``
+        drops their ``monitor.csv`` rows)."""
+        return _episodes_done(self.train.run_dir, self.train.num_timesteps)
 
 
 class EpisodeSeeds(gym.Wrapper):
@@ -476,5 +478,5 @@ def finetune(
         out_res.stopped = "safety"
         out_res.reason = f"{type(res.error).__name__}: {res.error}"
     log.info("fine-tuning %s: %d episodes, %d steps, stopped=%s", run_dir,
-             res.total_episodes, res.num_timesteps, out_res.stopped)
+             out_res.episodes, res.num_timesteps, out_res.stopped)
     return out_res

@@ -348,3 +348,28 @@ def test_cli_sigint_exits_130_with_a_checkpoint_then_resume_finishes(source, tmp
     assert main(argv + ["--resume"]) == 0
     assert read_checkpoint(out / "final").num_timesteps % N_STEPS == 0
     assert len(read_monitor(out / "monitor.csv")) >= 1
+
+
+def test_a_sim_failure_ends_the_episode_and_training_goes_on(source, tmp_path, monkeypatch):
+    from davs.real import sim
+    from davs.sim.scene import SimFailure
+
+    calls = {"n": 0}
+    inner = sim.SimLab.check_physics
+
+    def check(self):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise SimFailure("cloth edge stretch 9.99 exceeds 3.00")
+        return inner(self)
+
+    monkeypatch.setattr(sim.SimLab, "check_physics", check)
+    res = finetune(source, tmp_path / "sf", backend="sim", config=CFG, episodes=2,
+                   n_steps=N_STEPS)
+    assert res.stopped is None
+    rows = read_monitor(tmp_path / "sf" / "monitor.csv")
+    # the 5th physics check is the 4th step's (the 1st is the reset's actor move): it ended
+    # episode 0 there as a failure, and episode 1 ran on
+    assert "stretch 9.99" in rows[0]["sim_failure"] and rows[0]["success"] == 0
+    assert rows[0]["length"] == 4
+    assert len(rows) >= 2 and rows[1]["sim_failure"] is None

@@ -442,6 +442,9 @@ def finetune(
 
     def prepare(model, vn) -> None:
         rig_cb.boundary = int(model.num_timesteps)
+        # The checkpoint actually loaded (a corrupt newest one falls back to an older one)
+        # and its truncated monitor.csv set the next episode's index.
+        env.index = rig_cb.episode = _episodes_done(run_dir, model.num_timesteps)
         opt = model.policy.optimizer
         inner = opt.step
 

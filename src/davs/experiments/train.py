@@ -19,6 +19,10 @@ monitor CSV truncated to that step and appended to). ``init_from`` starts a new 
 another run's policy weights (and its normalisation statistics) for fine-tuning under another
 env configuration (the paper's transfer step).
 
+:func:`run_session` is the part after the run directory and the envs are set up; ``davs
+finetune`` (:mod:`davs.real.finetune`) runs it on the rig's single env with
+:class:`SessionHooks` (an episode budget, frozen statistics, an immediate stop).
+
 Workers start with the ``forkserver`` method, so a script calling :func:`train` with
 ``n_envs > 1`` needs the usual ``if __name__ == "__main__":`` guard (the ``davs`` CLI has it).
 """

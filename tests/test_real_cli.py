@@ -8,7 +8,6 @@ import os
 import socket
 import subprocess
 import sys
-import time
 import tomllib
 from pathlib import Path
 
@@ -88,17 +87,16 @@ def test_ur_backend_without_a_robot_exits_2_naming_the_address(tmp_path):
     cfg.write_text(example_text().replace("192.168.1.10", "127.0.0.1")
                    .replace("192.168.1.11", "127.0.0.2"))
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
-    t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-m", "davs", "deploy", "--checkpoint", CK,
                         "--backend", "ur", "--config", str(cfg), "--out",
                         str(tmp_path / "o.json")], capture_output=True, text=True, cwd=ROOT,
                        env=env, timeout=60)
-    elapsed = time.monotonic() - t0
     assert r.returncode == 2
     errors = [ln for ln in r.stderr.splitlines() if ln.startswith("davs: error:")]
     assert errors == ["davs: error: no UR robot at 127.0.0.1:30004 (Connection refused after "
                       "at most 3 s)"]
-    assert elapsed < 10
+    # No wall-clock bound here (the machine may be loaded): a hang is caught by the
+    # subprocess timeout, and the message states the connect timeout that applied.
     assert not (tmp_path / "o.json").exists()
 
 

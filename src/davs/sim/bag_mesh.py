@@ -9,12 +9,30 @@ The generator knows by construction which vertices form the opening rim (the str
 interest, SOI) and the handles. For an external OBJ, :func:`load_bag_obj` finds them with
 the documented rule of :func:`find_rim_and_handles`.
 
-This module is numpy only (no pybullet): meshes are built and analysed as arrays and written
-as OBJ text, which :mod:`davs.sim.scene` then loads as a PyBullet soft body.
+An external mesh with more nodes than the budget (:data:`MAX_NODES`) is simplified to it by
+quadric edge collapse with ``fast-simplification`` (the Fast-Quadric-Mesh-Simplification
+wrapper that pyvista uses). Both it (0.2.0) and ``pyfqmr`` can keep the open border; we
+chose fast-simplification because its ``preserve_border=True`` documents the exact rule we
+rely on - no edge that touches a border vertex is collapsed, so every boundary loop keeps
+all its vertices at their exact positions (the rim, and the edges of the handle flaps,
+which on a tote are boundary too) - because it is a plain function of numpy arrays
+(pyfqmr is a stateful object), and because it is kept by the pyvista maintainers as
+pyvista's own decimator; it is a small wheel that needs only numpy. Neither library can
+lock other vertices, so the loader checks afterwards that the rim and the handles it finds
+are those of the original mesh (:func:`load_bag_obj`); the handles themselves stay in the
+mesh (the loader's handle-flap rule only takes them out of the rim loop). Before and after
+simplification the loader refuses what the cloth simulation cannot use
+(:func:`check_cloth_mesh`): coincident vertices (a zero-length edge gives an infinite
+stretch ratio at the first physics step), zero-area triangles, edges shared by more than
+two triangles, vertices used by no face.
+
+This module is numpy/scipy only (no pybullet): meshes are built and analysed as arrays and
+written as OBJ text, which :mod:`davs.sim.scene` then loads as a PyBullet soft body.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from collections import defaultdict
@@ -26,6 +44,7 @@ __all__ = [
     "BagMesh",
     "BagShape",
     "MAX_NODES",
+    "check_cloth_mesh",
     "UNSEEN_SCALES",
     "training_shape",
     "unseen_shapes",
@@ -37,8 +56,10 @@ __all__ = [
     "write_obj",
 ]
 
-#: Meshes with more nodes than this are refused: at 500 Hz x 8 substeps a 1300-node bag
-#: costs ~50 ms per action, far from the env's speed target.
+log = logging.getLogger(__name__)
+
+#: Node budget of an external mesh; a larger one is simplified to it: at 500 Hz x 8
+#: substeps a 1300-node bag costs ~50 ms per action, far from the env's speed target.
 MAX_NODES = 1200
 
 
@@ -522,26 +543,167 @@ def normalize_pose(vertices: np.ndarray) -> np.ndarray:
     return v
 
 
+def _edge_counts(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(E, 2)`` unique undirected edges and ``(E,)`` how many triangles use each."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
+    return np.unique(np.sort(e, axis=1), axis=0, return_counts=True)
+
+
+def check_cloth_mesh(vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Refuse a triangle mesh that the mass-spring cloth cannot simulate.
+
+    Tolerances are relative to the bounding-box diagonal ``d``: vertices closer than
+    ``1e-6 d`` coincide, a triangle with area below ``1e-12 d^2`` has zero area.
+
+    Args:
+        vertices: ``(V, 3)`` vertex positions, any frame.
+        faces: ``(F, 3)`` vertex indices of the triangles.
+
+    Raises:
+        ValueError: naming the first defect found - a triangle that uses a vertex twice,
+            coincident (duplicate) vertices, zero-area triangles, edges shared by more than
+            two triangles (non-manifold), or vertices that no triangle uses.
+    """
+    from scipy.spatial import cKDTree
+
+    rep = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+    if rep.any():
+        k = int(np.flatnonzero(rep)[0])
+        raise ValueError(f"{int(rep.sum())} degenerate triangles use a vertex twice "
+                         f"(e.g. face {k}: vertices {faces[k].tolist()})")
+    diag = float(np.linalg.norm(np.ptp(vertices, axis=0)))
+    if diag <= 0:
+        raise ValueError("all vertices coincide")
+    pairs = cKDTree(vertices).query_pairs(1e-6 * diag, output_type="ndarray")
+    if len(pairs):
+        edges, _ = _edge_counts(faces)
+        edge_set = {(int(a), int(b)) for a, b in edges}
+        joined = sum((int(min(a, b)), int(max(a, b))) in edge_set for a, b in pairs)
+        a, b = sorted(int(x) for x in pairs[0])
+        # A joined pair is a zero-length rest edge: its stretch ratio is infinite as soon as
+        # the two nodes move apart (the "edge stretch inf" a scene build then reports).
+        why = []
+        if joined:
+            why.append(f"{joined} joined by a zero-length edge, whose stretch ratio would be "
+                       f"infinite")
+        if joined < len(pairs):
+            why.append(f"{len(pairs) - joined} not joined, a seam the cloth would come apart at")
+        raise ValueError(f"{len(pairs)} pairs of duplicate (coincident) vertices, e.g. {a} and "
+                         f"{b} ({'; '.join(why)}); weld them before loading")
+    p0, p1, p2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(p1 - p0, p2 - p0), axis=1)
+    flat = area < 1e-12 * diag**2
+    if flat.any():
+        k = int(np.flatnonzero(flat)[0])
+        raise ValueError(f"{int(flat.sum())} zero-area triangles (e.g. face {k}: vertices "
+                         f"{faces[k].tolist()})")
+    edges, counts = _edge_counts(faces)
+    over = counts > 2
+    if over.any():
+        a, b = edges[np.flatnonzero(over)[0]].tolist()
+        raise ValueError(f"{int(over.sum())} edges shared by more than two triangles "
+                         f"(non-manifold, e.g. the edge {a}-{b})")
+    unused = np.setdiff1d(np.arange(len(vertices)), faces.ravel())
+    if len(unused):
+        raise ValueError(f"{len(unused)} vertices used by no triangle (e.g. vertex "
+                         f"{int(unused[0])})")
+
+
+def _simplify(vertices: np.ndarray, faces: np.ndarray, max_nodes: int
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric edge collapse down to at most ``max_nodes`` nodes, every border vertex kept.
+
+    Raises:
+        ValueError: the border alone needs more nodes, or the budget is not reached.
+    """
+    import fast_simplification
+
+    edges, counts = _edge_counts(faces)
+    n_border = len(np.unique(edges[counts == 1]))
+    if n_border >= max_nodes:
+        raise ValueError(f"it cannot be simplified to {max_nodes} nodes: its boundary loops "
+                         f"alone have {n_border} vertices, all of which are kept")
+    # Target in triangles: on a surface with boundary, V ~ F/2 + B/2 (Euler); aim a little
+    # below and tighten until the node count fits.
+    target = 2 * max_nodes - n_border - 8
+    n_out = len(vertices)
+    for _ in range(6):
+        if target < 4:
+            break
+        pv, pf = fast_simplification.simplify(
+            vertices, faces, target_count=min(target, len(faces) - 1), preserve_border=True
+        )
+        n_out = len(pv)
+        if n_out <= max_nodes:
+            return np.asarray(pv, dtype=float), np.asarray(pf, dtype=int)
+        target -= 2 * (n_out - max_nodes) + 8
+    raise ValueError(f"it could not be simplified to {max_nodes} nodes (got {n_out})")
+
+
+def _loop_length(vertices: np.ndarray, loop: np.ndarray) -> float:
+    q = vertices[loop]
+    return float(np.sum(np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1)))
+
+
 def load_bag_obj(path: str | os.PathLike, max_nodes: int = MAX_NODES) -> BagMesh:
     """Load an OBJ tote and find its rim and handles (see :func:`find_rim_and_handles`).
 
     The mesh is first put into the bag frame by :func:`normalize_pose` (z must be up; the
-    scale is kept, so a tote should be about 2 units wide like the DEDO totes).
+    scale is kept, so a tote should be about 2 units wide like the DEDO totes). A mesh with
+    more than ``max_nodes`` nodes is simplified to at most ``max_nodes`` (quadric edge
+    collapse, boundary loops kept vertex for vertex; see the module header), logged at INFO
+    level; the checks then run again on the result, and the rim and handles found on it must
+    match those of the original (rim length within 5 %, each handle's anchor centre within
+    5 % of the mesh height).
+
+    Args:
+        path: the OBJ file (z up).
+        max_nodes: node budget.
+
+    Returns:
+        The mesh; ``meta["simplified_from_nodes"]`` holds the original node count if it was
+        simplified.
 
     Raises:
-        ValueError: unreadable or malformed file, too many nodes, no usable opening/handles.
+        ValueError: naming the file and the reason: unreadable or malformed file, a defect
+            the cloth cannot simulate (:func:`check_cloth_mesh`), no usable opening or
+            handles, or a mesh that cannot be brought within the budget.
     """
+    if isinstance(max_nodes, bool) or not isinstance(max_nodes, int) or max_nodes < 8:
+        raise ValueError(f"max_nodes must be an integer >= 8, got {max_nodes!r}")
+    where = f"bag mesh {str(path)!r}"
     v, f = _read_obj(path)
     v = normalize_pose(v)
-    if len(v) > max_nodes:
-        raise ValueError(
-            f"bag mesh {str(path)!r} has {len(v)} nodes, more than the limit of {max_nodes}"
-        )
     try:
+        check_cloth_mesh(v, f)
         rim, left, right = find_rim_and_handles(v, f)
     except ValueError as exc:
-        raise ValueError(f"bag mesh {str(path)!r}: {exc}") from exc
-    return BagMesh(v, f, rim, left, right, source=str(path))
+        raise ValueError(f"{where}: {exc}") from exc
+    meta: dict = {}
+    if len(v) > max_nodes:
+        n0 = len(v)
+        try:
+            sv, sf = _simplify(v, f, max_nodes)
+            check_cloth_mesh(sv, sf)
+            s_rim, s_left, s_right = find_rim_and_handles(sv, sf)
+        except ValueError as exc:
+            raise ValueError(f"{where} has {n0} nodes, more than the limit of {max_nodes}, "
+                             f"and after simplification: {exc}") from exc
+        h = float(np.ptp(v[:, 2]))
+        len0, len1 = _loop_length(v, rim), _loop_length(sv, s_rim)
+        if abs(len1 - len0) > 0.05 * len0:
+            raise ValueError(f"{where}: simplification to {len(sv)} nodes changed the rim's "
+                             f"length from {len0:.3f} to {len1:.3f}")
+        for name, a, b in (("left", left, s_left), ("right", right, s_right)):
+            shift = float(np.linalg.norm(v[a].mean(axis=0) - sv[b].mean(axis=0)))
+            if shift > 0.05 * h:
+                raise ValueError(f"{where}: simplification to {len(sv)} nodes moved the "
+                                 f"{name} handle by {shift:.3f}")
+        log.info("%s: simplified from %d to %d nodes (limit %d), boundary loops kept",
+                 where, n0, len(sv), max_nodes)
+        v, f, rim, left, right = sv, sf, s_rim, s_left, s_right
+        meta["simplified_from_nodes"] = n0
+    return BagMesh(v, f, rim, left, right, source=str(path), meta=meta)
 
 
 #: height and depth scale factors of the unseen-shape grid (6 x 6 = 36 shapes; 1.0 left out)

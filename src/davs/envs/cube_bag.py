@@ -278,6 +278,11 @@ class CubeBagEnv(gym.Env):
                 last_exc = exc
                 log.warning("reset attempt %d failed (%s); redrawing the scene", attempt, exc)
         else:
+            if self._external_mesh is not None:
+                # Three draws failing on one external mesh is the mesh's fault, not bad luck:
+                # report it as bad input, as the loader does.
+                raise ValueError(f"bag mesh {cfg.bag_mesh!r} cannot be simulated: every scene "
+                                 f"built from it failed its checks ({last_exc})")
             raise RuntimeError(f"could not build a valid scene: {last_exc}")
         plim = tuple(math.radians(x) for x in cfg.pitch_limits_deg)
         ylim = tuple(math.radians(x) for x in cfg.yaw_limits_deg)

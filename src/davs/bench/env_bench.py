@@ -15,7 +15,10 @@ import numpy as np
 
 from davs.env_specs import ENV_IDS
 
-__all__ = ["EnvBenchResult", "bench_env"]
+__all__ = ["EPISODE_LENGTHS", "EnvBenchResult", "bench_env"]
+
+#: episode lengths (steps) whose whole-episode speed, resets included, is measured
+EPISODE_LENGTHS = (40, 200)
 
 
 @dataclass(frozen=True)
@@ -37,6 +40,22 @@ class EnvBenchResult:
             "reset_s_max": self.reset_s_max,
             "steps_per_s_episode": self.steps_per_s_episode,
             "parallel_steps_per_s": self.parallel_steps_per_s,
+        }
+
+    def summary(self) -> dict[str, Any]:
+        """The figures of issue 11, the last line ``davs bench env`` prints.
+
+        ``ms_per_step`` has the parts physics, render, perception and reward;
+        ``episode_steps_per_second`` maps each episode length (a string, as JSON keys are)
+        to its steps/s with resets included.
+        """
+        return {
+            "steps_per_second": self.steps_per_s_no_reset,
+            "ms_per_step": {k: self.parts_ms_per_step[k]
+                            for k in ("physics", "render", "perception", "reward")},
+            "reset_ms_median": 1000.0 * self.reset_s_median,
+            "reset_ms_max": 1000.0 * self.reset_s_max,
+            "episode_steps_per_second": {str(n): v for n, v in self.steps_per_s_episode.items()},
         }
 
 
@@ -90,7 +109,7 @@ def bench_env(
     env.close()
     episode = {}
     rng = np.random.default_rng(seed)
-    for length in (40, 200):
+    for length in EPISODE_LENGTHS:
         env = gym.make(env_id, max_steps=length).unwrapped
         n_eps = max(1, steps // length)
         t0 = time.perf_counter()

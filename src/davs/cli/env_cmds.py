@@ -75,7 +75,7 @@ def _bench_env(args: argparse.Namespace) -> int:
     par = r.parallel_steps_per_s
     print(f"  two processes in parallel    : {par[0]:.1f} + {par[1]:.1f} = "
           f"{sum(par):.1f} steps/s")
-    print(json.dumps(r.as_dict()))
+    print(json.dumps(r.summary()))
     return 0
 
 

@@ -80,11 +80,14 @@ def test_malformed_objs(tmp_path):
 
 
 def test_too_many_nodes(tmp_path):
+    # Above the limit a mesh is simplified (tests/test_any_tote.py); one whose border alone
+    # is over the limit is refused.
     m = generate_bag(BagShape(spacing=1 / 6))
     path = tmp_path / "bag.obj"
     write_obj(m, path)
-    with pytest.raises(ValueError, match="more than the limit"):
-        load_bag_obj(path, max_nodes=100)
+    with pytest.raises(ValueError, match="more than the limit of 50.*boundary loops alone"):
+        load_bag_obj(path, max_nodes=50)
+    assert load_bag_obj(path, max_nodes=300).num_nodes <= 300
 
 
 def test_open_box_without_handles_is_refused(tmp_path):

@@ -1,0 +1,31 @@
+"""``davs bench env`` ends with one JSON line of the issue-11 figures (format only: the
+figures of a tiny run on a loaded machine mean nothing, so no value is bounded in time)."""
+
+import json
+import math
+
+from davs.bench import env_bench
+from davs.cli import main
+
+
+def test_bench_env_last_line_is_the_summary_json(capsys, monkeypatch):
+    # Short episodes so that the run stays tiny; the measurement itself is unchanged.
+    monkeypatch.setattr(env_bench, "EPISODE_LENGTHS", (3,))
+    assert main(["bench", "env", "--steps", "2", "--resets", "2"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) > 1  # the human-readable lines come first
+    summary = json.loads(lines[-1])
+    assert set(summary) == {"steps_per_second", "ms_per_step", "reset_ms_median",
+                            "reset_ms_max", "episode_steps_per_second"}
+    parts = summary["ms_per_step"]
+    assert set(parts) == {"physics", "render", "perception", "reward"}
+    assert all(math.isfinite(v) and v >= 0 for v in parts.values())
+    assert parts["physics"] > 0 and parts["render"] > 0
+    sps = summary["steps_per_second"]
+    assert math.isfinite(sps) and sps > 0
+    # ms per step of the parts fit in the measured step time (catches a per-second slip)
+    assert sum(parts.values()) <= 1000.0 / sps
+    # A reset runs at least 100 physics steps (cube drop and settling): milliseconds, not s.
+    assert summary["reset_ms_max"] >= summary["reset_ms_median"] > 5.0
+    assert set(summary["episode_steps_per_second"]) == {"3"}
+    assert summary["episode_steps_per_second"]["3"] > 0

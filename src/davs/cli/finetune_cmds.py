@@ -117,7 +117,7 @@ def _finetune(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
     from davs.real.config import BACKENDS, EXAMPLE_CONFIG, SOI_SOURCES
-    from davs.real.finetune import DEFAULT_N_STEPS, RESETS, FinetuneConfig
+    from davs.real.finetune_config import DEFAULT_N_STEPS, RESETS, FinetuneConfig
 
     d = FinetuneConfig(source="", source_num_timesteps=0)
     f = sub.add_parser("finetune", help="PPO fine-tuning of a sim checkpoint on the rig "

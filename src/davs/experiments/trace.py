@@ -8,7 +8,7 @@ succeeds (the v0 analysis read the EE and camera trajectories by hand):
 key in the ``.npz``        shape        meaning
 =========================  ===========  ==============================================
 ``seed``                   (E,)         scene seed of each episode
-``length``                 (E,)         steps taken (the trace holds ``length + 1`` rows)
+``length``                 (E,)         the evaluation's length (rows ``0 .. length``)
 ``success``                (E,)         the episode's success
 ``camera_pitch_yaw_deg``   (E, T+1, 2)  camera pose on the viewing sphere, degrees
 ``ee_offset_world``        (E, T+1, 3)  EE position minus its rest position, world frame
@@ -20,7 +20,8 @@ key in the ``.npz``        shape        meaning
 
 Row 0 is the state after ``reset``; row ``t`` the state after action ``t``. ``T`` is the env's
 ``max_steps``; rows after an episode's end are NaN (``reward``: 0), so that arrays of every
-episode stack.
+episode stack. An episode ended by a simulation failure has ``length`` ``T`` (the evaluation's
+rule) but holds rows only up to the failed step, which repeats the last valid state.
 
 :func:`summarize_behaviour` reduces a trace to the per-episode quantities the README reads:
 the highest EE lift above rest, the largest EE displacement, the final camera pose, and the

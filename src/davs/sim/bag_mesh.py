@@ -146,10 +146,14 @@ class BagMesh:
         return _unique_edges(self.faces)
 
 
-def _unique_edges(faces: np.ndarray) -> np.ndarray:
+def _edge_counts(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(E, 2)`` unique undirected edges and ``(E,)`` how many triangles use each."""
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
-    e = np.sort(e, axis=1)
-    return np.unique(e, axis=0)
+    return np.unique(np.sort(e, axis=1), axis=0, return_counts=True)
+
+
+def _unique_edges(faces: np.ndarray) -> np.ndarray:
+    return _edge_counts(faces)[0]
 
 
 def generate_bag(shape: BagShape | None = None) -> BagMesh:
@@ -541,12 +545,6 @@ def normalize_pose(vertices: np.ndarray) -> np.ndarray:
     v[:, :2] -= centre
     v[:, 2] -= v[:, 2].min()
     return v
-
-
-def _edge_counts(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(E, 2)`` unique undirected edges and ``(E,)`` how many triangles use each."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
-    return np.unique(np.sort(e, axis=1), axis=0, return_counts=True)
 
 
 def check_cloth_mesh(vertices: np.ndarray, faces: np.ndarray) -> None:

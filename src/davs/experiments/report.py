@@ -177,23 +177,22 @@ def _key(meta: dict[str, Any]) -> tuple:
 
 def _one_per_seed(es: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One evaluation per training seed: the one with the most episodes (then the first
-    path), so that an extra, shorter evaluation of a checkpoint never counts as a seed."""
+    path), so that an extra, shorter evaluation of a checkpoint never counts as a seed.
+    Scripted policies have no training seed: each of their evaluations counts."""
+    def n(e: dict[str, Any]) -> int:
+        return int(e["summary"].get("episodes", 0))
+
     best: dict[Any, dict[str, Any]] = {}
     for e in es:
         s = e["meta"].get("train_seed")
-        if s is None:
-            continue
-        n = int(e["summary"].get("episodes", 0))
-        if s not in best or n > int(best[s]["summary"].get("episodes", 0)):
-            if s in best:
-                log.info("report: %s supersedes %s (same seed, more episodes)", e["_path"],
-                         best[s]["_path"])
+        if s is not None and (s not in best or n(e) > n(best[s])):
             best[s] = e
-        else:
-            log.info("report: skipped %s (seed %s already has %s)", e["_path"], s,
-                     best[s]["_path"])
-    # Scripted policies have no training seed: every evaluation is one "seed" of its own.
-    return [e for e in es if e["meta"].get("train_seed") is None] + list(best.values())
+    kept = [e for e in es if e["meta"].get("train_seed") is None] + list(best.values())
+    for e in es:
+        if e not in kept:
+            log.info("report: skipped %s (seed %s is %s)", e["_path"],
+                     e["meta"]["train_seed"], best[e["meta"]["train_seed"]]["_path"])
+    return kept
 
 
 def aggregate(evals: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:

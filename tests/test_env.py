@@ -96,6 +96,64 @@ def test_seeded_determinism(env_id, kw):
     assert not np.array_equal(o3[0]["image"], o1[0]["image"])
 
 
+@pytest.mark.parametrize("kw", [{}, {"ee_birth": "random", "camera_birth": "random"}])
+def test_same_seed_same_scene_with_a_cold_or_a_warm_settle_cache(kw):
+    """The settled empty bag is cached per process; a cold and a warm cache, and any seed
+    run before, give the same scene bit for bit."""
+    from davs.envs import cube_bag
+
+    rng = np.random.default_rng(5)
+    actions = rng.uniform(-1, 1, size=(6, 5))
+    cube_bag._SETTLED.clear()
+    cold = rollout(make(**kw), 11, actions)  # fills the cache on its first reset
+    assert len(cube_bag._SETTLED) == 1
+    warm_env = make(**kw)
+    warm_env.reset(seed=2)
+    warm_env.step(rng.uniform(-1, 1, 5))
+    warm = rollout(warm_env, 11, actions)
+    for a, b in zip(cold[0], warm[0], strict=True):
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k])
+    assert cold[1] == warm[1]
+    for (t1, u1, i1), (t2, u2, i2) in zip(cold[2], warm[2], strict=True):
+        assert (t1, u1) == (t2, u2)
+        _assert_same(i1, i2)
+
+
+@pytest.mark.parametrize("env_id,seed", [("CubeBagClean-v1", 0), ("CubeBagObst-v1", 3)])
+def test_reset_leaves_the_cube_at_rest_in_the_bag(env_id, seed):
+    env = make(env_id)
+    _, info = env.reset(seed=seed)
+    cube0 = info["cube_world"]
+    nodes = info["soi_world"]
+    # inside the bag: below the rim, within the rim's horizontal extent
+    assert cube0[2] < nodes[:, 2].min()
+    assert np.all(np.abs(cube0[:2]) < np.abs(nodes[:, :2]).max(axis=0) + 0.3)
+    for _ in range(3):
+        _, _, term, trunc, info = env.step(np.zeros(5))
+        assert not (term or trunc)
+    assert np.linalg.norm(info["cube_world"] - cube0) <= 0.005
+    assert 0 < info["settle_steps"] <= 320
+
+
+def test_a_scene_loaded_at_settled_nodes_stays_there():
+    """``BagScene.load(cloth_nodes_world=...)``: the nodes start where given and at rest
+    (without the step PyBullet needs before nodes are moved, the whole bag fell ~1 cm in
+    three actions)."""
+    from davs.envs import cube_bag
+
+    env = make()
+    env.reset(seed=0)
+    sc = env._scene
+    settled = next(iter(cube_bag._SETTLED.values()))
+    sc.load(sc.mesh, sc.params, sc.ee_low, sc.ee_high, cloth_nodes_world=settled)
+    np.testing.assert_array_equal(sc.bag_nodes_world(), settled)
+    for _ in range(3):
+        sc.step(np.zeros(3))
+    moved = np.linalg.norm(sc.bag_nodes_world() - settled, axis=1)
+    assert moved.mean() < 0.004
+
+
 def test_reward_terms_sum_and_info_keys():
     env = make()
     obs, info = env.reset(seed=0)

@@ -1,6 +1,9 @@
 """Env speed benchmark: steps/s and where the time goes (physics, render, perception, reward).
 
-Run by ``davs bench env``. Returns a result dataclass; only the CLI prints.
+Run by ``davs bench env``. Returns a result dataclass; only the CLI prints. Beside the env it
+times the speed reference, one action of a DEDO-style tote
+(:func:`davs.sim.reference.dedo_tote_step`), in the same run, so that the ratio of the two
+does not depend on how loaded the machine was.
 """
 
 from __future__ import annotations
@@ -30,6 +33,11 @@ class EnvBenchResult:
     reset_s_max: float
     steps_per_s_episode: dict[int, float]
     parallel_steps_per_s: list[float]
+    #: largest distance (units) the cube moved over the first three zero-action steps of an
+    #: episode, over the timed resets (the reset's "at rest" criterion: <= 0.005)
+    cube_rest_motion_max: float
+    dedo_nodes: int
+    dedo_ms_per_action: float
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -40,14 +48,35 @@ class EnvBenchResult:
             "reset_s_max": self.reset_s_max,
             "steps_per_s_episode": self.steps_per_s_episode,
             "parallel_steps_per_s": self.parallel_steps_per_s,
+            "cube_rest_motion_max": self.cube_rest_motion_max,
+            "dedo_nodes": self.dedo_nodes,
+            "dedo_ms_per_action": self.dedo_ms_per_action,
         }
+
+    @property
+    def ms_per_step(self) -> float:
+        """Wall milliseconds of one env step, everything included (resets excluded)."""
+        return 1000.0 / self.steps_per_s_no_reset
+
+    @property
+    def reset_steps_median(self) -> float:
+        """The median reset in units of env steps."""
+        return 1000.0 * self.reset_s_median / self.ms_per_step
+
+    @property
+    def speedup_vs_dedo(self) -> float:
+        """How many env steps run in the time of one DEDO-style tote action."""
+        return self.dedo_ms_per_action / self.ms_per_step
 
     def summary(self) -> dict[str, Any]:
         """The figures of issue 11, the last line ``davs bench env`` prints.
 
         ``ms_per_step`` has the parts physics, render, perception and reward;
         ``episode_steps_per_second`` maps each episode length (a string, as JSON keys are)
-        to its steps/s with resets included.
+        to its steps/s with resets included. ``reset_steps_median`` is the median reset in
+        env steps, ``cube_rest_motion_max`` the cube's largest motion over an episode's
+        first three zero-action steps, ``speedup_vs_dedo`` the DEDO-style tote action's
+        time over the env step's (both measured in this run).
         """
         return {
             "steps_per_second": self.steps_per_s_no_reset,
@@ -56,6 +85,10 @@ class EnvBenchResult:
             "reset_ms_median": 1000.0 * self.reset_s_median,
             "reset_ms_max": 1000.0 * self.reset_s_max,
             "episode_steps_per_second": {str(n): v for n, v in self.steps_per_s_episode.items()},
+            "reset_steps_median": self.reset_steps_median,
+            "cube_rest_motion_max": self.cube_rest_motion_max,
+            "dedo_ms_per_action": self.dedo_ms_per_action,
+            "speedup_vs_dedo": self.speedup_vs_dedo,
         }
 
 
@@ -87,25 +120,38 @@ def _worker(args: tuple[str, int, int]) -> float:
 
 
 def bench_env(
-    env_id: str = ENV_IDS[0], steps: int = 300, resets: int = 5, seed: int = 0
+    env_id: str = ENV_IDS[0], steps: int = 300, resets: int = 5, seed: int = 0,
+    dedo_actions: int = 150,
 ) -> EnvBenchResult:
     """Measure the env (random actions; rendering and reward included).
 
     Args:
         env_id: env to measure.
         steps: steps per measurement.
-        resets: resets timed.
+        resets: resets timed (after one untimed reset that fills the process's caches; the
+            first reset of a process settles the empty bag once, see the task sheet).
         seed: first seed.
+        dedo_actions: actions of the DEDO-style reference timed.
     """
     import davs  # noqa: F401
+    from davs.sim.reference import dedo_tote_step
 
     sps, parts = _no_reset_run(env_id, steps, seed)
+    dedo = dedo_tote_step(actions=dedo_actions, seed=seed)
     env = gym.make(env_id).unwrapped
-    times = []
+    env.reset(seed=seed + resets)
+    times, rest = [], []
+    zero = np.zeros(5, dtype=np.float32)
     for k in range(resets):
         t0 = time.perf_counter()
-        env.reset(seed=seed + k)
+        _, info = env.reset(seed=seed + k)
         times.append(time.perf_counter() - t0)
+        cube0 = info["cube_world"]
+        for _ in range(3):
+            _, _, term, trunc, info = env.step(zero)
+            if term or trunc:
+                break
+        rest.append(float(np.linalg.norm(info["cube_world"] - cube0)))
     env.close()
     episode = {}
     rng = np.random.default_rng(seed)
@@ -134,4 +180,7 @@ def bench_env(
         reset_s_max=float(np.max(times)),
         steps_per_s_episode=episode,
         parallel_steps_per_s=[float(x) for x in par],
+        cube_rest_motion_max=max(rest),
+        dedo_nodes=dedo.nodes,
+        dedo_ms_per_action=dedo.ms_per_action,
     )

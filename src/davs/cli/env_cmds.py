@@ -63,18 +63,22 @@ def _bench_env(args: argparse.Namespace) -> int:
     from davs.bench.env_bench import bench_env
 
     setup_logging(args.verbose)
-    r = bench_env(args.env, steps=args.steps, resets=args.resets, seed=args.seed)
+    r = bench_env(args.env, steps=args.steps, resets=args.resets, seed=args.seed,
+                  dedo_actions=args.dedo_actions)
     print(f"env {r.env_id}, random actions, rendering and reward included")
     print(f"  one process, resets excluded : {r.steps_per_s_no_reset:7.1f} steps/s")
     parts = ", ".join(f"{k} {v:.2f}" for k, v in r.parts_ms_per_step.items())
     print(f"  time per step (ms)           : {parts}")
-    print(f"  reset                        : median {r.reset_s_median:.3f} s, "
-          f"max {r.reset_s_max:.3f} s")
+    print(f"  reset                        : median {r.reset_s_median:.3f} s "
+          f"({r.reset_steps_median:.1f} steps), max {r.reset_s_max:.3f} s; cube moved "
+          f"<= {r.cube_rest_motion_max:.4f} units over 3 zero-action steps")
     for length, sps in r.steps_per_s_episode.items():
         print(f"  whole episodes of {length:3d} steps : {sps:7.1f} steps/s (resets included)")
     par = r.parallel_steps_per_s
     print(f"  two processes in parallel    : {par[0]:.1f} + {par[1]:.1f} = "
           f"{sum(par):.1f} steps/s")
+    print(f"  DEDO-style tote ({r.dedo_nodes} nodes): {r.dedo_ms_per_action:.2f} ms per action, "
+          f"{r.speedup_vs_dedo:.2f}x the env step's time")
     print(json.dumps(r.summary()))
     return 0
 
@@ -156,6 +160,8 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     b.add_argument("--steps", type=int_at_least(1), default=400)
     b.add_argument("--resets", type=int_at_least(1), default=8)
     b.add_argument("--seed", type=int_at_least(0), default=0)
+    b.add_argument("--dedo-actions", type=int_at_least(5), default=150,
+                   help="actions of the DEDO-style reference tote timed")
     add_verbose(b)
     b.set_defaults(func=_bench_env)
 

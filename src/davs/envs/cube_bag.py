@@ -44,9 +44,26 @@ log = logging.getLogger(__name__)
 # Reset: physics steps per settling chunk, and limits of the settling phase.
 _SETTLE_CHUNK = 5
 _SETTLE_MAX_STEPS = 320
-_SETTLE_MIN_STEPS = 120
-_CUBE_DROP_SPEED = 3.0  # units/s downward at release, to keep the drop short
+#: v0's drop: the cube's speed (units/s, downwards) at release and the fewest settling steps
+_V0_DROP_SPEED = 3.0
+_V0_SETTLE_MIN_STEPS = 120
+#: physics steps of the empty bag's settling (once per tote and dynamics, then cached)
+_EMPTY_STEPS = 400
+#: largest motion of the cube (units per chunk) that counts as rest
+_REST_TOLERANCE = 2e-4
+#: gap (units) between the cube's contact margin and the highest cloth node under it when
+#: it is placed: negative, so that it starts in contact (a cube placed above the margin falls
+#: freely for ~25 physics steps first)
+_CUBE_GAP = -0.02
+#: settled empty bags by (mesh, physics, EE box): process-wide, oldest dropped first
+_SETTLED: dict[tuple, np.ndarray] = {}
+_SETTLED_MAX = 64
 _MAX_BIRTH_TRIES = 50
+
+
+def _settle_key(mesh: BagMesh, params: SceneParams, low: np.ndarray, high: np.ndarray) -> tuple:
+    return (mesh.vertices.tobytes(), mesh.faces.tobytes(), mesh.left_handle.tobytes(),
+            mesh.right_handle.tobytes(), params, low.tobytes(), high.tobytes())
 
 
 @dataclass
@@ -135,7 +152,7 @@ class CubeBagEnv(gym.Env):
         return np.flatnonzero(z <= z.min() + 0.05 * h)
 
     def _build(self, rng: np.random.Generator) -> dict[str, Any]:
-        """Load the scene, drop the cube, move the EE to its birth pose and settle."""
+        """Draw and build the scene: the bag with the cube inside, the EE at its birth pose."""
         cfg = self.config
         mesh, params, shape_desc = self._draw_scene(rng)
         # World layout: mouth along y, pinned handle on the far (-x) wall, EE on the near one.
@@ -145,24 +162,89 @@ class CubeBagEnv(gym.Env):
         high = rest_handle + np.asarray(cfg.ee_box_high)
         # Draws in a fixed order: cube (x, y, height, yaw), EE random offset.
         extent = np.ptp(mesh.vertices[mesh.rim], axis=0)
-        rim_z = params.bag_base_z + float(mesh.vertices[mesh.rim, 2].mean())
         cube_xy = rng.uniform(-1.0, 1.0, size=2) * np.array([0.02, 0.25 * extent[1]])
-        cube_h = float(rng.uniform(0.1, 0.4))
+        cube_h = float(rng.uniform(0.1, 0.4))  # drop height above the rim (v0 only)
         cube_yaw = float(rng.uniform(0.0, math.pi / 2))
         ee_rand = rng.uniform(cfg.ee_random_low, cfg.ee_random_high)
         offset = np.asarray(cfg.ee_fixed_offset) if cfg.ee_birth == "fixed" else ee_rand
         ee_target = rest_handle + offset
 
-        sc = self._scene
         self._ee_rest = rest_handle.copy()
+        if cfg.task_version == 0:
+            nodes, n = self._drop_cube(mesh, params, low, high, cube_xy, cube_h, cube_yaw,
+                                       ee_target)
+        else:
+            nodes, n = self._place_cube(mesh, params, low, high, cube_xy, cube_yaw,
+                                        rest_handle, ee_target)
+        self._scene.check(nodes, cfg.max_stretch, bag_box_margin=0.0)
+        bottom = nodes[self._bottom_vertices(mesh)]
+        focus = bottom.mean(axis=0) + np.asarray(cfg.focus_offset)
+        return {
+            "mesh": mesh,
+            "params": params,
+            "shape": shape_desc,
+            "focus": focus,
+            "settle_steps": n,
+        }
+
+    def _place_cube(self, mesh: BagMesh, params: SceneParams, low: np.ndarray,
+                    high: np.ndarray, cube_xy: np.ndarray, cube_yaw: float,
+                    rest_handle: np.ndarray, ee_target: np.ndarray) -> tuple[np.ndarray, int]:
+        """The v1 scene: a settled empty bag, the cube laid on its bottom, settled together.
+
+        Args:
+            mesh, params, low, high: as for :meth:`BagScene.load` (world frame).
+            cube_xy: ``(2,)`` the cube's centre in the horizontal plane (world frame).
+            cube_yaw: the cube's rotation about z (rad).
+            rest_handle, ee_target: ``(3,)`` the EE's rest pose and birth pose (world).
+
+        Returns:
+            ``(nodes_world, physics_steps)`` at the end of the settling.
+        """
+        sc = self._scene
+        # 1. The empty bag hanging at rest with the EE at its rest pose depends on the tote,
+        #    its dynamics and the EE box, not on the seed: it is settled once per process and
+        #    cached. The scene is then loaded afresh with its cloth there (a fresh world
+        #    carries no history, so a cold and a warm cache give the same scene bit for bit).
+        key = _settle_key(mesh, params, low, high)
+        rest_nodes = _SETTLED.get(key)
+        if rest_nodes is None:
+            sc.load(mesh, params, low, high)
+            rest_nodes, _ = self._relax(rest_handle, _EMPTY_STEPS)
+            _SETTLED[key] = rest_nodes
+            while len(_SETTLED) > _SETTLED_MAX:
+                _SETTLED.pop(next(iter(_SETTLED)))
+        sc.load(mesh, params, low, high, cloth_nodes_world=rest_nodes)
+        # 2. The cube, laid in contact with the highest bottom node under its footprint, as
+        #    if lowered into the open bag.
+        h = params.cube_half_extent
+        bottom = rest_nodes[self._bottom_vertices(mesh)]
+        bed = bottom[np.linalg.norm(bottom[:, :2] - cube_xy, axis=1) < math.sqrt(2.0) * h]
+        if len(bed) == 0:
+            raise SimFailure("no cloth under the cube's footprint")
+        z = float(bed[:, 2].max()) + h + params.collision_margin + _CUBE_GAP
+        sc.spawn_cube(np.array([cube_xy[0], cube_xy[1], z]), cube_yaw)
+        # 3. Cube, cloth and EE (going to its birth pose) settle together.
+        return self._relax(ee_target, _SETTLE_MAX_STEPS)
+
+    def _drop_cube(self, mesh: BagMesh, params: SceneParams, low: np.ndarray,
+                   high: np.ndarray, cube_xy: np.ndarray, cube_h: float, cube_yaw: float,
+                   ee_target: np.ndarray) -> tuple[np.ndarray, int]:
+        """The v0 scene, kept as it was released: the cube dropped from above the rim.
+
+        The cube passes the (pinched) opening without contact, as if it had been dropped
+        into an open bag; contact is enabled once its centre is below 35 % of the mesh's
+        height (handles included) above the bag's base. Arguments as for
+        :meth:`_place_cube`, plus ``cube_h``, the drop height above the rim (units).
+        """
+        cfg = self.config
+        sc = self._scene
         sc.load(mesh, params, low, high)
         height = float(np.ptp(mesh.vertices[:, 2]))
+        rim_z = params.bag_base_z + float(mesh.vertices[mesh.rim, 2].mean())
         sc.spawn_cube(np.array([cube_xy[0], cube_xy[1], rim_z + cube_h]), cube_yaw)
-        # The cube passes the (pinched) opening without contact, as if it had been dropped
-        # into an open bag; contact is enabled once its centre is below 35 % of the mesh's
-        # height (handles included) above the bag's base.
         sc.set_cube_collisions(False)
-        sc.set_cube_velocity(np.array([0.0, 0.0, -_CUBE_DROP_SPEED]))
+        sc.set_cube_velocity(np.array([0.0, 0.0, -_V0_DROP_SPEED]))
         n, colliding = 0, False
         while n < _SETTLE_MAX_STEPS:
             ee = sc.ee_world()
@@ -176,25 +258,63 @@ class CubeBagEnv(gym.Env):
                 sc.set_cube_collisions(True)
                 colliding = True
             if (
-                n >= _SETTLE_MIN_STEPS
+                n >= _V0_SETTLE_MIN_STEPS
                 and colliding
                 and np.linalg.norm(sc.cube_velocity()) < 0.15
                 and np.linalg.norm(ee_target - ee) < 0.02
             ):
                 break
-        nodes = sc.bag_nodes_world()
         if not colliding:
             raise SimFailure("cube did not fall into the bag during reset")
-        sc.check(nodes, cfg.max_stretch, bag_box_margin=0.0)
-        bottom = nodes[self._bottom_vertices(mesh)]
-        focus = bottom.mean(axis=0) + np.asarray(cfg.focus_offset)
-        return {
-            "mesh": mesh,
-            "params": params,
-            "shape": shape_desc,
-            "focus": focus,
-            "settle_steps": n,
-        }
+        return sc.bag_nodes_world(), n
+
+    def _relax(self, ee_target: np.ndarray, max_steps: int) -> tuple[np.ndarray, int]:
+        """Settle the scene by dynamic relaxation while the EE goes to ``ee_target`` (3,).
+
+        Steps in chunks of ``_SETTLE_CHUNK`` physics steps and tracks the kinetic energy of
+        the cube (of the cloth while there is no cube), estimated from each chunk's
+        displacements. When it starts to fall, every velocity is zeroed (kinetic damping):
+        the slow mode, the bottom sagging under the cube, is stopped near its
+        potential-energy minimum instead of swinging through it on the cloth's light
+        damping. With a cube it stops once the cube has been stopped at least once, moved
+        less than ``_REST_TOLERANCE`` units in the last chunk, and the EE is at its target;
+        without one it runs ``max_steps``. It always ends with every velocity zeroed.
+
+        Returns:
+            ``(nodes_world, steps)``: ``(V, 3)`` cloth nodes at the end, physics steps run.
+        """
+        cfg = self.config
+        sc = self._scene
+        has_cube = sc.cube_id >= 0
+        nodes = sc.bag_nodes_world()
+        cube = sc.cube_world() if has_cube else np.zeros(3)
+        n, ke_prev, stops = 0, 0.0, 0
+        while n < max_steps:
+            ee = sc.ee_world()
+            v = np.clip((ee_target - ee) * 10.0, -cfg.ee_max_speed, cfg.ee_max_speed)
+            sc.step(v, n_steps=_SETTLE_CHUNK)
+            n += _SETTLE_CHUNK
+            new_nodes = sc.bag_nodes_world()
+            if has_cube:
+                new_cube = sc.cube_world()
+                moved = float(np.linalg.norm(new_cube - cube))
+                cube = new_cube
+                if (stops > 0 and moved < _REST_TOLERANCE
+                        and np.linalg.norm(ee_target - sc.ee_world()) < 0.02):
+                    nodes = new_nodes
+                    break
+                ke = moved * moved
+            else:
+                d = new_nodes - nodes
+                ke = float(np.einsum("ij,ij->", d, d))
+            nodes = new_nodes
+            if ke < ke_prev:
+                sc.stop_motion()
+                stops += 1
+                ke = 0.0
+            ke_prev = ke
+        sc.stop_motion()
+        return nodes, n
 
     # ------------------------------------------------------------------ observation
     def _observe(self, nodes: np.ndarray | None = None) -> _Frame:

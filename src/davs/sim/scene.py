@@ -136,6 +136,7 @@ class BagScene:
         params: SceneParams,
         ee_low: np.ndarray,
         ee_high: np.ndarray,
+        cloth_nodes_world: np.ndarray | None = None,
     ) -> None:
         """Build a fresh world: floor (visual), bag, anchors, end-effector, optional obstacle.
 
@@ -144,6 +145,9 @@ class BagScene:
                 ``params.bag_base_z``).
             params: physical parameters.
             ee_low, ee_high: ``(3,)`` corners of the end-effector box, world frame.
+            cloth_nodes_world: ``(V, 3)`` cloth node positions (world frame, OBJ vertex
+                order) to start from, at rest, instead of the mesh's own shape; e.g. a
+                settled bag from an earlier load of the same mesh and parameters.
         """
         c = self._client
         self.mesh, self.params = mesh, params
@@ -219,6 +223,17 @@ class BagScene:
         e = mesh.edges()
         self._edges = e
         self._rest_len = np.linalg.norm(mesh.vertices[e[:, 0]] - mesh.vertices[e[:, 1]], axis=1)
+        if cloth_nodes_world is not None:
+            # One physics step first: the first step after a load initialises solver state
+            # from the nodes' positions at that time, so nodes moved before it fall freely
+            # for a while (measured: the whole settled bag dropped 1 cm in 3 actions); moved
+            # after it, they stay at rest. A fresh world plus this fixed step keeps the
+            # result independent of what ran before.
+            p.stepSimulation(physicsClientId=c)
+            self._set_cloth_nodes(cloth_nodes_world)
+            p.resetBasePositionAndOrientation(self.ee_id, handle.tolist(), [0, 0, 0, 1],
+                                              physicsClientId=c)
+            p.resetBaseVelocity(self.ee_id, [0, 0, 0], [0, 0, 0], physicsClientId=c)
 
     def spawn_cube(self, position_world: np.ndarray, yaw_rad: float) -> None:
         """Create the cube at ``position_world`` (3,), rotated by ``yaw_rad`` about z."""
@@ -252,6 +267,28 @@ class BagScene:
     def cube_velocity(self) -> np.ndarray:
         v, _ = p.getBaseVelocity(self.cube_id, physicsClientId=self._client)
         return np.asarray(v, dtype=float)
+
+    def _set_cloth_nodes(self, nodes_world: np.ndarray) -> None:
+        """Put the cloth's nodes at ``nodes_world`` ``(V, 3)`` (world frame), at rest.
+
+        ``resetMeshData`` sets the positions only; ``resetBaseVelocity`` on a soft body zeroes
+        every node's velocity (PyBullet 3.2.7), without which the old velocities would carry
+        on.
+        """
+        c = self._client
+        p.resetMeshData(self.bag_id, vertices=np.asarray(nodes_world, dtype=float).tolist(),
+                        physicsClientId=c)
+        p.resetBaseVelocity(self.bag_id, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+
+    def stop_motion(self) -> None:
+        """Zero the velocities of the cloth, the cube and the end-effector (positions kept).
+
+        The reset's kinetic damping (dynamic relaxation): used only while a scene settles.
+        """
+        c = self._client
+        for body in (self.bag_id, self.cube_id, self.ee_id):
+            if body >= 0:
+                p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
 
     # ------------------------------------------------------------------ stepping
     def step(self, ee_velocity_world: np.ndarray, n_steps: int | None = None) -> None:

@@ -35,7 +35,7 @@ SMOKE = ROOT / "plans" / "smoke.toml"
 
 def two_run_plan(deferred: bool = True):
     return parse_plan({
-        "defaults": {"env": "CubeBagClean-v1", "steps": 256, "seeds": [0], "n_envs": 1},
+        "defaults": {"env": "CubeBagClean-v2", "steps": 256, "seeds": [0], "n_envs": 1},
         "evaluations": {"seen": {"file": "eval.json", "episodes": 2},
                         "newdyn": {"dynamics": "new", "episodes": 3, "deferred": deferred}},
         "cell": [{"name": "c", "methods": ["ppo", "vs"], "evaluations": ["seen", "newdyn"]}],
@@ -68,7 +68,7 @@ def write_run(out: Path, run, checkpoints=(), final: int | None = None, config=N
 
 def write_eval(path: Path, *, steps: int, episodes: int = 2, method: str = "ppo",
                dynamics: str = "seen", seed: int = 0) -> None:
-    meta = {"env_id": "CubeBagClean-v1", "camera_birth": "fixed", "ee_birth": "fixed",
+    meta = {"env_id": "CubeBagClean-v2", "camera_birth": "fixed", "ee_birth": "fixed",
             "dynamics": dynamics, "shape": "train", "method": method, "omega": None,
             "train_seed": seed, "episodes": episodes, "seed_start": 0, "num_timesteps": steps}
     path.write_text(json.dumps({"meta": meta, "summary": {
@@ -181,7 +181,7 @@ def test_a_grown_budget_resumes_a_finished_run_and_redoes_its_evaluations(tmp_pa
 
 def _plan_dict():
     return {
-        "defaults": {"env": "CubeBagClean-v1", "steps": 256, "seeds": [0], "n_envs": 1},
+        "defaults": {"env": "CubeBagClean-v2", "steps": 256, "seeds": [0], "n_envs": 1},
         "evaluations": {"seen": {"file": "eval.json", "episodes": 2},
                         "newdyn": {"dynamics": "new", "episodes": 3, "deferred": True}},
         "cell": [{"name": "c", "methods": ["ppo", "vs"], "evaluations": ["seen", "newdyn"]}],

@@ -16,7 +16,7 @@ PLANS = Path(__file__).resolve().parents[1] / "plans"
 def base_plan() -> dict:
     return {
         "grid": {"retries": 1},
-        "defaults": {"env": "CubeBagClean-v1", "steps": 500, "seeds": [0, 1],
+        "defaults": {"env": "CubeBagClean-v2", "steps": 500, "seeds": [0, 1],
                      "ppo": {"n_steps": 64}, "env_options": {"image_size": 36},
                      "evaluations": ["seen"]},
         "evaluations": {"seen": {"file": "eval.json", "episodes": 5},

@@ -210,7 +210,7 @@ def test_cli_evaluate_scripted_policy(tmp_path, capsys):
     assert main(["evaluate", "--policy", "oracle", "--episodes", "1", "--seed-start", "0",
                  "--out", str(out)]) == 0
     d = json.loads(out.read_text())
-    assert d["meta"]["method"] == "oracle" and d["meta"]["env_id"] == "CubeBagClean-v1"
+    assert d["meta"]["method"] == "oracle" and d["meta"]["env_id"] == "CubeBagClean-v2"
     assert d["meta"]["camera_birth"] == "fixed"
     assert "success rate" in capsys.readouterr().out
 

@@ -211,7 +211,7 @@ def test_config_validation():
     assert TrainConfig(method="ppo", omega=0.5).omega is None
     with pytest.raises(ValueError, match="n_steps"):
         PPOConfig(n_steps=0)
-    cfg = TrainConfig(env_id="CubeBagObst-v1", method="davs", omega=0.5)
+    cfg = TrainConfig(env_id="CubeBagObst-v2", method="davs", omega=0.5)
     assert cfg.env.obstacle and "obstacle" not in cfg.env_kwargs
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ValueError, match="unknown"):

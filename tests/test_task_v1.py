@@ -19,7 +19,7 @@ from davs.probe import T2_DISTANCE, _drive_ee, _open_with_oracle, camera_grid, p
 
 @pytest.fixture(scope="module")
 def clean():
-    env = gym.make("CubeBagClean-v1")
+    env = gym.make("CubeBagClean-v2")
     yield env
     env.close()
 
@@ -33,28 +33,52 @@ def _threshold(cfg):
 
 
 def test_env_specs_one_table():
-    assert ENV_IDS == ("CubeBagClean-v1", "CubeBagObst-v1")
-    assert set(ALL_ENV_IDS) == {"CubeBagClean-v1", "CubeBagObst-v1", "CubeBagClean-v0",
-                                "CubeBagObst-v0"}
+    assert ENV_IDS == ("CubeBagClean-v2", "CubeBagObst-v2")
+    assert set(ALL_ENV_IDS) == {"CubeBagClean-v2", "CubeBagObst-v2", "CubeBagClean-v1",
+                                "CubeBagObst-v1", "CubeBagClean-v0", "CubeBagObst-v0"}
     assert env_spec("CubeBagObst-v1").obstacle and not env_spec("CubeBagClean-v1").obstacle
     assert env_spec("CubeBagObst-v0").version == 0 and env_spec("CubeBagObst-v0").deprecated
-    assert env_id_for(True, 0) == "CubeBagObst-v0" and env_id_for(False) == "CubeBagClean-v1"
+    assert env_spec("CubeBagClean-v1").deprecated and not env_spec("CubeBagClean-v2").deprecated
+    assert env_id_for(True, 0) == "CubeBagObst-v0" and env_id_for(False) == "CubeBagClean-v2"
+    assert env_id_for(True, 1) == "CubeBagObst-v1"
     with pytest.raises(ValueError, match="unknown env id"):
         env_spec("CubeBagClean-v7")
 
 
 def test_v0_is_deprecated_and_keeps_its_task():
-    with pytest.warns(DeprecationWarning, match="CubeBagClean-v1"):
+    with pytest.warns(DeprecationWarning, match="without opening the bag; use CubeBagClean-v2"):
         env = gym.make("CubeBagClean-v0")
     try:
         cfg = env.unwrapped.config
         assert (cfg.task_version, cfg.flap_length, cfg.camera_max_step_deg) == (0, 0.0, 5.0)
         assert cfg.ee_box_high == (1.4, 0.4, 0.4)
+        assert cfg.cube_placement == "drop"
     finally:
         env.close()
     with warnings.catch_warnings():
         warnings.simplefilter("error", DeprecationWarning)
-        gym.make("CubeBagObst-v1").close()
+        gym.make("CubeBagObst-v2").close()
+
+
+def test_v1_is_deprecated_and_keeps_its_drop():
+    with pytest.warns(DeprecationWarning, match="swinging; .* use CubeBagObst-v2"):
+        env = gym.make("CubeBagObst-v1")
+    try:
+        cfg = env.unwrapped.config
+        assert (cfg.task_version, cfg.cube_placement, cfg.flap_length) == (1, "drop", 0.7)
+        # v2 differs from v1 by the reset alone
+        v2 = CubeBagConfig.for_env("CubeBagObst-v2")
+        assert cfg.replace(task_version=2, cube_placement="laid") == v2
+        # v1's reset as released: the drop runs into its 320-step cap on seed 0, v2's is
+        # shorter and ends at rest
+        _, info = env.reset(seed=0)
+        assert info["settle_steps"] == 320
+    finally:
+        env.close()
+    # a v1 run's config written before cube_placement existed reads as the drop
+    old = CubeBagConfig.for_env("CubeBagClean-v1").to_dict()
+    del old["cube_placement"]
+    assert CubeBagConfig.from_dict(old).cube_placement == "drop"
 
 
 def test_config_versions_and_hash():
@@ -82,7 +106,7 @@ def test_train_config_records_version_and_hash():
     d = tc.to_dict()
     assert d["env_version"] == 1 and d["task_hash"] == tc.env.task_hash()
     assert TrainConfig.from_dict(json.loads(json.dumps(d))) == tc
-    with pytest.raises(ValueError, match="task v1 but CubeBagClean-v0 is task v0"):
+    with pytest.raises(ValueError, match="task v2 but CubeBagClean-v0 is task v0"):
         TrainConfig(env_id="CubeBagClean-v0", env=CubeBagConfig())
 
 
@@ -197,7 +221,7 @@ def test_probe_task_cli_rejects_bad_input(capsys):
 @pytest.mark.slow
 def test_probe_task_meets_t1_to_t5_on_three_scenes(tmp_path, capsys):
     out = tmp_path / "probe.json"
-    assert main(["probe-task", "--env", "CubeBagClean-v1", "--episodes", "3",
+    assert main(["probe-task", "--env", "CubeBagClean-v2", "--episodes", "3",
                  "--out", str(out)]) == 0
     s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert s["t1_max_cube_over_threshold"] <= 0.25
@@ -250,12 +274,12 @@ def test_replay_plays_the_recording_then_holds_still():
 def test_stability_check_counts_steps_and_failures():
     from davs.probe import stability_check
 
-    st = stability_check("CubeBagClean-v1", episodes=1, seed=2, actions=4)
+    st = stability_check("CubeBagClean-v2", episodes=1, seed=2, actions=4)
     assert set(st.sim_failures) == {"fixed_camera_fixed_ee", "fixed_camera_random_ee",
                                     "random_camera_fixed_ee", "random_camera_random_ee"}
     assert st.steps == 16 and st.summary()["sim_failures_total"] == 0
     with pytest.raises(ValueError, match="episodes"):
-        stability_check("CubeBagClean-v1", episodes=0)
+        stability_check("CubeBagClean-v2", episodes=0)
     with pytest.raises(ValueError, match="unknown env id"):
         stability_check("CubeBagClean-v9")
 

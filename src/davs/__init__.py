@@ -1,8 +1,7 @@
 """davs: interactive perception with deformable objects (Dynamic Active Vision Space).
 
-Importing the package registers the Gymnasium environments ``CubeBagClean-v1`` and
-``CubeBagObst-v1``, and the deprecated ``CubeBagClean-v0`` and ``CubeBagObst-v0``
-(:mod:`davs.env_specs`).
+Importing the package registers the Gymnasium environments ``CubeBagClean-v2`` and
+``CubeBagObst-v2``, and the deprecated v1 and v0 of both (:mod:`davs.env_specs`).
 """
 
 from __future__ import annotations

@@ -8,11 +8,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["ALL_ENV_IDS", "ENV_IDS", "LATEST_VERSION", "EnvSpec", "SPECS", "env_id_for",
-           "env_spec"]
+__all__ = ["ALL_ENV_IDS", "DEPRECATION_REASONS", "ENV_IDS", "LATEST_VERSION", "EnvSpec",
+           "SPECS", "env_id_for", "env_spec"]
 
 #: the newest task version; older versions stay registered, deprecated
-LATEST_VERSION = 1
+LATEST_VERSION = 2
+
+#: why each older task version is deprecated (``gym.make`` warns with it)
+DEPRECATION_REASONS: dict[int, str] = {
+    0: "its task can be solved without opening the bag",
+    1: ("its reset takes some 28 env steps and starts the episode with the bag still "
+        "swinging; v2 lays the cube in and starts at rest"),
+}
 
 
 @dataclass(frozen=True)
@@ -45,6 +52,8 @@ def _spec(name: str, obstacle: bool, version: int) -> EnvSpec:
 SPECS: dict[str, EnvSpec] = {
     s.env_id: s
     for s in (
+        _spec("CubeBagClean", False, 2),
+        _spec("CubeBagObst", True, 2),
         _spec("CubeBagClean", False, 1),
         _spec("CubeBagObst", True, 1),
         _spec("CubeBagClean", False, 0),

@@ -22,6 +22,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "ee_birth": ("fixed", "random"),
     "dynamics": ("seen", "new"),
     "shape": ("train", "unseen"),
+    "cube_placement": ("laid", "drop"),
 }
 
 
@@ -39,13 +40,13 @@ def _pair(name: str, v: Any) -> tuple[float, float]:
 class CubeBagConfig:
     """Every knob of the bag envs (units: scene units, s, deg).
 
-    The field defaults are task v1's (``CubeBagClean-v1`` / ``CubeBagObst-v1``). Build a
+    The field defaults are task v2's (``CubeBagClean-v2`` / ``CubeBagObst-v2``). Build a
     config with :meth:`for_env` to get the defaults of an env id's task version
-    (:data:`VERSION_DEFAULTS` holds v0's).
+    (:data:`VERSION_DEFAULTS` holds v1's and v0's).
 
     Attributes:
         obstacle: add the circular obstacle (CubeBagObst); set by the env id.
-        task_version: the task version (0 or 1); set by the env id.
+        task_version: the task version (0, 1 or 2); set by the env id.
         flap_length: length of the tote's flap (units), hinged on the near wall's rim and
             lying over the mouth, its handle held by the EE; 0 is v0's tote without flap.
         obstacle_offset: ``(x, y, z)`` of the obstacle disc's centre (world frame, units):
@@ -59,6 +60,12 @@ class CubeBagConfig:
         ee_hold_position: the EE holds its position under a zero action, as a real arm's
             position controller does (v1); v0's EE is a pure velocity controller, under which
             a loaded handle drifts.
+        cube_placement: how a reset puts the cube in the bag. ``"laid"`` (v2): on the
+            bottom of the settled bag (cached per process), then cube, cloth and EE settle
+            by kinetic damping until the cube is at rest, typically 100-150 physics steps.
+            ``"drop"`` (v0, v1): dropped from 0.1-0.4 units above the rim with its contacts
+            off until it is low in the bag, settling for at most 320 physics steps; the
+            episode then starts with the bag still swinging.
         camera_birth: ``"fixed"`` (the side pose ``camera_fixed_deg``, cube hidden) or
             ``"random"`` (uniform pitch/yaw within the limits, redrawn if already solved).
         ee_birth: ``"fixed"`` (the handle's rest pose plus ``ee_fixed_offset``, by default
@@ -95,11 +102,12 @@ class CubeBagConfig:
     """
 
     obstacle: bool = False
-    task_version: int = 1
+    task_version: int = 2
     flap_length: float = 0.7
     obstacle_offset: tuple[float, float, float] = (0.0, -0.35, 0.6)
     focus_offset: tuple[float, float, float] = (-0.35, 0.0, 0.0)
     ee_hold_position: bool = True
+    cube_placement: str = "laid"
     camera_birth: str = "fixed"
     ee_birth: str = "fixed"
     dynamics: str = "seen"
@@ -283,11 +291,14 @@ class CubeBagConfig:
         return dataclasses.replace(self, **changes)
 
 
-#: per task version, the values that differ from the field defaults (task v1's)
+#: per task version, the values that differ from the field defaults (task v2's)
 VERSION_DEFAULTS: dict[int, dict[str, Any]] = {
-    1: {},
+    2: {},
+    # v1: v2's task with the cube dropped in at reset.
+    1: {"cube_placement": "drop"},
     # v0: the tote without flap, a 5-degree camera step and the smaller EE boxes.
     0: {
+        "cube_placement": "drop",
         "flap_length": 0.0,
         "obstacle_offset": (0.0, 0.0, 0.6),
         "focus_offset": (0.0, 0.0, 0.0),

@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from davs import perception
-from davs.env_specs import env_id_for, env_spec
+from davs.env_specs import DEPRECATION_REASONS, env_id_for, env_spec
 from davs.envs import spaces as env_spaces
 from davs.envs.action import check_action
 from davs.envs.camera import SphereCamera
@@ -36,8 +36,8 @@ from davs.sim.bag_mesh import (
 )
 from davs.sim.scene import BagScene, SceneParams, SimFailure
 
-__all__ = ["CubeBagCleanEnv", "CubeBagCleanV0Env", "CubeBagEnv", "CubeBagObstEnv",
-           "CubeBagObstV0Env"]
+__all__ = ["CubeBagCleanEnv", "CubeBagCleanV0Env", "CubeBagCleanV1Env", "CubeBagEnv",
+           "CubeBagObstEnv", "CubeBagObstV0Env", "CubeBagObstV1Env"]
 
 log = logging.getLogger(__name__)
 
@@ -85,15 +85,15 @@ class CubeBagEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     #: the registered id this class implements (:mod:`davs.env_specs`)
-    ENV_ID = "CubeBagClean-v1"
+    ENV_ID = "CubeBagClean-v2"
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}; choose one of [None, 'rgb_array']")
         spec = env_spec(self.ENV_ID)
         if spec.deprecated:
-            msg = (f"{self.ENV_ID} is deprecated: its task can be solved without opening the "
-                   f"bag; use {env_id_for(spec.obstacle)} (see the task sheet's version history)")
+            msg = (f"{self.ENV_ID} is deprecated: {DEPRECATION_REASONS[spec.version]}; use "
+                   f"{env_id_for(spec.obstacle)} (see the task sheet's version history)")
             warnings.warn(msg, DeprecationWarning, stacklevel=2)
             log.warning(msg)
         self.config = CubeBagConfig.for_env(self.ENV_ID, **kwargs)
@@ -170,7 +170,7 @@ class CubeBagEnv(gym.Env):
         ee_target = rest_handle + offset
 
         self._ee_rest = rest_handle.copy()
-        if cfg.task_version == 0:
+        if cfg.cube_placement == "drop":
             nodes, n = self._drop_cube(mesh, params, low, high, cube_xy, cube_h, cube_yaw,
                                        ee_target)
         else:
@@ -190,7 +190,8 @@ class CubeBagEnv(gym.Env):
     def _place_cube(self, mesh: BagMesh, params: SceneParams, low: np.ndarray,
                     high: np.ndarray, cube_xy: np.ndarray, cube_yaw: float,
                     rest_handle: np.ndarray, ee_target: np.ndarray) -> tuple[np.ndarray, int]:
-        """The v1 scene: a settled empty bag, the cube laid on its bottom, settled together.
+        """``cube_placement="laid"`` (v2): a settled empty bag, the cube laid on its bottom,
+        settled together.
 
         Args:
             mesh, params, low, high: as for :meth:`BagScene.load` (world frame).
@@ -230,7 +231,8 @@ class CubeBagEnv(gym.Env):
     def _drop_cube(self, mesh: BagMesh, params: SceneParams, low: np.ndarray,
                    high: np.ndarray, cube_xy: np.ndarray, cube_h: float, cube_yaw: float,
                    ee_target: np.ndarray) -> tuple[np.ndarray, int]:
-        """The v0 scene, kept as it was released: the cube dropped from above the rim.
+        """``cube_placement="drop"`` (v0, v1), as released: the cube dropped from above the
+        rim.
 
         The cube passes the (pinched) opening without contact, as if it had been dropped
         into an open bag; contact is enabled once its centre is below 35 % of the mesh's
@@ -602,7 +604,7 @@ class CubeBagEnv(gym.Env):
 
 
 class CubeBagCleanEnv(CubeBagEnv):
-    """CubeBagClean-v1: lift a tote's flap and pull its mouth open with one arm, find the cube
+    """CubeBagClean-v2: lift a tote's flap and pull its mouth open with one arm, find the cube
     inside with a camera on the other.
 
     **Scene.** A mass-spring tote (2 x 1 x 1 units at the bottom; its mouth a slit, the rim
@@ -613,8 +615,10 @@ class CubeBagCleanEnv(CubeBagEnv):
     one. At rest the flap covers the mouth and, being taut, draws the near rim towards the
     far one: the cube is hidden from every camera pose. Lifting the flap's handle towards
     the camera (+x) and up, over the near wall, uncovers the mouth and pulls it open
-    (about 1.6 units of travel, some 50 actions). A cube (0.28 units) is dropped into the bag
-    at reset. The camera lives on the sphere of radius ``sphere_radius`` (3) around V0,
+    (about 1.6 units of travel, some 50 actions). A cube (0.28 units) lies on the bag's
+    bottom: at reset it is laid there on the settled bag and the scene settles by kinetic
+    damping, so that the episode starts at rest (the cube moves at most 0.005 units over
+    three zero actions). The camera lives on the sphere of radius ``sphere_radius`` (3) around V0,
     looking at V0; V0 is the centre of the settled bag's bottom moved ``focus_offset`` (0.35
     units) towards the pinned handle, so that the views into the opened mouth form a band
     below the top of the sphere whose place depends on how the flap was lifted.
@@ -660,7 +664,7 @@ class CubeBagCleanEnv(CubeBagEnv):
     in the offsets ``ee_random_low..ee_random_high`` ((-0.2, -0.25, -0.3) .. (0.6, 0.25,
     0.3)) around it, where the flap still covers the mouth. ``dynamics="seen"|"new"``,
     ``shape="train"|"unseen"`` (the 36 held-out totes, each with the flap),
-    ``bag_mesh=PATH``. Every draw (shape, dynamics, cube drop, births) comes from the
+    ``bag_mesh=PATH``. Every draw (shape, dynamics, cube place, births) comes from the
     ``reset`` seed.
 
     **Reward** (paper Eq. 6), terms in ``info["reward_terms"]``, summing to the reward:
@@ -677,6 +681,14 @@ class CubeBagCleanEnv(CubeBagEnv):
 
     **Version history.**
 
+    * v2: the reset lays the cube on the bottom of the settled bag (its empty shape cached
+      per process) and settles cube, cloth and EE by kinetic damping, so that the episode
+      starts at rest (``cube_placement="laid"``); v1 dropped the cube in from above the
+      rim and started the episode after at most 320 physics steps with the bag still
+      swinging (the cube moved 0.008-0.024 units over the first three zero actions). Reset
+      335 -> ~180 ms. Why a new version: the committed v1 checkpoints' evaluations moved
+      outside their 95 % intervals on the new scenes (``README.md``, Benchmarks). Everything
+      else, and every draw from the seed, is v1's.
     * v1: the tote gets the flap, and the EE holds the flap's handle instead of the near
       wall's; camera step 5 -> 2 deg; EE box and random EE birth box widened for the flap;
       the obstacle disc moves 0.35 units off the bag's axis (CubeBagObst). Measured by
@@ -689,14 +701,14 @@ class CubeBagCleanEnv(CubeBagEnv):
       open-loop solution under random births (the blind replay of the oracle's actions,
       property T6), which ended at the top of the sphere where a mouth that faces up is
       always seen.
-    * v0: initial release (deprecated; ``gym.make`` warns).
+    * v0: initial release (deprecated; ``gym.make`` warns, as for v1).
     """
 
-    ENV_ID = "CubeBagClean-v1"
+    ENV_ID = "CubeBagClean-v2"
 
 
 class CubeBagObstEnv(CubeBagEnv):
-    """CubeBagObst-v1: CubeBagClean-v1 plus a circular obstacle above the bag.
+    """CubeBagObst-v2: CubeBagClean-v2 plus a circular obstacle above the bag.
 
     A static grey disc of radius ``SceneParams.obstacle_radius`` (0.45 units) and thickness
     0.04, centred ``obstacle_offset`` = (0, -0.35, 0.6) units from the rim's centre at rest
@@ -705,10 +717,25 @@ class CubeBagObstEnv(CubeBagEnv):
     Everything else (actions, observations, births, reward, success) is as in
     :class:`CubeBagCleanEnv`, whose task sheet applies.
 
-    **Version history.** v1: as CubeBagClean-v1, and the disc moves off the axis (on the
-    flap tote a centred disc hid every grid pose from the cube). v0: initial release,
-    disc centred (deprecated).
+    **Version history.** v2: as CubeBagClean-v2 (the cube laid in at reset). v1: as
+    CubeBagClean-v1, and the disc moves off the axis (on the flap tote a centred disc hid
+    every grid pose from the cube). v0: initial release, disc centred. v1 and v0 are
+    deprecated.
     """
+
+    ENV_ID = "CubeBagObst-v2"
+
+
+class CubeBagCleanV1Env(CubeBagCleanEnv):
+    """CubeBagClean-v1 (deprecated): the cube dropped in at reset; see
+    :class:`CubeBagCleanEnv`."""
+
+    ENV_ID = "CubeBagClean-v1"
+
+
+class CubeBagObstV1Env(CubeBagObstEnv):
+    """CubeBagObst-v1 (deprecated): the cube dropped in at reset; see
+    :class:`CubeBagObstEnv`."""
 
     ENV_ID = "CubeBagObst-v1"
 

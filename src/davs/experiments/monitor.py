@@ -272,6 +272,37 @@ class TimingCallback(BaseCallback):
         self.steps = self.model.num_timesteps - self._steps0
 
 
+class LearnerThreadsCallback(BaseCallback):
+    """Torch threads of the learner: one while the workers collect a rollout, ``update``
+    during the PPO update.
+
+    In synchronous PPO the workers wait for actions while the learner updates, so their
+    cores are free then; while they step, a second learner thread would only take a core
+    from a worker.
+    """
+
+    def __init__(self, update: int) -> None:
+        super().__init__()
+        self.update = max(1, int(update))
+
+    def _set(self, n: int) -> None:
+        import torch
+
+        torch.set_num_threads(n)
+
+    def _on_rollout_start(self) -> None:
+        self._set(1)
+
+    def _on_rollout_end(self) -> None:
+        self._set(self.update)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        self._set(1)
+
+
 class ProgressCallback(BaseCallback):
     """A tqdm progress bar over the run's step budget with steps/s and the recent success
     rate (to stderr; only when the caller asks, i.e. the CLI)."""

@@ -33,6 +33,7 @@ import functools
 import json
 import logging
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,6 +57,7 @@ from davs.experiments.monitor import (
     BudgetReached,
     CheckpointCallback,
     EpisodeBudgetCallback,
+    LearnerThreadsCallback,
     MonitorCallback,
     ProgressCallback,
     StopFlag,
@@ -134,20 +136,51 @@ class TrainResult:
 
 
 def _worker_env(env_id: str, env_kwargs: dict[str, Any], method: str, omega: float | None,
-                gamma: float, in_subprocess: bool):
-    """Env factory run inside each worker: one torch thread; Ctrl-C and SIGTERM are left to
-    the learner, which stops the run at a rollout boundary and then closes the workers."""
+                gamma: float, in_subprocess: bool, index: int = 0):
+    """Env factory run inside each worker: one torch and one BLAS thread, pinned to a core
+    (worker ``index`` to the ``index``-th usable core, round robin); Ctrl-C and SIGTERM are
+    left to the learner, which stops the run at a rollout boundary and then closes the
+    workers."""
     if in_subprocess:
         import signal
 
         import torch
+        from threadpoolctl import threadpool_limits
 
         torch.set_num_threads(1)
+        # numpy's OpenBLAS starts a thread per core whose spin-waits after each call take
+        # CPU from the other worker (2 % of a single env's profile); one worker, one thread.
+        threadpool_limits(1, user_api="blas")
+        _pin_to_core(index)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
     from davs.methods.wrappers import make_env
 
     return make_env(env_id, env_kwargs, method, omega, gamma)
+
+
+def _usable_cores() -> list[int]:
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux: no affinity API
+        return list(range(os.cpu_count() or 1))
+
+
+def _pin_to_core(index: int) -> None:
+    """Pin this process to one usable core (round robin by ``index``).
+
+    Measured on the 2-core machine: two env processes left to the scheduler ran at 96.8 and
+    83.3 steps/s side by side, pinned to one core each at 94.8 and 96.9 (README,
+    Benchmarks). No-op where the affinity API is missing.
+    """
+    cores = _usable_cores()
+    if hasattr(os, "sched_setaffinity") and len(cores) > 1:
+        os.sched_setaffinity(0, {cores[index % len(cores)]})
+
+
+def update_threads() -> int:
+    """Torch threads of the PPO update: the cores this process may use, at most 2."""
+    return max(1, min(2, len(_usable_cores())))
 
 
 def make_vec_env(cfg: TrainConfig, n_envs: int | None = None):
@@ -157,7 +190,7 @@ def make_vec_env(cfg: TrainConfig, n_envs: int | None = None):
     n = cfg.n_envs if n_envs is None else n_envs
     sub = n > 1
     fns = [functools.partial(_worker_env, cfg.env_id, cfg.env_kwargs, cfg.method, cfg.omega,
-                             cfg.ppo.gamma, sub) for _ in range(n)]
+                             cfg.ppo.gamma, sub, i) for i in range(n)]
     if sub:
         return SubprocVecEnv(fns, start_method="forkserver")
     return DummyVecEnv(fns)
@@ -493,7 +526,9 @@ def _learn(cfg: TrainConfig, model, run_dir: Path, wall_offset: float, episode_o
     timing = TimingCallback()
     budget = ([] if hooks.episode_budget is None
               else [EpisodeBudgetCallback(monitor, hooks.episode_budget)])
-    callbacks = [monitor, *budget, *hooks.callbacks, ckpt, timing, *hooks.late_callbacks]
+    threads = LearnerThreadsCallback(update_threads())
+    callbacks = [monitor, *budget, *hooks.callbacks, ckpt, timing, threads,
+                 *hooks.late_callbacks]
     if progress:
         callbacks.append(ProgressCallback(cfg.total_steps, monitor))
     remaining = cfg.total_steps - model.num_timesteps

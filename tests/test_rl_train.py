@@ -376,3 +376,51 @@ def test_a_stop_flag_over_one_that_caught_a_signal_starts_requested():
     finally:
         early.uninstall()
     assert signal.getsignal(signal.SIGTERM) == before
+
+
+def _worker_setup(index: int):
+    """In a fresh process: build a worker env as SubprocVecEnv does, report its settings."""
+    import torch
+    from threadpoolctl import threadpool_info
+
+    from davs.experiments.train import _worker_env
+
+    env = _worker_env("CubeBagClean-v2", {}, "ppo", None, 0.99, True, index)
+    blas = sorted({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
+    env.close()
+    return sorted(os.sched_getaffinity(0)), blas, torch.get_num_threads()
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="Linux affinity API")
+def test_workers_are_pinned_round_robin_with_one_blas_and_one_torch_thread():
+    import multiprocessing as mp
+
+    cores = sorted(os.sched_getaffinity(0))
+    # a fresh process per worker index, as SubprocVecEnv starts them
+    with mp.get_context("spawn").Pool(1, maxtasksperchild=1) as pool:
+        got = [pool.apply(_worker_setup, (i,)) for i in range(3)]
+    for i, (affinity, blas, torch_threads) in enumerate(got):
+        want = [cores[i % len(cores)]] if len(cores) > 1 else cores
+        assert affinity == want, (i, affinity, want)
+        assert blas in ([1], [])  # one BLAS thread (or no BLAS library found)
+        assert torch_threads == 1
+
+
+def test_learner_threads_callback_uses_more_threads_only_for_the_update():
+    import torch
+
+    from davs.experiments.monitor import LearnerThreadsCallback
+
+    before = torch.get_num_threads()
+    cb = LearnerThreadsCallback(update=2)
+    try:
+        cb._on_rollout_end()
+        assert torch.get_num_threads() == 2
+        cb._on_rollout_start()
+        assert torch.get_num_threads() == 1
+        cb._on_rollout_end()
+        cb._on_training_end()
+        assert torch.get_num_threads() == 1
+        assert LearnerThreadsCallback(update=0).update == 1
+    finally:
+        torch.set_num_threads(before)

@@ -2,8 +2,9 @@
 
 :func:`train` runs one run directory (layout in :mod:`davs.experiments.checkpoint`):
 
-* envs: ``n_envs`` workers (``SubprocVecEnv``, one torch thread each; ``n_envs = 1`` runs
-  in-process with ``DummyVecEnv``), each :func:`davs.methods.wrappers.make_env` for the method;
+* envs: ``n_envs`` workers (``SubprocVecEnv``, each with one torch and one BLAS thread and
+  pinned to a core, round robin; ``n_envs = 1`` runs in-process with ``DummyVecEnv``), each
+  :func:`davs.methods.wrappers.make_env` for the method;
   the workers' first scenes are seeded ``seed + i`` (PPO's seeding), later ones follow each
   env's own generator;
 * ``VecNormalize`` on the vector observation keys only (the image goes raw to the CNN) and on
@@ -11,8 +12,10 @@
 * policy: ``MultiInputPolicy``: SB3's ``CombinedExtractor`` runs the Nature CNN (Mnih et al.
   2015) on the ``(2, H, W)`` uint8 depth+heatmap image and concatenates the vector keys, then
   separate ``net_arch`` MLP heads for policy and value;
-* callbacks: monitor CSV + TensorBoard, periodic checkpoints, timing, optional progress bar,
-  a stop flag for SIGTERM/SIGINT (a checkpoint is saved before returning).
+* callbacks: monitor CSV + TensorBoard, periodic checkpoints, timing, the learner's torch
+  threads (one while the workers step, :func:`update_threads` during the PPO update, when the
+  workers wait), optional progress bar, a stop flag for SIGTERM/SIGINT (a checkpoint is
+  saved before returning).
 
 ``resume=True`` continues from the newest checkpoint (``reset_num_timesteps=False``, the
 monitor CSV truncated to that step and appended to). ``init_from`` starts a new run from

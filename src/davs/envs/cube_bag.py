@@ -44,9 +44,9 @@ log = logging.getLogger(__name__)
 # Reset: physics steps per settling chunk, and limits of the settling phase.
 _SETTLE_CHUNK = 5
 _SETTLE_MAX_STEPS = 320
-#: v0's drop: the cube's speed (units/s, downwards) at release and the fewest settling steps
-_V0_DROP_SPEED = 3.0
-_V0_SETTLE_MIN_STEPS = 120
+#: the drop (v0, v1): the cube's speed (units/s, downwards) at release, fewest settling steps
+_DROP_SPEED = 3.0
+_DROP_SETTLE_MIN_STEPS = 120
 #: physics steps of the empty bag's settling (once per tote and dynamics, then cached)
 _EMPTY_STEPS = 400
 #: largest motion of the cube (units per chunk) that counts as rest
@@ -246,7 +246,7 @@ class CubeBagEnv(gym.Env):
         rim_z = params.bag_base_z + float(mesh.vertices[mesh.rim, 2].mean())
         sc.spawn_cube(np.array([cube_xy[0], cube_xy[1], rim_z + cube_h]), cube_yaw)
         sc.set_cube_collisions(False)
-        sc.set_cube_velocity(np.array([0.0, 0.0, -_V0_DROP_SPEED]))
+        sc.set_cube_velocity(np.array([0.0, 0.0, -_DROP_SPEED]))
         n, colliding = 0, False
         while n < _SETTLE_MAX_STEPS:
             ee = sc.ee_world()
@@ -260,7 +260,7 @@ class CubeBagEnv(gym.Env):
                 sc.set_cube_collisions(True)
                 colliding = True
             if (
-                n >= _V0_SETTLE_MIN_STEPS
+                n >= _DROP_SETTLE_MIN_STEPS
                 and colliding
                 and np.linalg.norm(sc.cube_velocity()) < 0.15
                 and np.linalg.norm(ee_target - ee) < 0.02

@@ -139,7 +139,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     add_verbose(d)
     d.set_defaults(func=_demo)
 
-    pt = sub.add_parser("probe-task", help="measure the task properties T1-T6 (task v1)")
+    pt = sub.add_parser("probe-task", help="measure the task properties T1-T6 (tasks v1, v2)")
     pt.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
     pt.add_argument("--episodes", type=int_at_least(1), default=20, help="scenes per property")
     pt.add_argument("--seed", "--seed-start", dest="seed", type=int_at_least(0), default=0,

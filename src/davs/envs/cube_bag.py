@@ -239,7 +239,6 @@ class CubeBagEnv(gym.Env):
         height (handles included) above the bag's base. Arguments as for
         :meth:`_place_cube`, plus ``cube_h``, the drop height above the rim (units).
         """
-        cfg = self.config
         sc = self._scene
         sc.load(mesh, params, low, high)
         height = float(np.ptp(mesh.vertices[:, 2]))
@@ -249,9 +248,7 @@ class CubeBagEnv(gym.Env):
         sc.set_cube_velocity(np.array([0.0, 0.0, -_DROP_SPEED]))
         n, colliding = 0, False
         while n < _SETTLE_MAX_STEPS:
-            ee = sc.ee_world()
-            v = np.clip((ee_target - ee) * 10.0, -cfg.ee_max_speed, cfg.ee_max_speed)
-            sc.step(v, n_steps=_SETTLE_CHUNK)
+            ee = self._settle_chunk(ee_target)
             n += _SETTLE_CHUNK
             cube = sc.cube_world()
             if not colliding and cube[2] < params.bag_base_z + 0.35 * height:
@@ -270,6 +267,16 @@ class CubeBagEnv(gym.Env):
             raise SimFailure("cube did not fall into the bag during reset")
         return sc.bag_nodes_world(), n
 
+    def _settle_chunk(self, ee_target: np.ndarray) -> np.ndarray:
+        """``_SETTLE_CHUNK`` physics steps with the EE steered towards ``ee_target``
+        ``(3,)`` (world frame); returns the EE position ``(3,)`` from before them."""
+        cfg = self.config
+        sc = self._scene
+        ee = sc.ee_world()
+        v = np.clip((ee_target - ee) * 10.0, -cfg.ee_max_speed, cfg.ee_max_speed)
+        sc.step(v, n_steps=_SETTLE_CHUNK)
+        return ee
+
     def _relax(self, ee_target: np.ndarray, max_steps: int) -> tuple[np.ndarray, int]:
         """Settle the scene by dynamic relaxation while the EE goes to ``ee_target`` (3,).
 
@@ -285,16 +292,13 @@ class CubeBagEnv(gym.Env):
         Returns:
             ``(nodes_world, steps)``: ``(V, 3)`` cloth nodes at the end, physics steps run.
         """
-        cfg = self.config
         sc = self._scene
         has_cube = sc.cube_id >= 0
         nodes = sc.bag_nodes_world()
         cube = sc.cube_world() if has_cube else np.zeros(3)
         n, ke_prev, stops = 0, 0.0, 0
         while n < max_steps:
-            ee = sc.ee_world()
-            v = np.clip((ee_target - ee) * 10.0, -cfg.ee_max_speed, cfg.ee_max_speed)
-            sc.step(v, n_steps=_SETTLE_CHUNK)
+            self._settle_chunk(ee_target)
             n += _SETTLE_CHUNK
             new_nodes = sc.bag_nodes_world()
             if has_cube:

@@ -16,7 +16,7 @@ the place (``cell 'x', method 'davs'``) and the key. Its tables::
     keep_checkpoints = 3
     ppo = { n_steps = 256 }     # PPOConfig fields
     env_options = { image_size = 64 }   # CubeBagConfig fields (not births, obstacle, version)
-    env = "CubeBagClean-v1"     # the env id (default for cells)
+    env = "CubeBagClean-v2"     # the env id (default for cells)
     evaluations = ["seen"]      # evaluation names (default for cells)
 
     [evaluations.seen]          # one table per evaluation kind
@@ -28,7 +28,7 @@ the place (``cell 'x', method 'davs'``) and the key. Its tables::
 
     [[cell]]                    # one table per cell: DIR/<name>/<run>_seed<k>/
     name = "clean_fixcam_fixee"
-    env = "CubeBagClean-v1"
+    env = "CubeBagClean-v2"
     camera_birth = "fixed"
     ee_birth = "fixed"
     methods = [{ method = "ppo" }, { method = "davs", omega = 0.5, name = "davs_w0.5" }]

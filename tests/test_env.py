@@ -412,3 +412,25 @@ def test_spaces_are_one_definition_with_the_documented_layout():
         assert env.observation_space == obs and env.action_space == act
     finally:
         env.close()
+
+
+def test_a_blown_up_empty_bag_is_not_cached(monkeypatch):
+    from davs.envs import cube_bag
+
+    cube_bag._SETTLED.clear()
+    env = make()
+    real = cube_bag.CubeBagEnv._relax
+
+    def blown_up(self, ee_target, max_steps):
+        nodes, n = real(self, ee_target, max_steps)
+        if self._scene.cube_id < 0:  # the empty bag's settling
+            nodes = nodes * 3.0  # every edge stretched 3x
+        return nodes, n
+
+    monkeypatch.setattr(cube_bag.CubeBagEnv, "_relax", blown_up)
+    with pytest.raises(RuntimeError, match="could not build a valid scene: cloth edge stretch"):
+        env.reset(seed=0)
+    assert cube_bag._SETTLED == {}
+    monkeypatch.setattr(cube_bag.CubeBagEnv, "_relax", real)
+    env.reset(seed=0)
+    assert len(cube_bag._SETTLED) == 1

@@ -212,6 +212,9 @@ class CubeBagEnv(gym.Env):
         if rest_nodes is None:
             sc.load(mesh, params, low, high)
             rest_nodes, _ = self._relax(rest_handle, _EMPTY_STEPS)
+            # A blown-up empty bag must not be cached: every later reset would start from it.
+            sc.check(rest_nodes, self.config.max_stretch, bag_box_margin=0.0)
+            rest_nodes.setflags(write=False)
             _SETTLED[key] = rest_nodes
             while len(_SETTLED) > _SETTLED_MAX:
                 _SETTLED.pop(next(iter(_SETTLED)))

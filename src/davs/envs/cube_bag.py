@@ -297,33 +297,30 @@ class CubeBagEnv(gym.Env):
         """
         sc = self._scene
         has_cube = sc.cube_id >= 0
-        nodes = sc.bag_nodes_world()
-        cube = sc.cube_world() if has_cube else np.zeros(3)
+        # With a cube only the cube is tracked; the cloth is read once, at the end.
+        prev = sc.cube_world() if has_cube else sc.bag_nodes_world()
         n, ke_prev, stops = 0, 0.0, 0
         while n < max_steps:
             self._settle_chunk(ee_target)
             n += _SETTLE_CHUNK
-            new_nodes = sc.bag_nodes_world()
+            now = sc.cube_world() if has_cube else sc.bag_nodes_world()
+            d = now - prev
+            prev = now
             if has_cube:
-                new_cube = sc.cube_world()
-                moved = float(np.linalg.norm(new_cube - cube))
-                cube = new_cube
+                moved = float(np.linalg.norm(d))
                 if (stops > 0 and moved < _REST_TOLERANCE
                         and np.linalg.norm(ee_target - sc.ee_world()) < 0.02):
-                    nodes = new_nodes
                     break
                 ke = moved * moved
             else:
-                d = new_nodes - nodes
                 ke = float(np.einsum("ij,ij->", d, d))
-            nodes = new_nodes
             if ke < ke_prev:
                 sc.stop_motion()
                 stops += 1
                 ke = 0.0
             ke_prev = ke
         sc.stop_motion()
-        return nodes, n
+        return sc.bag_nodes_world(), n
 
     # ------------------------------------------------------------------ observation
     def _observe(self, nodes: np.ndarray | None = None) -> _Frame:

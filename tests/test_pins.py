@@ -8,6 +8,8 @@ return. Each test below fails on one of them.
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -101,6 +103,25 @@ def test_run_episode_returns_undiscounted_and_discounted_sums():
     assert ep.length == 3 and ep.success
     assert ep.reward == 6.0
     assert ep.discounted_return == pytest.approx(1 + 0.5 * 2 + 0.25 * 3)
+
+
+def test_methods_import_nothing_from_experiments():
+    # methods sit below experiments: the rules they share live in davs.methods.rules
+    code = ("import sys; import davs.methods.wrappers, davs.methods.servo, "
+            "davs.methods.scripted, davs.methods.rules; "
+            "print(sorted(m for m in sys.modules if m.startswith('davs.experiments')))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_the_rules_have_one_home():
+    from davs.experiments import config
+    from davs.methods import rules, wrappers
+
+    assert config.check_method is rules.check_method is wrappers.check_method
+    assert config.check_omega is rules.check_omega is wrappers.check_omega
+    assert config.METHODS is rules.METHODS
 
 
 @pytest.mark.parametrize("name,home", [("wrappers", "methods"), ("servo", "methods"),

@@ -17,6 +17,7 @@ from typing import Any
 from davs import __version__
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS, env_spec
 from davs.envs.config import CubeBagConfig
+from davs.methods.rules import METHODS, check_method, check_omega
 
 __all__ = [
     "METHODS",
@@ -28,28 +29,8 @@ __all__ = [
     "method_label",
 ]
 
-#: methods trained with PPO (paper Sec. "Baseline Methods" and Alg. 1)
-METHODS: tuple[str, ...] = ("ppo", "davs", "vs", "static")
 #: scripted policies of :mod:`davs.methods.scripted`, evaluated through the same command
 SCRIPTED_POLICIES: tuple[str, ...] = ("oracle", "random")
-
-
-def check_method(method: str) -> str:
-    """Return ``method`` if it is one of :data:`METHODS`, else raise ``ValueError``."""
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
-    return method
-
-
-def check_omega(omega: float) -> float:
-    """Return ``float(omega)`` if it lies in [0, 1] (the paper's sector parameter)."""
-    try:
-        w = float(omega)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"omega must be a number in [0, 1], got {omega!r}") from exc
-    if not (0.0 <= w <= 1.0):  # also rejects NaN
-        raise ValueError(f"omega must be in [0, 1], got {omega!r}")
-    return w
 
 
 def method_label(method: str, omega: float | None) -> str:

@@ -64,9 +64,9 @@ import numpy as np
 from gymnasium import spaces
 
 from davs.envs.action import check_action
-from davs.experiments.config import check_method, check_omega
 from davs.geometry import sphere
 from davs.geometry.davs import Davs, build_davs
+from davs.methods.rules import check_method, check_omega
 
 __all__ = [
     "DAVS_OBS_DIM",

@@ -7,9 +7,12 @@ return. Each test below fails on one of them.
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import subprocess
 import sys
+import tomllib
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -124,14 +127,11 @@ def test_the_rules_have_one_home():
     assert config.METHODS is rules.METHODS
 
 
-@pytest.mark.parametrize("name,home", [("wrappers", "methods"), ("servo", "methods"),
-                                       ("scripted", "methods"), ("config", "experiments"),
-                                       ("train", "experiments"), ("checkpoint", "experiments"),
-                                       ("monitor", "experiments"), ("evaluate", "experiments"),
-                                       ("report", "experiments"), ("record", "experiments")])
-def test_old_agents_paths_are_the_new_modules(name, home):
-    import importlib
+def test_the_davs_agents_aliases_are_gone():
+    # kept for one version (0.2.0), removed in 0.3.0
+    assert importlib.util.find_spec("davs.agents") is None
 
-    old = importlib.import_module(f"davs.agents.{name}")
-    new = importlib.import_module(f"davs.{home}.{name}")
-    assert old is new
+
+def test_package_version_is_pyprojects():
+    with open(Path(__file__).resolve().parents[1] / "pyproject.toml", "rb") as fh:
+        assert tomllib.load(fh)["project"]["version"] == davs.__version__

@@ -10,7 +10,7 @@ from gymnasium.envs.registration import register, registry
 
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS, SPECS
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 for _spec in SPECS.values():
     if _spec.env_id not in registry:

@@ -1,4 +1,4 @@
-"""Measure a bag task's structure: the properties T1-T6 of task v1 (``davs probe-task``).
+"""Measure a bag task's structure: T1-T6 of task v1 and L1-L4 of task v3 (``davs probe-task``).
 
 Each property is measured on scenes seeded ``seed .. seed + episodes - 1`` with the env's
 fixed births unless stated. The camera *grid* is 12 pitches x 7 yaws spanning the camera
@@ -31,6 +31,55 @@ env's camera. ``threshold`` is the success threshold in pixels
   ``t6_best_pose_spread_deg`` is the RMS geodesic distance of those poses from their mean
   direction.
 
+The properties L1-L4 of task v3 (issue 19) measure whether Eq. 6's shaping is a ladder.
+``Phi`` is the potential whose differences the shaping pays
+(:func:`davs.envs.reward.potential`, read here by :func:`phi_from_info` and
+:func:`phi_from_view`); rises, plateaus, first rise and drawdown are those of
+:mod:`davs.ladder`, with ``delta = 1 %`` of ``shaping_rigid + shaping_ring``
+(``ladder_delta``). A trace holds Phi at its start, then after each action, and ends
+*before* its end event (success, opened), which closes the last plateau as a rise would;
+the end event's state only confirms a rise on the action before it (:mod:`davs.ladder`).
+``per_scene``'s ``l2_phi`` and ``l3_phi`` keep that state as their last value.
+
+* **L1, the ring condition is not met at birth:** from T1's resets (EE at its fixed birth,
+  the rest pose), the rim fraction seen from the fixed camera birth over
+  ``success_ring_fraction``, most over the scenes (``l1_birth_ring_over_threshold``; v3
+  asks <= 0.5), and the most rim fraction over the grid, over the same threshold
+  (``l1_max_ring_at_rest_over_threshold``).
+* **L2, a ladder for both arms together:** Phi along T5's oracle episodes (fixed births),
+  the successful ones, from the reset to the action before success (the success step is
+  out: its state is the end event). The median and max over episodes of the longest
+  plateau (``l2_median_longest_plateau``, ``l2_max_longest_plateau``; v3: <= 8, <= 15),
+  the latest first rise (``l2_max_first_rise``; <= 5) and the largest drawdown
+  (``l2_max_drawdown``; <= 0.5).
+* **L3, a ladder for the actor alone:** per scene, the camera flies at full step to the
+  oracle's look pose (``look_pitch_yaw_deg``, camera-only actions, the EE held at rest),
+  then the oracle's EE opens the bag with the camera held there; Phi is read at that pose
+  (``info``) from the camera's arrival to the action before the oracle counts the bag as
+  opened (``OraclePolicy.opened``), or before success if that comes first. Scenes that do
+  neither within :data:`_MAX_MOVE_ACTIONS` actions are left out. The same four numbers with
+  the prefix ``l3_``.
+* **L4, no gradient away from opening:** the EE driven to :data:`L4_DISTANCE` units from
+  its rest pose in each of T2's 14 directions and held :data:`HOLD_ACTIONS` actions (as
+  T2, one reset per direction); per direction the highest Phi over the grid; the rest
+  pose's from T1's grid right after the reset (the laid-cube reset of v2 on starts at
+  rest, so it gets no hold). The *opening direction* runs from the rest pose to the oracle's EE
+  at success in that scene's T5 episode, or, where that episode fails, to the oracle's
+  opening target (``ee_rest_world + open_offset``). The scene passes when the best
+  direction lies within 60 deg of it and beats the rest pose and every direction outside
+  that cone by ``>= 2 delta`` (:func:`davs.ladder.direction_verdict`; a tie fails); a scene
+  with a simulation failure in any direction fails. The fraction of scenes that pass
+  (``l4_fraction_towards_opening``; v3: >= 0.8) and the median margin, the best Phi
+  inside the cone minus the highest of the rest pose's and those outside
+  (``l4_median_margin``, over the scenes without a simulation failure).
+
+``per_scene`` holds each property's values per scene (None where a scene is left out),
+the traces and rises of L2 and L3, L4's per-direction Phi, opening directions and margins,
+and ``phase_seconds``, the wall time of each part.
+
+Where a property has no scene to measure (no successful oracle episode, every L3 scene
+left out) its numbers are None (JSON null).
+
 The probe never prints; it logs, and the CLI prints.
 """
 
@@ -49,11 +98,14 @@ import numpy as np
 
 import davs  # noqa: F401 - registers the envs
 from davs.envs.config import CubeBagConfig
+from davs.envs.reward import Visibility, potential
 from davs.experiments.evaluate import Agent, run_episode
 from davs.geometry import sphere
+from davs.ladder import Ladder, direction_verdict, ladder, ladder_delta
 from davs.methods.scripted import OraclePolicy, RandomPolicy, make_scripted
 
-__all__ = ["HOLD_ACTIONS", "ProbeResult", "StabilityResult", "T2_DISTANCE", "camera_grid",
+__all__ = ["HOLD_ACTIONS", "L4_DISTANCE", "ProbeResult", "StabilityResult", "T2_DISTANCE",
+           "camera_grid", "opening_direction", "phi_from_info", "phi_from_view",
            "probe_directions", "probe_task", "stability_check"]
 
 log = logging.getLogger(__name__)
@@ -65,8 +117,69 @@ T2_DISTANCE = 0.45
 #: grid poses that succeed grew from 0 to 6-8 between 5 and 60 actions of hold), so a short
 #: hold would measure a bag in motion.
 HOLD_ACTIONS = 40
-#: the largest number of actions a T2/T3 move may take before it counts as arrived
+#: L4: how far the EE is moved from its rest pose (units)
+L4_DISTANCE = 0.3
+#: the largest number of actions a T2/T3/L4 move may take before it counts as arrived (also
+#: L3's limit for the camera's flight and for the opening)
 _MAX_MOVE_ACTIONS = 120
+
+
+def _phi(config: CubeBagConfig, cube_fraction: float, ring_visible: int, ring_total: int,
+         camera_world: np.ndarray, cube_world: np.ndarray) -> float:
+    d = float(np.linalg.norm(np.asarray(camera_world) - np.asarray(cube_world)))
+    vis = Visibility(float(cube_fraction), int(ring_visible), int(ring_total), d)
+    return potential(vis, radius=config.sphere_radius,
+                     cube_threshold=config.success_cube_fraction,
+                     shaping_rigid=config.shaping_rigid, shaping_ring=config.shaping_ring)
+
+
+def phi_from_info(info: dict[str, Any], config: CubeBagConfig) -> float:
+    """Phi (:func:`davs.envs.reward.potential`) of an env ``info`` dict (after a reset or a
+    step): the potential whose difference the step's ``rigid + ring`` terms paid.
+
+    Args:
+        info: the env's ``info`` (``cube_fraction``, ``ring_visible``,
+            ``ring_visible_mask``, ``camera_world``, ``cube_world``).
+        config: the env's config (radius, success threshold, shaping scales).
+    """
+    return _phi(config, info["cube_fraction"], info["ring_visible"],
+                len(info["ring_visible_mask"]), info["camera_world"], info["cube_world"])
+
+
+def phi_from_view(view: dict[str, Any], cube_world: np.ndarray, ring_total: int,
+                  config: CubeBagConfig) -> float:
+    """Phi of a :meth:`~davs.envs.cube_bag.CubeBagEnv.view_from` dict.
+
+    Args:
+        view: ``view_from``'s dict (``cube_fraction``, ``ring_visible``, ``camera_world``).
+        cube_world: ``(3,)`` the cube's centre at that state (``env.unwrapped.scene
+            .cube_world()``), for the camera-cube distance.
+        ring_total: the rim's vertex count ``N`` (``len(env.unwrapped.scene.mesh.rim)``).
+        config: the env's config.
+    """
+    return _phi(config, view["cube_fraction"], view["ring_visible"], ring_total,
+                view["camera_world"], cube_world)
+
+
+def _views_phi(env, views: list[dict[str, Any]]) -> list[float]:
+    """Phi of each of ``views``, taken at the env's current state."""
+    u = env.unwrapped
+    cube, n = u.scene.cube_world(), len(u.scene.mesh.rim)
+    return [phi_from_view(v, cube, n, u.config) for v in views]
+
+
+def opening_direction(oracle: OraclePolicy, rest_world: np.ndarray, ee_rest_world: np.ndarray,
+                      ee_at_success: np.ndarray | None) -> np.ndarray:
+    """L4's opening direction (not normalised): from the rest pose ``rest_world`` (the
+    origin of the 14 directions) to the oracle's EE at success, or, without success
+    (``ee_at_success`` None), to its opening target ``ee_rest_world + open_offset``. A v0
+    oracle has no target: its constant opening velocity's direction."""
+    if ee_at_success is not None:
+        return np.asarray(ee_at_success, dtype=float) - np.asarray(rest_world, dtype=float)
+    if oracle.open_offset is None:
+        return np.asarray(oracle.open_velocity, dtype=float)
+    target = np.asarray(ee_rest_world, dtype=float) + np.asarray(oracle.open_offset)
+    return target - np.asarray(rest_world, dtype=float)
 
 
 def camera_grid(config: CubeBagConfig, n_pitch: int = 12, n_yaw: int = 7
@@ -105,6 +218,19 @@ class ProbeResult:
     t5_random_success: float
     t6_blind_replay_success: float
     t6_best_pose_spread_deg: float
+    ladder_delta: float
+    l1_birth_ring_over_threshold: float
+    l1_max_ring_at_rest_over_threshold: float
+    l2_median_longest_plateau: float | None
+    l2_max_longest_plateau: int | None
+    l2_max_first_rise: int | None
+    l2_max_drawdown: float | None
+    l3_median_longest_plateau: float | None
+    l3_max_longest_plateau: int | None
+    l3_max_first_rise: int | None
+    l3_max_drawdown: float | None
+    l4_fraction_towards_opening: float | None
+    l4_median_margin: float | None
     sim_failures: int
     seconds: float
     per_scene: dict[str, list[Any]] = field(default_factory=dict)
@@ -162,18 +288,27 @@ class _Replay:
         return np.zeros(5, dtype=np.float32)
 
 
-def _run(env, policy: Any, seed: int, record: list | None = None) -> dict[str, Any]:
+def _run(env, policy: Any, seed: int, record: list | None = None,
+         phi: list | None = None) -> dict[str, Any]:
     """One episode through the package's episode runner
-    (:func:`davs.experiments.evaluate.run_episode`); ``record`` collects the actions."""
+    (:func:`davs.experiments.evaluate.run_episode`); ``record`` collects the actions,
+    ``phi`` Phi after the reset and after each action. The result's ``ee_world`` and
+    ``ee_rest_world`` are the last ``info``'s."""
     cfg = env.unwrapped.config
     agent = Agent(type(policy).__name__, env.unwrapped.ENV_ID, cfg, None, policy, policy.reset)
+    last: dict[str, Any] = {}
 
     def on_step(obs: dict, info: dict, action: np.ndarray | None) -> None:
         if record is not None and action is not None:
             record.append(np.array(action, dtype=np.float32))
+        if phi is not None:
+            phi.append(phi_from_info(info, cfg))
+        last["info"] = info
 
     ep = run_episode(agent, env, seed, on_step=on_step)
-    return {"success": ep.success, "length": ep.length, "sim_failure": ep.sim_failure}
+    return {"success": ep.success, "length": ep.length, "sim_failure": ep.sim_failure,
+            "ee_world": np.array(last["info"]["ee_world"], dtype=float),
+            "ee_rest_world": np.array(last["info"]["ee_rest_world"], dtype=float)}
 
 
 def _drive_ee(env, target_world: np.ndarray, hold: int = HOLD_ACTIONS) -> tuple[int, str | None]:
@@ -223,10 +358,84 @@ def _open_with_oracle(env, oracle: OraclePolicy, seed: int) -> str | None:
     return None
 
 
+def _actor_ladder(env, oracle: OraclePolicy, seed: int) -> tuple[list[float] | None, str, int]:
+    """L3 on scene ``seed``: fly the camera to the oracle's look pose (camera-only actions,
+    the EE held), then run the oracle's EE with the camera held there.
+
+    Returns:
+        ``(trace, end, flight)``: Phi from the camera's arrival to the end event's state
+        (the last value; None when the scene is left out); the end, ``"opened"`` (the oracle
+        counts the bag as opened), ``"success"`` (success first), or why the scene is left
+        out (``"sim_failure"``, ``"not_arrived"``, ``"ended"``, ``"not_opened"``); and the
+        flight's camera actions.
+    """
+    cfg = env.unwrapped.config
+    obs, info = env.reset(seed=seed)
+    fly = _CameraSweep([tuple(float(x) for x in oracle.look_pitch_yaw_deg)], 1)
+    flight = 0
+    while True:
+        a = fly(obs, info)
+        if fly._k >= 1:  # within half a step of the look pose
+            break
+        if flight >= _MAX_MOVE_ACTIONS:
+            return None, "not_arrived", flight
+        obs, _, term, trunc, info = env.step(a)
+        flight += 1
+        if info.get("sim_failure"):
+            return None, "sim_failure", flight
+        if term or trunc:
+            return None, "ended", flight
+    actor = dataclasses.replace(oracle, move_camera=False)
+    actor.reset(info)
+    trace = [phi_from_info(info, cfg)]
+    for _ in range(_MAX_MOVE_ACTIONS):
+        a = actor(obs, info)  # reads the last state: `opened` now describes it
+        if actor.opened:
+            # L3: "until the oracle counts the bag as opened": that state is the end event.
+            return (trace if len(trace) > 1 else None), "opened", flight
+        obs, _, term, trunc, info = env.step(a)
+        if info.get("sim_failure"):
+            return None, "sim_failure", flight
+        trace.append(phi_from_info(info, cfg))
+        if term:  # success before the oracle counts the bag as opened: it ends the trace
+            return trace, "success", flight
+        if trunc:
+            return None, "ended", flight
+    return None, "not_opened", flight
+
+
+def _ladder_summary(ladders: list[Ladder]) -> tuple[float | None, int | None, int | None,
+                                                    float | None]:
+    """``(median longest plateau, max longest plateau, max first rise, max drawdown)``."""
+    if not ladders:
+        return None, None, None, None
+    longest = [lad.longest_plateau for lad in ladders]
+    return (float(np.median(longest)), int(max(longest)),
+            int(max(lad.first_rise for lad in ladders)),
+            float(max(lad.drawdown for lad in ladders)))
+
+
+def _ladder_per_scene(per: dict[str, list[Any]], prefix: str,
+                      traces: list[list[float] | None], delta: float) -> list[Ladder]:
+    """Fill ``per`` with each scene's trace and measures (None where left out). Each trace
+    ends with the end event's state, which only confirms a rise at the action before it
+    (:func:`davs.ladder.ladder`'s ``after``)."""
+    lads = [ladder(t[:-1], delta, after=t[-1]) if t and len(t) > 1 else None
+            for t in traces]
+    per[f"{prefix}_phi"] = [None if t is None else [round(float(x), 5) for x in t]
+                            for t in traces]
+    per[f"{prefix}_rises"] = [None if lad is None else list(lad.rises) for lad in lads]
+    per[f"{prefix}_longest_plateau"] = [None if lad is None else lad.longest_plateau
+                                        for lad in lads]
+    per[f"{prefix}_first_rise"] = [None if lad is None else lad.first_rise for lad in lads]
+    per[f"{prefix}_drawdown"] = [None if lad is None else lad.drawdown for lad in lads]
+    return [lad for lad in lads if lad is not None]
+
+
 def probe_task(env_id: str, episodes: int = 20, seed: int = 0,
                env_kwargs: dict[str, Any] | None = None,
                on_progress: Callable[[str], None] | None = None) -> ProbeResult:
-    """Measure T1-T6 (module docstring) on ``env_id``.
+    """Measure T1-T6 and L1-L4 (module docstring) on ``env_id``.
 
     Args:
         env_id: a registered env id.
@@ -262,22 +471,42 @@ def probe_task(env_id: str, episodes: int = 20, seed: int = 0,
     def oracle() -> OraclePolicy:
         return make_scripted("oracle", obstacle=cfg.obstacle, task_version=cfg.task_version)
 
+    delta = ladder_delta(cfg.shaping_rigid, cfg.shaping_ring)
+    dirs = probe_directions()
+    phases: list[list[Any]] = []
+    t_phase = [time.perf_counter()]
+
+    def phase(name: str) -> None:
+        now = time.perf_counter()
+        phases.append([name, round(now - t_phase[0], 1)])
+        t_phase[0] = now
+
     env = gym.make(env_id, camera_birth="fixed", ee_birth="fixed", **kwargs)
     try:
-        # T1
-        t1 = []
+        u = env.unwrapped
+        # T1, with L1 and L4's rest pose on the same resets (the EE at its fixed birth).
+        t1, l1_birth, l1_grid, l4_rest = [], [], [], []
         for s in scenes:
-            env.reset(seed=s)
-            t1.append(max(v["cube_pixels"] for v in _grid(env, grid)))
+            _, info = env.reset(seed=s)
+            views = _grid(env, grid)
+            t1.append(max(v["cube_pixels"] for v in views))
+            l1_birth.append(float(info["ring_fraction"]))
+            l1_grid.append(max(float(v["ring_fraction"]) for v in views))
+            l4_rest.append(max(_views_phi(env, views)))
         per["t1_max_cube_pixels"] = t1
-        progress(f"T1: most cube pixels at rest {max(t1)} (threshold {thr:.0f})")
+        per["l1_birth_ring_fraction"] = l1_birth
+        per["l1_max_ring_fraction_at_rest"] = l1_grid
+        per["l4_rest_phi"] = l4_rest
+        phase("T1, L1")
+        progress(f"T1: most cube pixels at rest {max(t1)} (threshold {thr:.0f}); "
+                 f"L1: rim fraction at birth up to {max(l1_birth):.2f}, over the grid up to "
+                 f"{max(l1_grid):.2f} (threshold {cfg.success_ring_fraction:.2f})")
 
         # T2
         t2, t2_actions = [], []
-        u = env.unwrapped
         for s in scenes:
             best = 0
-            for d in probe_directions():
+            for d in dirs:
                 _, info = env.reset(seed=s)
                 rest = info["ee_rest_world"] + np.asarray(cfg.ee_fixed_offset)
                 target = np.clip(rest + T2_DISTANCE * d, u.scene.ee_low, u.scene.ee_high)
@@ -289,7 +518,31 @@ def probe_task(env_id: str, episodes: int = 20, seed: int = 0,
                 best = max(best, max(v["cube_pixels"] for v in _grid(env, grid)))
             t2.append(best)
         per["t2_max_cube_pixels"] = t2
+        phase("T2")
         progress(f"T2: most cube pixels after {T2_DISTANCE}-unit moves {max(t2)}")
+
+        # L4: T2's moves to L4_DISTANCE, one reset per direction as in T2 (a shared reset
+        # would change T2's path); the highest Phi over the grid per direction.
+        l4_best: list[list[float] | None] = []
+        l4_origin: list[np.ndarray] = []
+        for s in scenes:
+            vals: list[float] | None = []
+            for d in dirs:
+                _, info = env.reset(seed=s)
+                rest = info["ee_rest_world"] + np.asarray(cfg.ee_fixed_offset)
+                target = np.clip(rest + L4_DISTANCE * d, u.scene.ee_low, u.scene.ee_high)
+                _, fail = _drive_ee(env, target)
+                if fail:  # the scene fails L4: a missing direction could be the best one
+                    failures += 1
+                    vals = None
+                    break
+                vals.append(max(_views_phi(env, _grid(env, grid))))
+            l4_best.append(vals)
+            l4_origin.append(rest)
+        per["l4_best_phi"] = l4_best
+        phase("L4 moves")
+        top = [max(v) - r for v, r in zip(l4_best, l4_rest, strict=True) if v is not None]
+        progress(f"L4: best direction minus rest, median {np.median(top) if top else 0:.2f}")
 
         # T3 and T4
         birth = sphere.unit_from_pitch_yaw(*np.radians(cfg.camera_fixed_deg))
@@ -308,10 +561,28 @@ def probe_task(env_id: str, episodes: int = 20, seed: int = 0,
             t4.append(math.ceil(min(dists) / step_rad - 1e-9) if dists else -1)
         per["t3_best_cube_pixels"] = t3
         per["t4_camera_actions"] = t4
+        phase("T3, T4")
         progress(f"T3: median best cube pixels when open {np.median(t3) if t3 else 0:.0f}; "
                  f"T4: nearest success {min((x for x in t4 if x >= 0), default=-1)} actions")
 
-        # T5
+        # L3
+        l3_traces, l3_end, l3_flight = [], [], []
+        for s in scenes:
+            trace, end, flight = _actor_ladder(env, oracle(), s)
+            failures += end == "sim_failure"
+            l3_traces.append(trace)
+            l3_end.append(end)
+            l3_flight.append(flight)
+        per["l3_end"] = l3_end
+        per["l3_camera_actions"] = l3_flight
+        l3 = _ladder_per_scene(per, "l3", l3_traces, delta)
+        l3_sum = _ladder_summary(l3)
+        phase("L3")
+        progress(f"L3: {len(l3)} scenes; longest plateau median {l3_sum[0]}, max {l3_sum[1]}; "
+                 f"first rise max {l3_sum[2]}; drawdown max "
+                 f"{'-' if l3_sum[3] is None else f'{l3_sum[3]:.2f}'}")
+
+        # T5, with L2 on the oracle's episodes
         n_yaw = 7
         rates = {}
         policies: dict[str, Callable[[], Any]] = {
@@ -320,13 +591,56 @@ def probe_task(env_id: str, episodes: int = 20, seed: int = 0,
             "oracle": oracle,
             "random": lambda: RandomPolicy(seed=seed),
         }
+        l2_traces: list[list[float] | None] = []
+        oracle_runs: list[dict[str, Any]] = []
         for name, make in policies.items():
             pol = make()
-            runs = [_run(env, pol, s) for s in scenes]
+            runs = []
+            for s in scenes:
+                phi: list[float] | None = [] if name == "oracle" else None
+                r = _run(env, pol, s, phi=phi)
+                runs.append(r)
+                if name == "oracle":
+                    oracle_runs.append(r)
+                    # L2: the successful episodes, before success (the success state is
+                    # the trace's end event, kept as its last value).
+                    l2_traces.append(phi[:r["length"] + 1] if r["success"] else None)
             failures += sum(r["sim_failure"] is not None for r in runs)
             rates[name] = float(np.mean([r["success"] for r in runs]))
             per[f"t5_{name}_lengths"] = [r["length"] for r in runs]
+        l2 = _ladder_per_scene(per, "l2", l2_traces, delta)
+        l2_sum = _ladder_summary(l2)
+        phase("T5, L2")
         progress("T5: success " + ", ".join(f"{k} {v:.2f}" for k, v in rates.items()))
+        progress(f"L2: {len(l2)} episodes; longest plateau median {l2_sum[0]}, max "
+                 f"{l2_sum[1]}; first rise max {l2_sum[2]}; drawdown max "
+                 f"{'-' if l2_sum[3] is None else f'{l2_sum[3]:.2f}'}")
+
+        # L4's verdicts: the opening direction from each scene's T5 oracle episode.
+        orc = oracle()
+        verdicts = []
+        per.update({k: [] for k in ("l4_opening_direction", "l4_opening_from",
+                                    "l4_best_direction", "l4_best_angle_deg", "l4_margin",
+                                    "l4_towards_opening")})
+        for vals, rest_phi, origin, r in zip(l4_best, l4_rest, l4_origin, oracle_runs,
+                                             strict=True):
+            ok = r["success"]
+            o = opening_direction(orc, origin, r["ee_rest_world"],
+                                  r["ee_world"] if ok else None)
+            per["l4_opening_direction"].append([float(x) for x in o])
+            per["l4_opening_from"].append("success" if ok else "target")
+            v = None if vals is None else direction_verdict(vals, rest_phi, dirs, o, delta)
+            verdicts.append(v)
+            per["l4_best_direction"].append(None if v is None else v.best_index)
+            per["l4_best_angle_deg"].append(None if v is None else v.best_angle_deg)
+            per["l4_margin"].append(None if v is None else v.margin)
+            per["l4_towards_opening"].append(False if v is None else v.towards_opening)
+        margins = [v.margin for v in verdicts if v is not None]
+        l4_frac = float(np.mean(per["l4_towards_opening"])) if verdicts else None
+        l4_margin = float(np.median(margins)) if margins else None
+        progress(f"L4: towards opening in {l4_frac:.2f} of the scenes; median margin "
+                 f"{'-' if l4_margin is None else f'{l4_margin:.2f}'} (2 delta = "
+                 f"{2 * delta:.2f})")
 
         # T6: record on scene `seed` with fixed births, replay with random births.
         actions: list[np.ndarray] = []
@@ -352,15 +666,17 @@ def probe_task(env_id: str, episodes: int = 20, seed: int = 0,
                                                             math.radians(v["yaw_deg"])))
         spread = 0.0
         if best_dirs:
-            dirs = np.array(best_dirs)
-            mean = dirs.mean(axis=0)
+            dirs_ = np.array(best_dirs)
+            mean = dirs_.mean(axis=0)
             mean /= np.linalg.norm(mean)
             spread = math.degrees(math.sqrt(np.mean([sphere.distance(mean, d) ** 2
-                                                     for d in dirs])))
+                                                     for d in dirs_])))
         per["t6_best_pose_count"] = [len(best_dirs)]
+        phase("T6")
         progress(f"T6: blind replay success {t6:.2f}; best-pose spread {spread:.1f} deg")
     finally:
         rand_env.close()
+    per["phase_seconds"] = phases
 
     return ProbeResult(
         env_id=env_id,
@@ -379,6 +695,19 @@ def probe_task(env_id: str, episodes: int = 20, seed: int = 0,
         t5_random_success=rates["random"],
         t6_blind_replay_success=t6,
         t6_best_pose_spread_deg=float(spread),
+        ladder_delta=float(delta),
+        l1_birth_ring_over_threshold=float(max(l1_birth) / cfg.success_ring_fraction),
+        l1_max_ring_at_rest_over_threshold=float(max(l1_grid) / cfg.success_ring_fraction),
+        l2_median_longest_plateau=l2_sum[0],
+        l2_max_longest_plateau=l2_sum[1],
+        l2_max_first_rise=l2_sum[2],
+        l2_max_drawdown=l2_sum[3],
+        l3_median_longest_plateau=l3_sum[0],
+        l3_max_longest_plateau=l3_sum[1],
+        l3_max_first_rise=l3_sum[2],
+        l3_max_drawdown=l3_sum[3],
+        l4_fraction_towards_opening=l4_frac,
+        l4_median_margin=l4_margin,
         sim_failures=int(failures),
         seconds=float(time.perf_counter() - t_start),
         per_scene=per,

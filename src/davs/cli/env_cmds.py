@@ -139,7 +139,16 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     add_verbose(d)
     d.set_defaults(func=_demo)
 
-    pt = sub.add_parser("probe-task", help="measure the task properties T1-T6 (tasks v1, v2)")
+    pt = sub.add_parser(
+        "probe-task", help="measure the task properties T1-T6 (task v1) and L1-L4 (task v3)",
+        description="Measure a bag task's structure on scenes seed .. seed + episodes - 1: "
+                    "T1-T6 of task v1 (hidden when closed, opening takes work, clear success, "
+                    "the camera must travel, neither arm alone, perception pays) and L1-L4 of "
+                    "task v3 (the ring condition not met at birth; Eq. 6's potential a "
+                    "ladder for both arms and for the actor alone; no gradient away from "
+                    "opening). Definitions in davs.probe and davs.ladder. Prints one line "
+                    "per property, then the summary as one JSON line (t* and l* keys); "
+                    "about 15 minutes on 20 scenes.")
     pt.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
     pt.add_argument("--episodes", type=int_at_least(1), default=20, help="scenes per property")
     pt.add_argument("--seed", "--seed-start", dest="seed", type=int_at_least(0), default=0,

@@ -9,6 +9,10 @@
   ``1 / d^2``, so the rigid potential is ``Phi_r = lambda_rigid * (d / r)^2 * A_rigid`` with
   ``lambda_rigid = shaping_rigid / success_cube_fraction``.
 * ``lambda_d = shaping_ring / N`` per visible rim vertex.
+* Together, the potential whose differences the two shaping terms pay is
+  ``Phi = lambda_r (d / r)^2 A_rigid + lambda_d N_visible`` (:func:`potential`); ``reward``
+  pays ``Phi_r(cur) - Phi_r(prev)`` and ``lambda_d (N_cur - N_prev)``, the two parts of
+  ``Phi(cur) - Phi(prev)``, with the weights of :func:`_weights` (the one place for them).
 * ``lambda_f = final_scale * (T_max - t)`` with ``t`` the 1-based step; ``I`` is 1 when both
   visibilities pass their thresholds.
 """
@@ -17,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["Visibility", "is_success", "reward"]
+__all__ = ["Visibility", "is_success", "potential", "reward"]
 
 
 @dataclass(frozen=True)
@@ -46,8 +50,36 @@ def is_success(vis: Visibility, cube_threshold: float, ring_threshold: float) ->
     return vis.cube_fraction >= cube_threshold and vis.ring_fraction >= ring_threshold
 
 
+def _weights(ring_total: int, cube_threshold: float, shaping_rigid: float,
+             shaping_ring: float) -> tuple[float, float]:
+    """``(lambda_r, lambda_d)``: the rigid potential's weight and the ring's per vertex."""
+    lam_rigid = shaping_rigid / cube_threshold
+    lam_d = shaping_ring / ring_total if ring_total else 0.0
+    return lam_rigid, lam_d
+
+
 def _rigid_potential(vis: Visibility, radius: float, lam_rigid: float) -> float:
     return lam_rigid * (vis.camera_cube_distance / radius) ** 2 * vis.cube_fraction
+
+
+def potential(vis: Visibility, *, radius: float, cube_threshold: float, shaping_rigid: float,
+              shaping_ring: float) -> float:
+    """``Phi = lambda_r (d / r)^2 A_rigid + (shaping_ring / N) N_visible``: the potential whose
+    differences the shaping terms of :func:`reward` pay.
+
+    Args:
+        vis: the visibility at one state and camera pose.
+        radius: the camera sphere's radius ``r``.
+        cube_threshold: ``success_cube_fraction``; ``lambda_r = shaping_rigid /
+            cube_threshold``.
+        shaping_rigid, shaping_ring: the shaping scales.
+
+    Returns:
+        ``Phi``; ``reward(prev, cur, ...)``'s ``rigid + ring`` equals
+        ``potential(cur) - potential(prev)`` up to rounding (same ``ring_total``).
+    """
+    lam_rigid, lam_d = _weights(vis.ring_total, cube_threshold, shaping_rigid, shaping_ring)
+    return float(_rigid_potential(vis, radius, lam_rigid) + lam_d * vis.ring_visible)
 
 
 def reward(
@@ -69,9 +101,10 @@ def reward(
         ``(reward, terms)`` with ``terms = {"rigid", "ring", "final"}`` summing exactly to
         ``reward``.
     """
-    lam_rigid = shaping_rigid / cube_threshold
+    # The two parts of potential(cur) - potential(prev). The ring part is lambda_d times the
+    # change of the (integer) count, as it always was: bit for bit the same rewards.
+    lam_rigid, lam_d = _weights(cur.ring_total, cube_threshold, shaping_rigid, shaping_ring)
     rigid = _rigid_potential(cur, radius, lam_rigid) - _rigid_potential(prev, radius, lam_rigid)
-    lam_d = shaping_ring / cur.ring_total if cur.ring_total else 0.0
     ring = lam_d * (cur.ring_visible - prev.ring_visible)
     success = is_success(cur, cube_threshold, ring_threshold)
     final = final_scale * (t_max - t) if success else 0.0

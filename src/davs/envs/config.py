@@ -14,7 +14,7 @@ import os
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["ALLOWED", "CubeBagConfig", "VERSION_DEFAULTS"]
+__all__ = ["ALLOWED", "CubeBagConfig", "OPTION_DEFAULTS", "VERSION_DEFAULTS", "VERSION_SETTINGS"]
 
 #: allowed values of the string options
 ALLOWED: dict[str, tuple[str, ...]] = {
@@ -40,9 +40,10 @@ def _pair(name: str, v: Any) -> tuple[float, float]:
 class CubeBagConfig:
     """Every knob of the bag envs (units: scene units, s, deg).
 
-    The field defaults are task v2's (``CubeBagClean-v2`` / ``CubeBagObst-v2``). Build a
-    config with :meth:`for_env` to get the defaults of an env id's task version
-    (:data:`VERSION_DEFAULTS` holds v1's and v0's).
+    The field defaults are the newest task version's (v2: ``CubeBagClean-v2`` /
+    ``CubeBagObst-v2``). Build a config with :meth:`for_env` to get the defaults of an env
+    id's task version: :data:`VERSION_SETTINGS` writes out every version's settings in full,
+    physics and mesh included.
 
     Attributes:
         obstacle: add the circular obstacle (CubeBagObst); set by the env id.
@@ -99,6 +100,12 @@ class CubeBagConfig:
             counts as runaway; CPU rather than wall time, so that the verdict does not depend
             on what else the machine runs.
         new_elastic_range, new_damping_range: ranges for ``dynamics="new"``.
+        physics_time_step: PyBullet's time step (s); one action runs ``physics_substeps`` of
+            them, so the EE moves ``ee_max_speed * physics_time_step * physics_substeps``
+            units per action (0.032 in v0-v2).
+        physics_substeps: physics steps per action.
+        cloth_spacing: target edge length of the generated tote's cloth grid (units); it sets
+            the node count (387 nodes for v1/v2's flap tote at 1/6).
     """
 
     obstacle: bool = False
@@ -137,12 +144,22 @@ class CubeBagConfig:
     max_step_seconds: float = 2.0
     new_elastic_range: tuple[float, float] = (60.0, 160.0)
     new_damping_range: tuple[float, float] = (0.05, 0.4)
+    physics_time_step: float = 1.0 / 500.0
+    physics_substeps: int = 8
+    cloth_spacing: float = 1.0 / 6.0
 
     def __post_init__(self) -> None:
         for key, allowed in ALLOWED.items():
             v = getattr(self, key)
             if v not in allowed:
                 raise ValueError(f"{key}={v!r} is not allowed; choose one of {list(allowed)}")
+        ts, sub, sp = self.physics_time_step, self.physics_substeps, self.cloth_spacing
+        if not (isinstance(ts, int | float) and math.isfinite(ts) and 1e-4 <= ts <= 0.01):
+            raise ValueError(f"physics_time_step must be a number in [1e-4, 0.01] s, got {ts!r}")
+        if isinstance(sub, bool) or not isinstance(sub, int) or not 1 <= sub <= 64:
+            raise ValueError(f"physics_substeps must be an int in [1, 64], got {sub!r}")
+        if not (isinstance(sp, int | float) and math.isfinite(sp) and 0.08 <= sp <= 0.25):
+            raise ValueError(f"cloth_spacing must be a number in [0.08, 0.25] units, got {sp!r}")
         if self.task_version not in VERSION_DEFAULTS or isinstance(self.task_version, bool):
             raise ValueError(
                 f"task_version={self.task_version!r}; choose one of {sorted(VERSION_DEFAULTS)}"
@@ -291,23 +308,130 @@ class CubeBagConfig:
         return dataclasses.replace(self, **changes)
 
 
-#: per task version, the values that differ from the field defaults (task v2's)
-VERSION_DEFAULTS: dict[int, dict[str, Any]] = {
-    2: {},
-    # v1: v2's task with the cube dropped in at reset.
-    1: {"cube_placement": "drop"},
-    # v0: the tote without flap, a 5-degree camera step and the smaller EE boxes.
-    0: {
+#: The episode options: the user's choices (births, dynamics, shape, mesh, image size), not
+#: part of a task version's definition; the same defaults for every version.
+OPTION_DEFAULTS: dict[str, Any] = {
+    "camera_birth": "fixed",
+    "ee_birth": "fixed",
+    "dynamics": "seen",
+    "shape": "train",
+    "bag_mesh": None,
+    "image_size": 64,
+}
+
+#: Every task version's full settings, physics and mesh included: each dict names every
+#: field that is not an episode option (:data:`OPTION_DEFAULTS`) or set by the env id
+#: (``obstacle``, ``task_version``). Written out in full, not as changes from the field
+#: defaults or from another version, so that no later edit of one version can change
+#: another (a test checks that each is complete and that the field defaults are the
+#: newest version's).
+VERSION_SETTINGS: dict[int, dict[str, Any]] = {
+    # v2: v1's task with the cube laid on the settled bag's bottom at reset.
+    2: {
+        "flap_length": 0.7,
+        "obstacle_offset": (0.0, -0.35, 0.6),
+        "focus_offset": (-0.35, 0.0, 0.0),
+        "ee_hold_position": True,
+        "cube_placement": "laid",
+        "max_steps": 200,
+        "sphere_radius": 3.0,
+        "fov_deg": 45.0,
+        "pitch_limits_deg": (-89.0, -30.0),
+        "yaw_limits_deg": (45.0, 135.0),
+        "camera_fixed_deg": (-35.0, 60.0),
+        "camera_max_step_deg": 2.0,
+        "depth_range": (0.5, 6.5),
+        "ee_max_speed": 2.0,
+        "ee_box_low": (-0.3, -0.4, -0.6),
+        "ee_box_high": (1.8, 0.4, 0.6),
+        "ee_fixed_offset": (0.0, 0.0, 0.0),
+        "ee_random_low": (-0.2, -0.25, -0.3),
+        "ee_random_high": (0.6, 0.25, 0.3),
+        "success_cube_fraction": 0.02,
+        "success_ring_fraction": 0.5,
+        "shaping_rigid": 5.0,
+        "shaping_ring": 5.0,
+        "final_scale": 100.0,
+        "max_stretch": 3.0,
+        "max_step_seconds": 2.0,
+        "new_elastic_range": (60.0, 160.0),
+        "new_damping_range": (0.05, 0.4),
+        "physics_time_step": 1.0 / 500.0,
+        "physics_substeps": 8,
+        "cloth_spacing": 1.0 / 6.0,
+    },
+    # v1: the flap tote; the cube dropped in from above the rim at reset.
+    1: {
+        "flap_length": 0.7,
+        "obstacle_offset": (0.0, -0.35, 0.6),
+        "focus_offset": (-0.35, 0.0, 0.0),
+        "ee_hold_position": True,
         "cube_placement": "drop",
+        "max_steps": 200,
+        "sphere_radius": 3.0,
+        "fov_deg": 45.0,
+        "pitch_limits_deg": (-89.0, -30.0),
+        "yaw_limits_deg": (45.0, 135.0),
+        "camera_fixed_deg": (-35.0, 60.0),
+        "camera_max_step_deg": 2.0,
+        "depth_range": (0.5, 6.5),
+        "ee_max_speed": 2.0,
+        "ee_box_low": (-0.3, -0.4, -0.6),
+        "ee_box_high": (1.8, 0.4, 0.6),
+        "ee_fixed_offset": (0.0, 0.0, 0.0),
+        "ee_random_low": (-0.2, -0.25, -0.3),
+        "ee_random_high": (0.6, 0.25, 0.3),
+        "success_cube_fraction": 0.02,
+        "success_ring_fraction": 0.5,
+        "shaping_rigid": 5.0,
+        "shaping_ring": 5.0,
+        "final_scale": 100.0,
+        "max_stretch": 3.0,
+        "max_step_seconds": 2.0,
+        "new_elastic_range": (60.0, 160.0),
+        "new_damping_range": (0.05, 0.4),
+        "physics_time_step": 1.0 / 500.0,
+        "physics_substeps": 8,
+        "cloth_spacing": 1.0 / 6.0,
+    },
+    # v0: the tote without flap, a 5-degree camera step, the smaller EE boxes.
+    0: {
         "flap_length": 0.0,
         "obstacle_offset": (0.0, 0.0, 0.6),
         "focus_offset": (0.0, 0.0, 0.0),
         "ee_hold_position": False,
+        "cube_placement": "drop",
+        "max_steps": 200,
+        "sphere_radius": 3.0,
+        "fov_deg": 45.0,
+        "pitch_limits_deg": (-89.0, -30.0),
+        "yaw_limits_deg": (45.0, 135.0),
+        "camera_fixed_deg": (-35.0, 60.0),
         "camera_max_step_deg": 5.0,
+        "depth_range": (0.5, 6.5),
+        "ee_max_speed": 2.0,
         "ee_box_low": (-0.1, -0.4, -0.8),
         "ee_box_high": (1.4, 0.4, 0.4),
+        "ee_fixed_offset": (0.0, 0.0, 0.0),
         "ee_random_low": (-0.1, -0.25, -0.5),
         "ee_random_high": (0.5, 0.25, 0.1),
         "success_cube_fraction": 0.016,
+        "success_ring_fraction": 0.5,
+        "shaping_rigid": 5.0,
+        "shaping_ring": 5.0,
+        "final_scale": 100.0,
+        "max_stretch": 3.0,
+        "max_step_seconds": 2.0,
+        "new_elastic_range": (60.0, 160.0),
+        "new_damping_range": (0.05, 0.4),
+        "physics_time_step": 1.0 / 500.0,
+        "physics_substeps": 8,
+        "cloth_spacing": 1.0 / 6.0,
     },
+}
+
+#: per task version, the defaults of every field but ``obstacle`` and ``task_version``:
+#: the episode options and that version's full settings
+VERSION_DEFAULTS: dict[int, dict[str, Any]] = {
+    v: {**OPTION_DEFAULTS, **settings} for v, settings in VERSION_SETTINGS.items()
 }

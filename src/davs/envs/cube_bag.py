@@ -134,12 +134,14 @@ class CubeBagEnv(gym.Env):
             else:
                 shape, shape_index = training_shape(), -1
             # Every shape of a task version carries that version's flap (none in v0).
-            shape = dataclasses.replace(shape, flap=cfg.flap_length)
+            shape = dataclasses.replace(shape, flap=cfg.flap_length, spacing=cfg.cloth_spacing)
             mesh = generate_bag(shape)
             shape_desc = {"shape_index": shape_index, **shape.__dict__}
         params = SceneParams(obstacle=cfg.obstacle,
                              obstacle_offset=tuple(map(float, cfg.obstacle_offset)),
-                             ee_hold_position=cfg.ee_hold_position)
+                             ee_hold_position=cfg.ee_hold_position,
+                             time_step=cfg.physics_time_step,
+                             substeps=cfg.physics_substeps)
         if cfg.dynamics == "new":
             params = dataclasses.replace(
                 params, elastic_stiffness=elastic, damping_stiffness=damping

@@ -1,0 +1,131 @@
+"""Each task version's settings are written out in full, physics and mesh included, and the
+released versions stay what they were, bit for bit."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import davs  # noqa: F401 - registers the envs
+from davs.env_specs import LATEST_VERSION, SPECS
+from davs.envs.config import OPTION_DEFAULTS, VERSION_DEFAULTS, VERSION_SETTINGS, CubeBagConfig
+
+FIELDS = {f.name for f in dataclasses.fields(CubeBagConfig)} - {"obstacle", "task_version"}
+
+#: sha256 (first 32 hex digits) of the observations and rewards of 12 seeded random actions,
+#: recorded at f3329ad (before the versions were written out and the physics became config
+#: fields) with the script in ``_fingerprint``'s docstring.
+GOLDEN = {
+    ("CubeBagClean-v2", (), 0): "705476e5c84778f7db78dcf935edb112",
+    ("CubeBagClean-v2", (("camera_birth", "random"), ("ee_birth", "random")), 3):
+        "e014565a6388134376f8e3007e81f5ed",
+    ("CubeBagObst-v2", (("ee_birth", "random"),), 1): "7e8d052a40f692d55ad39363e4416a9d",
+    ("CubeBagClean-v1", (), 0): "b55639344a03939c9fcc537773da5a23",
+    ("CubeBagClean-v0", (), 0): "ce7fe99aecd4afccdaae54b9e3763bf9",
+}
+
+
+def _fingerprint(env_id: str, kwargs: dict, seed: int) -> str:
+    """Reset ``seed``, then 12 actions from ``np.random.default_rng(seed)`` (uniform in
+    [-1, 1]^5, float32); hash image, ee and camera of every observation (reset's too) and each
+    reward as float64."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        env = gym.make(env_id, **kwargs)
+    try:
+        obs, _ = env.reset(seed=seed)
+        h = hashlib.sha256()
+        rng = np.random.default_rng(seed)
+
+        def add(o: dict) -> None:
+            for k in ("image", "ee", "camera"):
+                h.update(np.ascontiguousarray(o[k]).tobytes())
+
+        add(obs)
+        for _ in range(12):
+            obs, r, term, trunc, _ = env.step(rng.uniform(-1, 1, 5).astype(np.float32))
+            add(obs)
+            h.update(np.float64(r).tobytes())
+            if term or trunc:
+                break
+        return h.hexdigest()[:32]
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("version", sorted(VERSION_SETTINGS))
+def test_every_version_names_every_setting(version):
+    settings = VERSION_SETTINGS[version]
+    assert not set(settings) & set(OPTION_DEFAULTS)
+    assert set(settings) | set(OPTION_DEFAULTS) == FIELDS
+    assert VERSION_DEFAULTS[version] == {**OPTION_DEFAULTS, **settings}
+    # The dict builds that version's config with nothing left to the field defaults.
+    cfg = CubeBagConfig(task_version=version, **VERSION_DEFAULTS[version])
+    assert cfg.to_dict() == CubeBagConfig.from_dict({"task_version": version}).to_dict()
+
+
+def test_field_defaults_are_the_newest_versions():
+    default = CubeBagConfig()
+    assert default.task_version == LATEST_VERSION
+    for name, value in VERSION_DEFAULTS[LATEST_VERSION].items():
+        assert getattr(default, name) == CubeBagConfig(**{name: value}).__getattribute__(name)
+    assert CubeBagConfig() == CubeBagConfig.from_dict({"task_version": LATEST_VERSION})
+
+
+def test_every_registered_version_has_settings():
+    assert {s.version for s in SPECS.values()} == set(VERSION_SETTINGS)
+
+
+def test_versions_differ_where_their_history_says():
+    v0, v1, v2 = (CubeBagConfig.from_dict({"task_version": v}) for v in (0, 1, 2))
+    assert (v0.flap_length, v1.flap_length, v2.flap_length) == (0.0, 0.7, 0.7)
+    assert (v0.cube_placement, v1.cube_placement, v2.cube_placement) == ("drop", "drop", "laid")
+    assert (v0.camera_max_step_deg, v1.camera_max_step_deg) == (5.0, 2.0)
+    diff = {k for k in FIELDS if getattr(v1, k) != getattr(v2, k)}
+    assert diff == {"cube_placement"}
+
+
+@pytest.mark.parametrize("case", sorted(GOLDEN, key=str), ids=lambda c: f"{c[0]}-seed{c[2]}")
+def test_released_versions_are_bit_for_bit_what_they_were(case):
+    env_id, kwargs, seed = case
+    assert _fingerprint(env_id, dict(kwargs), seed) == GOLDEN[case]
+
+
+def test_physics_and_mesh_settings_reach_the_scene():
+    env = gym.make("CubeBagClean-v2", physics_substeps=6, physics_time_step=0.0025,
+                   cloth_spacing=0.2)
+    try:
+        env.reset(seed=0)
+        sc = env.unwrapped.scene
+        assert (sc.params.substeps, sc.params.time_step) == (6, 0.0025)
+        coarse = sc.mesh.num_nodes
+    finally:
+        env.close()
+    env = gym.make("CubeBagClean-v2")
+    try:
+        env.reset(seed=0)
+        assert env.unwrapped.scene.mesh.num_nodes == 387 > coarse
+        assert env.unwrapped.scene.params.substeps == 8
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("bad", [{"physics_substeps": 0}, {"physics_substeps": 2.5},
+                                 {"physics_substeps": True}, {"physics_time_step": 0.0},
+                                 {"physics_time_step": float("nan")}, {"cloth_spacing": 0.01},
+                                 {"cloth_spacing": 1.0}])
+def test_bad_physics_settings_are_refused(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        CubeBagConfig.for_env("CubeBagClean-v2", **bad)
+
+
+def test_settings_round_trip_through_json():
+    cfg = CubeBagConfig.for_env("CubeBagObst-v2", physics_substeps=4)
+    back = CubeBagConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert back == cfg and back.physics_substeps == 4

@@ -148,3 +148,73 @@ def test_flap_mesh_covers_the_mouth_and_carries_the_right_handle():
     assert on_flap.sum() > 0 and np.all(n[on_flap, 2] > 0)
     with pytest.raises(ValueError, match="flap"):
         BagShape(flap=-0.1)
+
+
+def test_released_totes_are_unchanged_by_the_lid_options():
+    """The lid options default off: the flap and plain totes keep their exact arrays (the
+    sha256 of vertices and faces, recorded at f3329ad)."""
+    import hashlib
+
+    def digest(m):
+        return hashlib.sha256(m.vertices.tobytes() + m.faces.tobytes()
+                              + m.rim.tobytes() + m.left_handle.tobytes()
+                              + m.right_handle.tobytes()).hexdigest()[:16]
+
+    assert digest(generate_bag(BagShape(flap=0.7))) == FLAP_TOTE_DIGEST
+    assert digest(generate_bag(BagShape())) == PLAIN_TOTE_DIGEST
+
+
+FLAP_TOTE_DIGEST = "a77f2ab4a01a577c"
+PLAIN_TOTE_DIGEST = "4908958c0b969b1c"
+
+
+@pytest.mark.parametrize("clamp", ["front", "hinge", "ends", "lid"])
+def test_lid_mesh_covers_both_lips(clamp):
+    from davs.sim.bag_mesh import check_cloth_mesh
+
+    shape = BagShape(lid=True, lid_clamp=clamp)
+    m = generate_bag(shape)
+    plain = generate_bag(BagShape())
+    check_cloth_mesh(m.vertices, m.faces)  # a mesh the cloth simulation can use
+    assert m.num_nodes <= 500
+    np.testing.assert_array_equal(m.rim, plain.rim)
+    rim = m.vertices[m.rim]
+    left_y, right_y, top = rim[:, 1].min(), rim[:, 1].max(), rim[:, 2].max()
+    # The lid's rows (hinge row first) follow the tote's walls, before the handle's arches.
+    n_tote, n_row = int(m.rim.max()) + 1, int(np.sum(np.isclose(rim[:, 1], left_y)))
+    n_rows = 1 + max(2, round((right_y + shape.lid_overhang - left_y) / shape.spacing))
+    lv = m.vertices[n_tote:n_tote + n_row * n_rows]
+    # The hinge row stands lid_hinge_height above the left lip; the lid reaches
+    # lid_overhang beyond the right lip, lid_front_height above it, and is wider than the rim.
+    assert np.isclose(lv[:n_row, 2], top + shape.lid_hinge_height).all()
+    assert np.allclose(lv[:n_row, 1], left_y)
+    body = lv[np.abs(lv[:, 1] - left_y) > 1e-9]
+    assert np.isclose(body[:, 1].max(), right_y + shape.lid_overhang)
+    front = lv[np.isclose(lv[:, 1], right_y + shape.lid_overhang)]
+    assert np.isclose(front[:, 2].min(), top + shape.lid_front_height)
+    assert np.ptp(front[:, 0]) > np.ptp(rim[:, 0]) * (1 + shape.lid_flare) - 1e-9
+    held = m.vertices[m.left_handle]
+    if clamp == "front":
+        assert np.allclose(held[:, 1], right_y) and np.all(np.abs(held[:, 0]) <= 0.34)
+        assert set(m.left_handle.tolist()) <= set(m.rim.tolist())
+    if clamp == "ends":
+        assert np.allclose(np.abs(held[:, 0]), np.abs(rim[:, 0]).max())
+    if clamp == "lid":
+        assert np.allclose(held[:, 1], right_y + shape.lid_overhang)
+        # the EE's tab stands on the front lip, tab_height high
+        ee = m.vertices[m.right_handle]
+        assert np.all(ee[:, 2] <= top + shape.tab_height + shape.spacing + 1e-9)
+    else:
+        # the EE's handle stands on the lid's free edge, in front of the right lip
+        assert np.allclose(m.vertices[m.right_handle, 1], right_y + shape.lid_overhang)
+
+
+def test_bad_lid_parameters():
+    with pytest.raises(ValueError, match="flap or a lid"):
+        BagShape(lid=True, flap=0.7)
+    with pytest.raises(ValueError, match="lid_clamp"):
+        BagShape(lid=True, lid_clamp="glue")
+    with pytest.raises(ValueError, match="lid_overhang"):
+        BagShape(lid=True, lid_overhang=-0.1)
+    with pytest.raises(ValueError, match="front_height"):
+        BagShape(front_height=0.1)

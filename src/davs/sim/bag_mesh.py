@@ -32,6 +32,7 @@ written as OBJ text, which :mod:`davs.sim.scene` then loads as a PyBullet soft b
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -57,6 +58,9 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: what the world holds on a tote with a lid (:attr:`BagShape.lid_clamp`)
+LID_CLAMPS = ("front", "hinge", "ends", "lid")
 
 #: Node budget of an external mesh; a larger one is simplified to it: at 500 Hz x 8
 #: substeps a 1300-node bag costs ~50 ms per action, far from the env's speed target.
@@ -84,6 +88,25 @@ class BagShape:
             free edge instead of the right wall (0: no flap, task v0's tote).
         flap_rise: how much the flap rises from its hinge to its free edge, so that it
             clears the left wall's rim.
+        lid: a lid instead of the flap (``flap`` must then be 0), measured as a candidate
+            for task v3 and not yet any task version's tote (``docs/task-calibration.md``,
+            "Task v3"): the left wall rises ``lid_hinge_height`` above the rim, and from
+            that strip's top a cloth lid runs over the mouth, descending to
+            ``lid_front_height`` above the right wall's rim at its free edge,
+            ``lid_overhang`` beyond that rim, and widening by ``lid_flare`` (a fraction of
+            the rim's width) so that it covers the slit's ends. Both lips then lie under the
+            lid, which a side view must look through to see them.
+        lid_hinge_height, lid_overhang, lid_front_height, lid_flare: the lid's geometry
+            (units; ``lid_flare`` a fraction; ``lid_front_height`` may be negative).
+        lid_clamp: what the world holds (the *left* anchor set) and where the EE's handle
+            stands, with a lid. ``"front"``: the right wall's rim within
+            ``handle_width / 2`` of its middle (the front lip clamped), the EE's handle on
+            the lid's free edge. ``"hinge"``: the same span of the lid's hinge row instead.
+            ``"ends"``: the end walls' rims. ``"lid"``: the lid's free edge is held, and the
+            EE holds a tab ``tab_height`` high on the front lip.
+        front_height: the right wall's height as a fraction of ``height`` (the end walls'
+            tops slope between the two); 1 for every released tote.
+        tab_height: height of the EE's tab with ``lid_clamp="lid"``.
     """
 
     width: float = 2.0
@@ -96,6 +119,14 @@ class BagShape:
     spacing: float = 1.0 / 6.0
     flap: float = 0.0
     flap_rise: float = 0.08
+    lid: bool = False
+    lid_hinge_height: float = 0.5
+    lid_overhang: float = 0.35
+    lid_front_height: float = 0.1
+    lid_flare: float = 0.45
+    lid_clamp: str = "front"
+    front_height: float = 1.0
+    tab_height: float = 0.1
 
     def __post_init__(self) -> None:
         for name in (
@@ -105,13 +136,29 @@ class BagShape:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"BagShape.{name} must be a positive finite number, got {v!r}")
-        for name in ("flap", "flap_rise"):
+        for name in ("flap", "flap_rise", "lid_hinge_height", "lid_overhang", "lid_flare"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"BagShape.{name} must be a non-negative finite number, "
                                  f"got {v!r}")
         if self.opening > 1.0 or self.opening_width > 1.0:
             raise ValueError("BagShape.opening and opening_width must be in (0, 1]")
+        if not (isinstance(self.front_height, int | float) and 0.3 <= self.front_height <= 1.0):
+            raise ValueError("BagShape.front_height must be a fraction in [0.3, 1], got "
+                             f"{self.front_height!r}")
+        if not (isinstance(self.lid_front_height, int | float)
+                and abs(self.lid_front_height) <= self.height):
+            raise ValueError("BagShape.lid_front_height must be a number within +-height, got "
+                             f"{self.lid_front_height!r}")
+        if not isinstance(self.lid, bool):
+            raise ValueError(f"BagShape.lid must be True or False, got {self.lid!r}")
+        if self.lid_clamp not in LID_CLAMPS:
+            raise ValueError(f"BagShape.lid_clamp={self.lid_clamp!r}; choose one of "
+                             f"{list(LID_CLAMPS)}")
+        if not (isinstance(self.tab_height, int | float) and 0 < self.tab_height <= 1.0):
+            raise ValueError(f"BagShape.tab_height must be in (0, 1], got {self.tab_height!r}")
+        if self.lid and self.flap > 0:
+            raise ValueError("BagShape: a tote has a flap or a lid, not both")
         if self.handle_width >= self.opening_width * self.width - 2 * self.spacing:
             raise ValueError("BagShape.handle_width must leave room on the wall for its feet")
 
@@ -214,7 +261,10 @@ def generate_bag(shape: BagShape | None = None) -> BagMesh:
             # The long walls lean in linearly from depth D at the bottom to opening * D.
             taper = 1.0 - (1.0 - shape.opening) * zs[r] / H
             taper_x = 1.0 - (1.0 - shape.opening_width) * zs[r] / H
-            verts.append((xs[i] * taper_x, ys[j] * taper, zs[r]))
+            # A low front (task v3): the right wall is front_height of the left one, the
+            # end walls' tops slope between them.
+            lean = 1.0 - (1.0 - shape.front_height) * (ys[j] / D + 0.5)
+            verts.append((xs[i] * taper_x, ys[j] * taper, zs[r] * lean))
     for r in range(nz):
         for k in range(nu):
             k2 = (k + 1) % nu
@@ -257,9 +307,53 @@ def generate_bag(shape: BagShape | None = None) -> BagMesh:
             prev = row
         flap_edge = prev
 
-    handles = []
-    for side, edge in ((-1, left_edge), (+1, flap_edge if flap_edge is not None else right_edge)):
-        handles.append(_add_handle(verts, faces, edge, shape, side))
+    if shape.lid:
+        # The lid (a task-v3 candidate): a strip raises the left wall's rim to the hinge, and
+        # the lid runs from there over the mouth, down to just above the right wall's rim
+        # and beyond it. A side view's ray to either lip must then pass through the lid,
+        # more than the visibility tolerance in front of it (davs.perception), where a
+        # flap hinged on a lip leaves that lip on the silhouette.
+        hinge = []
+        for i in left_edge:
+            x, y, z = verts[i]
+            hinge.append(len(verts))
+            verts.append((x, y, z + shape.lid_hinge_height))
+        _add_strip(faces, left_edge, hinge, flip=True)
+        y0 = float(verts[left_edge[0]][1])
+        y1 = float(verts[right_edge[0]][1]) + shape.lid_overhang
+        z0 = H + shape.lid_hinge_height
+        z1 = float(verts[right_edge[0]][2]) + shape.lid_front_height
+        nl = max(2, round((y1 - y0) / s))
+        xs_edge = [float(verts[i][0]) for i in left_edge]
+        prev = hinge
+        for q in range(1, nl + 1):
+            f = q / nl
+            row = []
+            for x in xs_edge:
+                row.append(len(verts))
+                verts.append((x * (1.0 + shape.lid_flare * f), y0 + (y1 - y0) * f,
+                              z0 + (z1 - z0) * f))
+            _add_strip(faces, prev, row, flip=bool(q % 2))
+            prev = row
+        hw = shape.handle_width / 2
+        if shape.lid_clamp == "lid":
+            # The lid's free edge is held by the stand; the EE holds a tab on the front lip.
+            clamp = np.array([i for i in prev if abs(verts[i][0]) <= hw + 1e-9], dtype=int)
+            tab = dataclasses.replace(shape, handle_height=shape.tab_height)
+            handles = [clamp, _add_handle(verts, faces, right_edge, tab, +1)]
+        elif shape.lid_clamp == "ends":
+            xr = np.array([verts[i][0] for i in rim])
+            clamp = rim[np.abs(xr) >= np.abs(xr).max() - 1e-9]
+            handles = [clamp, _add_handle(verts, faces, prev, shape, +1)]
+        else:
+            held = right_edge if shape.lid_clamp == "front" else hinge
+            clamp = np.array([i for i in held if abs(verts[i][0]) <= hw + 1e-9], dtype=int)
+            handles = [clamp, _add_handle(verts, faces, prev, shape, +1)]
+    else:
+        handles = []
+        for side, edge in ((-1, left_edge),
+                           (+1, flap_edge if flap_edge is not None else right_edge)):
+            handles.append(_add_handle(verts, faces, edge, shape, side))
 
     return BagMesh(
         vertices=np.asarray(verts, dtype=float),
@@ -270,6 +364,15 @@ def generate_bag(shape: BagShape | None = None) -> BagMesh:
         source="generated",
         meta={"shape": shape},
     )
+
+
+def _add_strip(faces: list, a_row: list[int], b_row: list[int], flip: bool) -> None:
+    """Triangulate the quads between two vertex rows of equal length (alternating diagonals,
+    as the walls); ``flip`` reverses the winding."""
+    for i in range(len(a_row) - 1):
+        a, b, c, d = a_row[i], a_row[i + 1], b_row[i + 1], b_row[i]
+        tri = [(a, b, c), (a, c, d)] if i % 2 == 0 else [(a, b, d), (b, c, d)]
+        faces += [(t[0], t[2], t[1]) for t in tri] if flip else tri
 
 
 def _add_handle(verts: list, faces: list, edge: list[int], shape: BagShape, side: int

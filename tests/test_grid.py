@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -44,9 +45,10 @@ def two_run_plan(deferred: bool = True):
 
 def write_checkpoint(d: Path, cfg, steps: int, kind: str = "periodic") -> Path:
     """A checkpoint folder as checkpoint.save_checkpoint lays it out (the model is a
-    stand-in: status reads only meta.json and checks that model.zip exists)."""
+    stand-in: status reads meta.json and checks that model.zip is a whole zip archive)."""
     d.mkdir(parents=True)
-    (d / "model.zip").write_bytes(b"PK")
+    with zipfile.ZipFile(d / "model.zip", "w") as z:
+        z.writestr("data", "{}")
     (d / "meta.json").write_text(json.dumps({"num_timesteps": steps, "kind": kind,
                                              "wall_seconds": 1.0, "config": cfg.to_dict()}))
     return d
@@ -154,6 +156,40 @@ def test_unfinished_run_resumes_from_its_newest_intact_checkpoint(tmp_path):
     st = grid_status(plan, tmp_path)
     assert (st.runs[1].state, st.runs[1].checkpoint) == ("unfinished", None)
     assert todo(st)[2].key == "train c/vs_seed0" and todo(st)[2].resume_steps is None
+
+
+def _tear(path: Path) -> None:
+    """Cut a file to half its size, as a copy or a disk that gave out leaves it."""
+    with open(path, "r+b") as fh:
+        fh.truncate(path.stat().st_size // 2)
+
+
+def test_a_torn_final_is_not_finished_and_resumes_from_its_newest_intact_checkpoint(
+        tmp_path):
+    plan = two_run_plan()
+    ppo = plan.runs[0]
+    d = write_run(tmp_path, ppo, checkpoints=(128, 256), final=256)
+    write_eval(d / "eval.json", steps=256)
+    _tear(d / "final" / "model.zip")
+    st = grid_status(plan, tmp_path)
+    rs = st.runs[0]
+    assert (rs.state, rs.steps) == ("unfinished", 256)
+    assert rs.checkpoint == d / "checkpoints" / "step_000000256"
+    assert "final/ does not load" in rs.detail
+    # its evaluations wait for the training that rewrites final/
+    jobs = {j.key: j for j in todo(st)}
+    assert jobs["train c/ppo_seed0"].resume_steps == 256
+    assert jobs["eval  c/ppo_seed0/eval.json"].after == "train c/ppo_seed0"
+    assert d / "final" not in st.files_to_commit()
+
+
+def test_a_torn_newest_checkpoint_is_not_the_one_the_grid_says_it_resumes_from(tmp_path):
+    plan = two_run_plan()
+    d = write_run(tmp_path, plan.runs[0], checkpoints=(128, 256))
+    _tear(d / "checkpoints" / "step_000000256" / "model.zip")
+    st = grid_status(plan, tmp_path)
+    assert (st.runs[0].steps, st.runs[0].checkpoint.name) == (128, "step_000000128")
+    assert todo(st)[0].note == "resumes from step 128 of 256"
 
 
 def test_a_grown_budget_resumes_a_finished_run_and_redoes_its_evaluations(tmp_path):
@@ -516,3 +552,31 @@ def test_cli_status_of_the_paper_plan_on_an_empty_folder(tmp_path, capsys):
     assert "runs: 0 finished, 0 unfinished, 34 not started, 0 conflict(s)" in text
     assert "evaluations: 0 finished, 0 stale, 66 to run, 0 conflict(s)" in text
     assert text.count("not started  ") == 34 and "files to commit: none yet" in text
+
+
+def test_a_run_with_a_torn_final_is_retrained_from_its_checkpoint_and_then_evaluates(
+        tmp_path):
+    """The trial functions on a real (tiny) run: a torn final/ is rewritten from the intact
+    checkpoint at the budget, and its evaluation then loads it."""
+    pytest.importorskip("torch")
+    from davs.experiments.checkpoint import read_checkpoint
+    from davs.experiments.grid import eval_trial, train_trial
+
+    plan = parse_plan({
+        "defaults": {"env": "CubeBagClean-v2", "steps": 64, "seeds": [0], "n_envs": 1,
+                     "ppo": {"n_steps": 32, "batch_size": 32, "n_epochs": 1},
+                     "env_options": {"image_size": 36, "max_steps": 30}},
+        "evaluations": {"seen": {"file": "eval.json", "episodes": 1}},
+        "cell": [{"name": "c", "methods": ["ppo"], "evaluations": ["seen"]}],
+    })
+    run = plan.runs[0]
+    d = run.run_dir(tmp_path)
+    train_trial(run.config.to_dict(), str(d), 1)
+    _tear(d / "final" / "model.zip")
+    assert grid_status(plan, tmp_path).runs[0].state == "unfinished"
+    res = train_trial(run.config.to_dict(), str(d), 1)
+    assert res["session_steps"] == 0 and not res["interrupted"]  # nothing left to train
+    assert read_checkpoint(d / "final").num_timesteps == 64
+    assert grid_status(plan, tmp_path).runs[0].state == "finished"
+    ev = eval_trial(str(d), run.evaluations[0].to_dict(), 1)
+    assert ev["num_timesteps"] == 64

@@ -18,6 +18,10 @@ Each checkpoint directory is self-contained (it can be copied elsewhere and eval
   ``wall_seconds`` (training wall time so far, over all sessions), ``saved_at`` and the run's
   ``config``. It is written last, so a directory without it is incomplete and ignored.
 
+A checkpoint whose ``model.zip`` or ``vecnormalize.pkl`` is torn (cut short or corrupt:
+:func:`check_files`) is not a checkpoint either: :func:`read_checkpoint` refuses it, and
+:func:`list_checkpoints` skips it.
+
 A checkpoint is written to a temporary sibling directory and renamed into place, so an
 interruption while saving never leaves a half-written checkpoint under the final name.
 """
@@ -39,6 +43,7 @@ __all__ = [
     "CheckpointError",
     "CheckpointInfo",
     "check_compatible",
+    "check_files",
     "clean_torn",
     "find_latest",
     "list_checkpoints",
@@ -157,11 +162,48 @@ def save_checkpoint(
     return directory
 
 
-def read_checkpoint(directory: str | Path) -> CheckpointInfo:
-    """Read a checkpoint directory's metadata.
+def check_files(directory: str | Path) -> None:
+    """Check that a checkpoint's files are whole, without torch or SB3: ``model.zip`` is a
+    zip archive whose members all pass their CRC, and ``vecnormalize.pkl`` (if present) is a
+    pickle stream that reaches its end (its opcodes are read, nothing is unpickled).
+
+    A file cut short (a copy or a disk that gave out, a kill during an outside tool's write)
+    fails here, so that a run's status and its resume take the newest checkpoint that loads,
+    not one whose ``meta.json`` alone is intact. It takes a few ms per checkpoint.
 
     Raises:
-        CheckpointError: missing files or unreadable/invalid metadata.
+        CheckpointError: a torn or corrupt file (the message names it).
+    """
+    import pickletools
+    import zipfile
+
+    d = Path(directory)
+    model = d / MODEL_FILE
+    try:
+        with zipfile.ZipFile(model) as z:
+            bad = z.testzip()
+    except Exception as exc:  # noqa: BLE001 - BadZipFile, zlib and OS errors all mean torn
+        raise CheckpointError(f"cannot load the model {model}: not a complete zip archive "
+                              f"({type(exc).__name__}: {exc})") from None
+    if bad is not None:
+        raise CheckpointError(f"cannot load the model {model}: its member {bad} fails its "
+                              f"CRC check")
+    stats = d / VECNORM_FILE
+    if stats.exists():
+        try:
+            with open(stats, "rb") as fh:
+                for _ in pickletools.genops(fh):
+                    pass
+        except Exception as exc:  # noqa: BLE001 - a cut or garbled stream, or an OS error
+            raise CheckpointError(f"cannot load the normalisation statistics {stats}: not a "
+                                  f"complete pickle ({exc})") from None
+
+
+def read_checkpoint(directory: str | Path) -> CheckpointInfo:
+    """Read a checkpoint directory's metadata, after :func:`check_files`.
+
+    Raises:
+        CheckpointError: missing, torn or corrupt files, or unreadable/invalid metadata.
     """
     d = Path(directory)
     if not d.is_dir():
@@ -171,6 +213,7 @@ def read_checkpoint(directory: str | Path) -> CheckpointInfo:
         raise CheckpointError(f"{d} is not a complete checkpoint: {META_FILE} is missing")
     if not (d / MODEL_FILE).is_file():
         raise CheckpointError(f"{d} is not a complete checkpoint: {MODEL_FILE} is missing")
+    check_files(d)
     try:
         with open(meta_path) as fh:
             meta = json.load(fh)

@@ -20,12 +20,13 @@ failed attempt.
 
 **What is finished** (:func:`grid_status`, from the files only, nothing is changed):
 
-* a run is *finished* when ``final/`` is a complete checkpoint with at least the plan's step
-  budget; *unfinished* when its folder holds anything else (it resumes from its newest
-  intact checkpoint, or starts again if there is none); *pending* when it has no folder or an
-  empty one; a *conflict* when its ``config.json`` differs from the plan in more than the
-  budget, workers or checkpoint interval (``train(resume=True)`` would refuse it): the grid
-  then stops before it starts, and moves or deletes nothing;
+* a run is *finished* when ``final/`` is a complete checkpoint (its files whole:
+  :func:`davs.experiments.checkpoint.check_files`) with at least the plan's step budget;
+  *unfinished* when its folder holds anything else, a torn ``final/`` included (it resumes
+  from its newest intact checkpoint, or starts again if there is none); *pending* when it
+  has no folder or an empty one; a *conflict* when its ``config.json`` differs from the plan
+  in more than the budget, workers or checkpoint interval (``train(resume=True)`` would
+  refuse it): the grid then stops before it starts, and moves or deletes nothing;
 * an evaluation is *finished* when its file is an evaluation JSON with the plan's settings
   (env, births, dynamics, shape, episodes, first seed, method, omega, training seed) of the
   run's final checkpoint's step count; *stale* when it is of another step count (the budget
@@ -234,16 +235,19 @@ def run_status(run: RunSpec, out: str | Path) -> RunStatus:
         if diff:
             return RunStatus(run, d, "conflict",
                              detail=f"holds a run whose config differs from the plan in {diff}")
+    torn = ""
     try:
+        # Its files are checked too (check_files): a final/ cut short is not finished.
         final = read_checkpoint(d / "final") if (d / "final").is_dir() else None
     except CheckpointError:
-        final = None
+        final, torn = None, "; final/ does not load"
     if final is not None and final.num_timesteps >= run.config.total_steps:
         return RunStatus(run, d, "finished", final.num_timesteps, final.path)
     if latest is None:
-        return RunStatus(run, d, "unfinished", 0, None, "no intact checkpoint: starts again")
+        return RunStatus(run, d, "unfinished", 0, None,
+                         "no intact checkpoint: starts again" + torn)
     return RunStatus(run, d, "unfinished", latest.num_timesteps, latest.path,
-                     f"resumes from {latest.path.relative_to(d)}")
+                     f"resumes from {latest.path.relative_to(d)}" + torn)
 
 
 def expected_eval_meta(run: RunSpec, spec: EvalSpec) -> dict[str, Any]:

@@ -154,6 +154,20 @@ def test_bad_plans_are_one_line_errors(path, value, needle):
     assert needle in msg and msg.startswith("plan p.toml: ") and "\n" not in msg
 
 
+def test_a_step_budget_is_bounded_at_a_billion(tmp_path):
+    # TOML reads 10^20 written out as an integer (1e20 is a float, refused as such)
+    with pytest.raises(PlanError, match="steps must be at most 1_000_000_000, got "
+                                        "100_000_000_000_000_000_000"):
+        parse_plan(_set(base_plan(), "defaults.steps", 10**20), "p.toml")
+    plan = parse_plan(_set(base_plan(), "defaults.steps", 10**9))
+    assert {r.config.total_steps for r in plan.runs} == {10**9}
+    f = tmp_path / "big.toml"
+    f.write_text((PLANS / "smoke.toml").read_text().replace(
+        "steps = 512", "steps = 100_000_000_000_000_000_000"))
+    with pytest.raises(PlanError, match="at most 1_000_000_000"):
+        load_plan(f)
+
+
 def test_a_plan_needs_a_cell_and_an_env():
     d = base_plan()
     del d["cell"]

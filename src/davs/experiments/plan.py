@@ -9,7 +9,7 @@ the place (``cell 'x', method 'davs'``) and the key. Its tables::
     retries = 2                 # re-runs of a failed trial (default 2: 3 attempts in all)
 
     [defaults]                  # run settings for every run (a cell or a method overrides)
-    steps = 50_000              # env-step budget of each run (TrainConfig.total_steps)
+    steps = 50_000              # env-step budget of each run (TrainConfig.total_steps, <= 10^9)
     seeds = [0, 1]              # training seeds: one run per seed
     n_envs = 2                  # env workers of a run
     checkpoint_minutes = 3.0
@@ -71,6 +71,9 @@ EVAL_KEYS = ("file", "episodes", "seed_start", "deferred") + EVAL_OVERRIDES
 #: CubeBagConfig fields a plan may not set in env_options (the id or the cell sets them)
 _ENV_RESERVED = ("obstacle", "task_version", "camera_birth", "ee_birth")
 DEFAULT_RETRIES = 2
+#: the largest step budget of a run: 10^9 env steps are months of training at the tens of env
+#: steps per second a run makes here, so a larger number is a typo (an exponent), not a plan
+MAX_STEPS = 10**9
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 _EVAL_FILE = re.compile(r"^eval[A-Za-z0-9._-]*\.json$")
@@ -205,9 +208,11 @@ def _show(v: Any) -> str:
     return f"{type(v).__name__} {v!r}" if not isinstance(v, dict | list) else type(v).__name__
 
 
-def _int(v: Any, low: int, what: str) -> int:
+def _int(v: Any, low: int, what: str, high: int | None = None) -> int:
     if not isinstance(v, int) or isinstance(v, bool) or v < low:
         raise PlanError(f"{what} must be an integer >= {low}, got {v!r}")
+    if high is not None and v > high:
+        raise PlanError(f"{what} must be at most {high:_}, got {v:_}")
     return v
 
 
@@ -376,7 +381,8 @@ def _parse_cell(cell: dict[str, Any], name: str, where: str, defaults: dict[str,
 
 def _train_config(settings: dict[str, Any], env_id: str, births: dict[str, str], method: str,
                   omega: float | None, seed: int, where: str) -> TrainConfig:
-    steps = _int(settings.get("steps", TrainConfig().total_steps), 1, f"{where}: steps")
+    steps = _int(settings.get("steps", TrainConfig().total_steps), 1, f"{where}: steps",
+                 MAX_STEPS)
     env_options = settings.get("env_options", {})
     ppo = settings.get("ppo", {})
     for key, v in (("env_options", env_options), ("ppo", ppo)):

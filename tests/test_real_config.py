@@ -77,3 +77,11 @@ def test_unreadable_and_malformed_files(tmp_path):
     ok = tmp_path / "ok.toml"
     ok.write_text(example_text())
     assert load_config(ok).source == str(ok)
+
+
+def test_a_config_that_is_not_utf8_is_a_config_error(tmp_path):
+    bad = tmp_path / "b.toml"
+    bad.write_bytes(b"\xff\xfe\x00\x80")
+    with pytest.raises(ConfigError, match="b.toml: not UTF-8 text") as info:
+        load_config(bad)
+    assert "\n" not in str(info.value)

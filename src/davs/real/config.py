@@ -422,7 +422,7 @@ def load_config(path: str | Path | None = None) -> RealConfig:
     """Read and validate a rig TOML file (default: :data:`EXAMPLE_CONFIG`).
 
     Raises:
-        ConfigError: unreadable file, TOML syntax error or invalid content.
+        ConfigError: unreadable file, not UTF-8, TOML syntax error or invalid content.
     """
     p = Path(path) if path is not None else EXAMPLE_CONFIG
     try:
@@ -430,6 +430,9 @@ def load_config(path: str | Path | None = None) -> RealConfig:
             data = tomllib.load(fh)
     except OSError as exc:
         raise ConfigError(f"cannot read the config {p}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:  # tomllib decodes the bytes as UTF-8 first
+        raise ConfigError(f"cannot read the config {p}: not UTF-8 text (byte "
+                          f"{exc.start}: {exc.reason})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
     return parse_config(data, str(p))

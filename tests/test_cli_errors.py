@@ -116,3 +116,56 @@ def test_train_checks_init_from_before_it_makes_the_run_folder(tmp_path, capsys)
     err = capsys.readouterr().err
     assert "does not exist" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_one_error_prefix_for_the_parser_and_the_handlers(tmp_path, capsys):
+    # a parser error: argparse's usage, then "davs grid: error: ..."
+    assert _exit_code(["grid", "--cpus-per-trial", "0"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith("usage: davs grid ")
+    assert err[-1] == "davs grid: error: argument --cpus-per-trial: must be >= 1, got 0"
+    # a handler error (a bad file named on the command line): the same prefix, one line
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[grid]\nretries = = 2\n")
+    assert _exit_code(["grid", "--plan", str(bad)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"davs grid: error: plan {bad}: not valid TOML")
+
+
+@pytest.mark.parametrize("argv,prefix", [
+    (["evaluate", "--episodes", "1"], "davs evaluate: error: give exactly one of"),
+    (["deploy"], "davs deploy: error: give --checkpoint and --out"),
+    (["finetune", "--out", "o"], "davs finetune: error: give --checkpoint"),
+    (["calibrate-handeye", "--poses", "2", "--out", "o.toml"],
+     "davs calibrate-handeye: error: --poses must be at least 3"),
+    (["report", "--runs", "none", "--out", "o"], "davs report: error: "),
+    (["train", "--init-from", "none", "--steps", "8", "--out", "o"], "davs train: error: "),
+])
+def test_every_handler_names_its_subcommand(tmp_path, capsys, monkeypatch, argv, prefix):
+    monkeypatch.chdir(tmp_path)
+    assert _exit_code(argv) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(prefix), err
+
+
+def test_evaluate_refuses_one_file_for_out_and_trace(tmp_path, capsys, monkeypatch):
+    import davs.experiments.evaluate as ev
+
+    def no_episode(*a, **k):
+        raise AssertionError("an episode ran")
+
+    monkeypatch.setattr(ev, "run_episode", no_episode)
+    x = tmp_path / "x"
+    assert _exit_code(["evaluate", "--policy", "oracle", "--episodes", "1", "--out", str(x),
+                       "--trace", str(x)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--out and --trace name the same file" in err
+    assert not x.exists()
+    # one file under two names (a link to a trace kept from before)
+    x.write_bytes(b"old trace")
+    (tmp_path / "link").symlink_to(x)
+    assert _exit_code(["evaluate", "--policy", "oracle", "--episodes", "1", "--out",
+                       str(tmp_path / "link"), "--trace", str(x)]) == 2
+    assert x.read_bytes() == b"old trace"
+    with pytest.raises(ValueError, match="out and trace are the same file"):
+        ev.evaluate(policy="oracle", episodes=1, out=x, trace=tmp_path / "." / "x")

@@ -74,6 +74,20 @@ def test_bad_config_and_output_paths_exit_2(capsys, tmp_path):
     assert not (tmp_path / "o.json").exists()
 
 
+@pytest.mark.parametrize("cmd", [["deploy", "--print-config"],
+                                 ["deploy", "--checkpoint", CK, "--out", "o.json"],
+                                 ["finetune", "--checkpoint", CK, "--out", "ft"]])
+def test_a_config_that_is_not_utf8_exits_2_with_one_line(capsys, tmp_path, cmd):
+    bad = tmp_path / "b.toml"
+    bad.write_bytes(b"\xff\xfe\x00\x80")
+    argv = [str(tmp_path / a) if a in ("o.json", "ft") else a for a in cmd]
+    assert _run([*argv, "--config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert f"cannot read the config {bad}: not UTF-8 text" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.toml"]  # nothing written
+
+
 def _port_free(host: str, port: int) -> bool:
     with socket.socket() as s:
         s.settimeout(0.5)
@@ -92,9 +106,9 @@ def test_ur_backend_without_a_robot_exits_2_naming_the_address(tmp_path):
                         str(tmp_path / "o.json")], capture_output=True, text=True, cwd=ROOT,
                        env=env, timeout=60)
     assert r.returncode == 2
-    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("davs: error:")]
-    assert errors == ["davs: error: no UR robot at 127.0.0.1:30004 (Connection refused after "
-                      "at most 3 s)"]
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("davs deploy: error:")]
+    assert errors == ["davs deploy: error: no UR robot at 127.0.0.1:30004 (Connection refused "
+                      "after at most 3 s)"]
     # No wall-clock bound here (the machine may be loaded): a hang is caught by the
     # subprocess timeout, and the message states the connect timeout that applied.
     assert not (tmp_path / "o.json").exists()

@@ -291,12 +291,13 @@ def test_operator_reset_reads_the_injected_stream(source, tmp_path):
 
 
 def _one_error_line(capsys) -> str:
-    """The error line: the only stderr line (ours), or argparse's after its usage."""
+    """The error line: the only stderr line (ours), or argparse's after its usage; both
+    with argparse's prefix."""
     err = capsys.readouterr().err.strip().splitlines()
     if err and err[0].startswith("usage:"):
         assert err[-1].startswith("davs finetune: error:"), err
         return err[-1]
-    assert len(err) == 1 and err[0].startswith("davs: error:"), err
+    assert len(err) == 1 and err[0].startswith("davs finetune: error:"), err
     return err[0]
 
 

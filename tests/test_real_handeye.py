@@ -349,6 +349,24 @@ def test_cli_sim_writes_the_config_and_ends_with_the_error_json(capsys, tmp_path
     assert last["translation_error_mm"] < 5.0
 
 
+def test_cli_out_in_a_missing_folder_is_made_before_the_first_move(capsys, tmp_path,
+                                                                 monkeypatch):
+    import davs.real.handeye as handeye
+
+    out = tmp_path / "new" / "sub" / "cal.toml"
+    inner, seen = handeye.run_calibration, {}
+
+    def run_calibration(*a, **k):  # the first move is inside
+        seen["folder"] = out.parent.is_dir()
+        return inner(*a, **k)
+
+    monkeypatch.setattr(handeye, "run_calibration", run_calibration)
+    assert main(["calibrate-handeye", "--poses", "3", "--out", str(out)]) == 0
+    assert seen == {"folder": True}
+    assert load_config(out).handeye.poses_used == 3
+    assert [p.name for p in out.parent.iterdir()] == ["cal.toml"]  # no temporary left
+
+
 def test_a_residual_above_the_limits_is_not_accepted():
     p, _, mods = _fake_rig()
     run = run_calibration(CFG, "ur", 6, HandEyeSettings(max_translation_mm=1e-9),

@@ -33,6 +33,12 @@ def build_parser() -> argparse.ArgumentParser:
     real_cmds.register(sub, bench_sub)
     handeye_cmds.register(sub, bench_sub)
     finetune_cmds.register(sub, bench_sub)
+    # Each subcommand's own name for its error lines (davs.cli.args.fail): the prefix
+    # argparse puts before its errors, "davs grid" or "davs bench env".
+    for group in (sub, bench_sub):
+        for name, p in group.choices.items():
+            if name != "bench":
+                p.set_defaults(prog=p.prog)
     return parser
 
 

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["add_bag_mesh", "add_verbose", "int_at_least", "out_dir", "out_file",
+__all__ = ["add_bag_mesh", "add_verbose", "fail", "int_at_least", "out_dir", "out_file",
            "setup_logging"]
 
 
@@ -77,6 +78,18 @@ def out_file(text: str) -> str:
         raise argparse.ArgumentTypeError(f"{text} is not writable")
     _writable_parent(p)
     return text
+
+
+def fail(args: argparse.Namespace, msg: str, code: int = 2) -> int:
+    """Print ``davs <subcommand>: error: msg`` on stderr and return ``code``.
+
+    The prefix is the one argparse gives its own errors (``args.prog``, set for every
+    subcommand by :func:`davs.cli.build_parser`), so a bad flag and a bad file named on the
+    command line read alike. ``code`` is 2 for bad input; a run failure passes its own
+    documented code (1).
+    """
+    print(f"{getattr(args, 'prog', 'davs')}: error: {msg}", file=sys.stderr)
+    return code
 
 
 def add_verbose(parser: argparse.ArgumentParser) -> None:

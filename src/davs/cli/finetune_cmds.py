@@ -15,15 +15,10 @@ import sys
 from collections.abc import Callable
 from typing import IO
 
-from davs.cli.args import add_verbose, int_at_least, out_dir, setup_logging
+from davs.cli.args import add_verbose, fail, int_at_least, out_dir, setup_logging
 
 #: what the operator is asked before each episode (``--reset operator``)
 PROMPT = "reset the bag, then press Enter"
-
-
-def _fail(msg: str) -> int:
-    print(f"davs: error: {msg}", file=sys.stderr)
-    return 2
 
 
 def confirm_from_stream(stream: IO[str], out: IO[str] | None = None,
@@ -63,10 +58,10 @@ def confirm_from_stream(stream: IO[str], out: IO[str] | None = None,
 def _finetune(args: argparse.Namespace) -> int:
     setup_logging(args.verbose)
     if not args.resume and not args.checkpoint:
-        return _fail("give --checkpoint (or --resume an existing run)")
+        return fail(args, "give --checkpoint (or --resume an existing run)")
     if args.resume and not os.path.isfile(os.path.join(args.out, "config.json")):
         if not args.checkpoint:
-            return _fail(f"--resume: {args.out} holds no run; give --checkpoint to start one")
+            return fail(args, f"--resume: {args.out} holds no run; give --checkpoint to start one")
     import torch
 
     torch.set_num_threads(1)
@@ -78,7 +73,7 @@ def _finetune(args: argparse.Namespace) -> int:
     try:
         cfg = load_config(args.config)
     except ConfigError as exc:
-        return _fail(str(exc))
+        return fail(args, str(exc))
 
     def need_terminal() -> None:
         if not sys.stdin.isatty():
@@ -98,9 +93,9 @@ def _finetune(args: argparse.Namespace) -> int:
                        confirm=confirm_from_stream(sys.stdin), operator_check=need_terminal,
                        on_episode=show if args.verbose else None)
     except DeviceUnavailable as exc:
-        return _fail(str(exc))
+        return fail(args, str(exc))
     except (ValueError, CheckpointError) as exc:
-        return _fail(str(exc))
+        return fail(args, str(exc))
     t = res.train
     print(f"fine-tuned {res.config.source} on backend {res.config.backend} "
           f"({res.config.reset} reset): {res.episodes} episodes, {t.num_timesteps} steps "

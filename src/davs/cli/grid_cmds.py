@@ -16,15 +16,10 @@ import sys
 import time
 from pathlib import Path
 
-from davs.cli.args import add_verbose, int_at_least, out_dir, setup_logging
+from davs.cli.args import add_verbose, fail, int_at_least, out_dir, setup_logging
 
 STATE_LABEL = {"finished": "finished", "unfinished": "unfinished", "pending": "not started",
                "conflict": "CONFLICT"}
-
-
-def _fail(msg: str) -> int:
-    print(f"davs: error: {msg}", file=sys.stderr)
-    return 2
 
 
 def address(text: str) -> str:
@@ -138,27 +133,27 @@ def _grid(args: argparse.Namespace) -> int:
     try:
         plan = load_plan(args.plan) if args.plan else None
     except PlanError as exc:
-        return _fail(str(exc))
+        return fail(args, str(exc))
     if args.status:
         given = [f for f, v in (("--address", args.address),
                                 ("--cpus-per-trial", args.cpus_per_trial),
                                 ("--max-concurrent", args.max_concurrent)) if v is not None]
         if given:
-            return _fail(f"--status takes --plan and --out only, not {given[0]}")
+            return fail(args, f"--status takes --plan and --out only, not {given[0]}")
         try:
             st = grid_status(plan, args.out) if plan else scan_status(args.out)
         except GridError as exc:
-            return _fail(str(exc))
+            return fail(args, str(exc))
         _print_status(st)
         return 0
     if plan is None:
-        return _fail("give --plan PLAN.toml (or --status)")
+        return fail(args, "give --plan PLAN.toml (or --status)")
     st = grid_status(plan, args.out)
     print(f"plan {plan.path}: {len(plan.runs)} runs, {plan.n_evaluations} evaluations -> "
           f"{_show(st.out)}")
     if st.conflicts:
         c = st.conflicts[0]
-        return _fail(f"{_show(c.path)} {c.detail}; move it away or change the plan"
+        return fail(args, f"{_show(c.path)} {c.detail}; move it away or change the plan"
                      + (f" ({len(st.conflicts) - 1} more: davs grid --status)"
                         if len(st.conflicts) > 1 else ""))
     resumed = [rs for rs in st.runs if rs.state == "unfinished" and rs.checkpoint is not None]
@@ -184,7 +179,7 @@ def _grid(args: argparse.Namespace) -> int:
                        log_to_driver=args.verbose)
     except GridError as exc:
         printer.close()
-        return _fail(str(exc))
+        return fail(args, str(exc))
     except KeyboardInterrupt:  # a second signal before the trials started
         printer.close()
         print("stopped before the trials started; run the same command to continue")

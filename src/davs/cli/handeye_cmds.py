@@ -11,15 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
+import os
 import tomllib
 
-from davs.cli.args import add_verbose, int_at_least, out_file, setup_logging
-
-
-def _fail(msg: str, code: int = 2) -> int:
-    print(f"davs: error: {msg}", file=sys.stderr)
-    return code
+from davs.cli.args import add_verbose, fail, int_at_least, out_file, setup_logging
 
 
 def _calibrate(args: argparse.Namespace) -> int:
@@ -41,27 +36,34 @@ def _calibrate(args: argparse.Namespace) -> int:
 
     settings = HandEyeSettings(corner_noise_px=args.pixel_noise_px)
     if args.poses < settings.min_poses:
-        return _fail(f"--poses must be at least {settings.min_poses}, got {args.poses}")
+        return fail(args, f"--poses must be at least {settings.min_poses}, got {args.poses}")
     if not (math.isfinite(args.pixel_noise_px) and args.pixel_noise_px >= 0):
-        return _fail(f"--pixel-noise-px must be a finite number >= 0, got {args.pixel_noise_px}")
+        return fail(args, f"--pixel-noise-px must be a finite number >= 0, got "
+                          f"{args.pixel_noise_px}")
     if args.pixel_noise_px > 0 and args.backend != "sim":
-        return _fail("--pixel-noise-px is for the sim backend only")
+        return fail(args, "--pixel-noise-px is for the sim backend only")
     src = Path(args.config) if args.config else EXAMPLE_CONFIG
     try:
         cfg = load_config(src)
         text = src.read_text()
         format_config(text, None, None, str(src))  # can T_flange_camera be replaced?
     except (ConfigError, HandEyeError) as exc:
-        return _fail(str(exc))
+        return fail(args, str(exc))
     except (OSError, UnicodeDecodeError) as exc:
-        return _fail(f"cannot read the config {src}: {exc}")
+        return fail(args, f"cannot read the config {src}: {exc}")
+    out = Path(args.out)
+    try:
+        # Before the first move: on hardware the arm flies every pose before the write.
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return fail(args, f"cannot create the folder of {out}: {exc.strerror or exc}")
     try:
         run = run_calibration(cfg, args.backend, args.poses, settings,
                               rng=np.random.default_rng(args.seed))
     except (HandEyeError, DeviceUnavailable) as exc:
-        return _fail(str(exc))
+        return fail(args, str(exc))
     except SafetyStop as exc:
-        return _fail(f"halted: {exc}", 1)
+        return fail(args, f"halted: {exc}", 1)
     res = run.result
     print(f"{res.poses_used} of {res.poses_planned} poses with the board (median distance "
           f"{res.board_distance_m:.3f} m); AX = XB residual, RMS over all pose pairs:")
@@ -74,20 +76,24 @@ def _calibrate(args: argparse.Namespace) -> int:
         print(f"  {m.method:<11} {m.rotation_rms_deg:8.4f} {m.translation_rms_mm:9.3f} "
               f"{m.score_mm:9.3f}{mark}")
     if not res.accepted:
-        return _fail(f"calibration rejected: the best residual ({res.best.rotation_rms_deg:.3f} "
-                     f"deg, {res.best.translation_rms_mm:.2f} mm) exceeds "
-                     f"{settings.max_rotation_deg:g} deg / {settings.max_translation_mm:g} "
-                     f"mm; {args.out} not written", 1)
+        return fail(args, f"calibration rejected: the best residual "
+                          f"({res.best.rotation_rms_deg:.3f} deg, "
+                          f"{res.best.translation_rms_mm:.2f} mm) exceeds "
+                          f"{settings.max_rotation_deg:g} deg / {settings.max_translation_mm:g} "
+                          f"mm; {args.out} not written", 1)
     new = format_config(text, res.best.T_flange_camera,
                         record_of(res, run.backend, run.active_tcp, run.pose_source), str(src))
     check = parse_config(tomllib.loads(new), args.out)  # what we write must load back
     if not np.allclose(check.perceiver.tcp_offset.matrix(), res.best.T_flange_camera,
                        atol=1e-5):
-        return _fail("internal error: the written T_flange_camera does not read back", 1)
-    try:
-        Path(args.out).write_text(new)
+        return fail(args, "internal error: the written T_flange_camera does not read back", 1)
+    tmp = out.with_name(out.name + ".tmp")
+    try:  # a file already at --out is replaced whole or not at all
+        tmp.write_text(new)
+        os.replace(tmp, out)
     except OSError as exc:
-        return _fail(f"cannot write {args.out}: {exc.strerror or exc}")
+        tmp.unlink(missing_ok=True)
+        return fail(args, f"cannot write {args.out}: {exc.strerror or exc}")
     print(f"wrote {args.out} (T_flange_camera from {res.best.method})")
     line = {"method": res.best.method, "poses_used": res.poses_used,
             "residual_rotation_deg": res.best.rotation_rms_deg,

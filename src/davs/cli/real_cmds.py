@@ -11,12 +11,7 @@ import argparse
 import json
 import sys
 
-from davs.cli.args import add_verbose, int_at_least, out_file, setup_logging
-
-
-def _fail(msg: str) -> int:
-    print(f"davs: error: {msg}", file=sys.stderr)
-    return 2
+from davs.cli.args import add_verbose, fail, int_at_least, out_file, setup_logging
 
 
 def _confirm_from_terminal() -> object:
@@ -60,17 +55,17 @@ def _deploy(args: argparse.Namespace) -> int:
 
     if args.print_config:
         if args.checkpoint or args.out:
-            return _fail("--print-config takes no other option but --config")
+            return fail(args, "--print-config takes no other option but --config")
         try:
             load_config(args.config)
         except ConfigError as exc:
-            return _fail(str(exc))
+            return fail(args, str(exc))
         from pathlib import Path
 
         print(Path(args.config).read_text() if args.config else example_text(), end="")
         return 0
     if not args.checkpoint or not args.out:
-        return _fail("give --checkpoint and --out (or --print-config alone)")
+        return fail(args, "give --checkpoint and --out (or --print-config alone)")
     import torch
 
     torch.set_num_threads(1)
@@ -81,7 +76,7 @@ def _deploy(args: argparse.Namespace) -> int:
     try:
         cfg = load_config(args.config)
     except ConfigError as exc:
-        return _fail(str(exc))
+        return fail(args, str(exc))
 
     def show(seed: int, info: dict) -> None:
         if args.dry_run and info["t"] > 0:
@@ -97,9 +92,9 @@ def _deploy(args: argparse.Namespace) -> int:
                      confirm=None if args.dry_run or args.backend == "sim"
                      else _confirm_from_terminal(), operator_check=_need_terminal)
     except DeviceUnavailable as exc:  # no robot or camera at a configured address
-        return _fail(str(exc))
+        return fail(args, str(exc))
     except (ValueError, CheckpointError) as exc:
-        return _fail(str(exc))
+        return fail(args, str(exc))
     m, s = res["meta"], res["summary"]
     if s.get("episodes"):
         line = (f"{m['method']} ({m['env_id']}) on backend {m['backend']}"

@@ -16,6 +16,7 @@ import sys
 from davs.cli.args import (
     add_bag_mesh,
     add_verbose,
+    fail,
     int_at_least,
     out_dir,
     out_file,
@@ -23,11 +24,6 @@ from davs.cli.args import (
 )
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS
 from davs.envs.config import ALLOWED
-
-
-def _fail(msg: str) -> int:
-    print(f"davs: error: {msg}", file=sys.stderr)
-    return 2
 
 
 def _print_throughput(res) -> None:
@@ -105,7 +101,7 @@ def _train(args: argparse.Namespace) -> int:
         res = train(cfg, args.out, resume=args.resume, init_from=args.init_from,
                     progress=not args.no_progress)
     except (ValueError, CheckpointError) as exc:
-        return _fail(str(exc))
+        return fail(args, str(exc))
     _print_throughput(res)
     print(f"checkpoint: {res.final_checkpoint}")
     print(f"TensorBoard: tensorboard --logdir {os.path.join(args.out, 'tb')}")
@@ -130,11 +126,14 @@ def _policy_prelude(args: argparse.Namespace) -> dict | None:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from davs.experiments.checkpoint import CheckpointError
-    from davs.experiments.evaluate import evaluate
+    from davs.experiments.evaluate import evaluate, same_file
 
+    if args.out and args.trace and same_file(args.out, args.trace):
+        return fail(args, f"--out and --trace name the same file {args.out}: the JSON would "
+                          "overwrite the trace")
     overrides = _policy_prelude(args)
     if overrides is None:
-        return _fail("give exactly one of --checkpoint or --policy")
+        return fail(args, "give exactly one of --checkpoint or --policy")
 
     def show(ep) -> None:
         if args.verbose:
@@ -147,7 +146,7 @@ def _evaluate(args: argparse.Namespace) -> int:
                        episodes=args.episodes, seed_start=args.seed_start, overrides=overrides,
                        out=args.out, on_episode=show, trace=args.trace)
     except (ValueError, CheckpointError) as exc:
-        return _fail(str(exc))
+        return fail(args, str(exc))
     m, s = res["meta"], res["summary"]
     lo, hi = s["success_rate_ci95"]
     print(f"{m['method']} on {m['env_id']} [{m['camera_birth']} camera, {m['ee_birth']} EE, "
@@ -174,7 +173,7 @@ def _report(args: argparse.Namespace) -> int:
     try:
         res = build_report(args.runs, args.out, smooth=args.smooth)
     except ValueError as exc:
-        return _fail(str(exc))
+        return fail(args, str(exc))
     for kind, path in res.items():
         print(f"wrote {kind}: {path}")
     return 0
@@ -186,13 +185,13 @@ def _record(args: argparse.Namespace) -> int:
 
     overrides = _policy_prelude(args)
     if overrides is None:
-        return _fail("give exactly one of --checkpoint or --policy")
+        return fail(args, "give exactly one of --checkpoint or --policy")
     try:
         res = record_episode(args.checkpoint, policy=args.policy, env_id=args.env,
                              seed=args.seed, out_dir=args.out, overrides=overrides,
                              davs_view=args.davs_view, frames=args.frames, size=args.size)
     except (ValueError, CheckpointError) as exc:
-        return _fail(str(exc))
+        return fail(args, str(exc))
     ep = res["episode"]
     print(f"seed {ep['seed']}: success {int(ep['success'])}, length {ep['length']}, "
           f"reward {ep['reward']:.1f}")

@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -45,6 +46,7 @@ __all__ = [
     "load_agent",
     "mean_ci",
     "run_episode",
+    "same_file",
     "summarize",
     "wilson_interval",
 ]
@@ -64,6 +66,18 @@ class EvalEpisode:
     discounted_return: float
     sim_failure: str | None
     davs_fallback: int
+
+
+def same_file(a: str | Path, b: str | Path) -> bool:
+    """Whether paths ``a`` and ``b`` name one file (the same path once resolved, or one
+    file under two names: a link)."""
+    pa, pb = Path(a), Path(b)
+    if pa.resolve() == pb.resolve():
+        return True
+    try:
+        return pa.exists() and pb.exists() and os.path.samefile(pa, pb)
+    except OSError:
+        return False
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -287,12 +301,16 @@ def evaluate(
 
     Raises:
         CheckpointError: unusable checkpoint.
-        ValueError: bad arguments.
+        ValueError: bad arguments (``out`` and ``trace`` the same file among them), before
+            any episode.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if seed_start < 0:
         raise ValueError(f"seed_start must be >= 0, got {seed_start}")
+    if out is not None and trace is not None and same_file(out, trace):
+        raise ValueError(f"out and trace are the same file {out}: the JSON would overwrite "
+                         "the trace")
     agent = load_agent(checkpoint, policy, env_id, overrides, seed=seed_start)
     env = agent.make_env()
     recorder = TraceRecorder(agent.env_config.max_steps) if trace is not None else None

@@ -293,9 +293,11 @@ def test_extending_a_finished_run_resumes_the_full_state(tmp_path, caplog):
         full = {i.filename: i.file_size for i in z.infolist()}
     assert full["policy.optimizer.pth"] > 0.5 * full["policy.pth"]  # Adam's moments kept
     assert [c.kind for c in list_checkpoints(out)][-1] == "final"
-    # a torn save and a corrupt newest checkpoint: cleaned, and the previous one is used
+    # a torn save and a corrupt newest checkpoint (a whole zip, so that only loading finds
+    # the fault; a torn one is skipped before: test_grid): cleaned, and the previous one used
     (out / "checkpoints" / "step_000000099.tmp").mkdir()
-    best.model_path.write_bytes(b"not a zip")
+    with zipfile.ZipFile(best.model_path, "w") as z:
+        z.writestr("data", "not a model")
     with caplog.at_level("WARNING"):
         res = train(tiny_cfg("ppo", steps=128), out, resume=True)
     assert res.num_timesteps == 128 and read_checkpoint(out / "final").num_timesteps == 128

@@ -200,7 +200,7 @@ def check_files(directory: str | Path) -> None:
 
 
 def read_checkpoint(directory: str | Path) -> CheckpointInfo:
-    """Read a checkpoint directory's metadata, after :func:`check_files`.
+    """Read a checkpoint directory's metadata, then :func:`check_files`.
 
     Raises:
         CheckpointError: missing, torn or corrupt files, or unreadable/invalid metadata.
@@ -213,12 +213,11 @@ def read_checkpoint(directory: str | Path) -> CheckpointInfo:
         raise CheckpointError(f"{d} is not a complete checkpoint: {META_FILE} is missing")
     if not (d / MODEL_FILE).is_file():
         raise CheckpointError(f"{d} is not a complete checkpoint: {MODEL_FILE} is missing")
-    check_files(d)
     try:
         with open(meta_path) as fh:
             meta = json.load(fh)
         cfg = TrainConfig.from_dict(meta["config"])
-        return CheckpointInfo(
+        info = CheckpointInfo(
             path=d,
             num_timesteps=int(meta["num_timesteps"]),
             kind=str(meta.get("kind", "periodic")),
@@ -227,6 +226,8 @@ def read_checkpoint(directory: str | Path) -> CheckpointInfo:
         )
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise CheckpointError(f"corrupt checkpoint metadata {meta_path}: {exc}") from exc
+    check_files(d)
+    return info
 
 
 def _candidates(run_dir: Path) -> list[Path]:

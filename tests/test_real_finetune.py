@@ -9,7 +9,11 @@ import json
 import math
 import os
 import pickle
+import shutil
 import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -374,3 +378,209 @@ def test_a_sim_failure_ends_the_episode_and_training_goes_on(source, tmp_path, m
     assert "stretch 9.99" in rows[0]["sim_failure"] and rows[0]["success"] == 0
     assert rows[0]["length"] == 4
     assert len(rows) >= 2 and rows[1]["sim_failure"] is None
+
+
+# ---------------------------------------------------------------- a start that is cut short
+@pytest.fixture(scope="module")
+def small_toml(tmp_path_factory):
+    """The shipped config with the cameras at 1/4 of the resolution (as ``CFG``), for the
+    CLI: fast frames."""
+    from davs.real.config import example_text
+
+    t = example_text()
+    for a, b in (("width = 640", "width = 160"), ("height = 480", "height = 120"),
+                 ("fx = 615.0", "fx = 153.75"), ("fy = 615.0", "fy = 153.75"),
+                 ("cx = 319.5", "cx = 79.5"), ("cy = 239.5", "cy = 59.5")):
+        assert t.count(a) == 2, a
+        t = t.replace(a, b)
+    p = tmp_path_factory.mktemp("rig") / "small.toml"
+    p.write_text(t)
+    assert load_config(p).camera == CFG.camera
+    return str(p)
+
+
+def _max_weight_change(a, b) -> float:
+    from davs.experiments.checkpoint import load_ppo
+
+    pa = load_ppo(a / "model.zip").policy.state_dict()
+    pb = load_ppo(b / "model.zip").policy.state_dict()
+    return max(float((pa[k] - pb[k]).abs().max()) for k in pa)
+
+
+def test_resume_without_a_checkpoint_of_its_own_starts_again_from_the_source(source,
+                                                                            tmp_path):
+    out = tmp_path / "ft"
+    # another seed than the source's: fresh weights of this seed are far from the source's
+    assert finetune(source, out, backend="sim", config=CFG, episodes=1, n_steps=N_STEPS,
+                    seed=7).stopped is None
+    # what a SIGKILL in the first rollout leaves: config.json, tb/, maybe monitor rows
+    for d in ("checkpoints", "final"):
+        shutil.rmtree(out / d)
+    res = finetune(None, out, backend="sim", config=CFG, episodes=1, resume=True)
+    assert res.stopped is None and res.train.session_steps > 0
+    # one or two small PPO updates away from the source's weights, not fresh ones (a fresh
+    # init differs from the source by far more than an update moves them)
+    assert _max_weight_change(source / "final", out / "final") < 0.05
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["init_from"] == str(source / "final")
+    rows = read_monitor(out / "monitor.csv")
+    assert [r["episode"] for r in rows] == list(range(len(rows)))
+
+
+def test_resume_of_a_run_whose_source_does_not_load_exits_2_and_changes_nothing(
+        source, tmp_path, capsys):
+    src = tmp_path / "src"
+    shutil.copytree(source, src)
+    with open(src / "final" / "vecnormalize.pkl", "r+b") as fh:
+        fh.truncate(200)
+    out = tmp_path / "ft"
+    argv = ["finetune", "--backend", "sim", "--episodes", "1", "--n-steps", str(N_STEPS),
+            "--out", str(out)]
+    # the first start refuses the torn source before it makes the run folder
+    assert main(argv + ["--checkpoint", str(src)]) == 2
+    assert "cannot load the normalisation statistics" in _one_error_line(capsys)
+    assert not out.exists()
+    # a run folder holding only config.json (a kill before the first checkpoint): resume
+    # would start again from the source, which does not load
+    assert finetune(source, out, backend="sim", config=CFG, episodes=1,
+                    n_steps=N_STEPS).stopped is None
+    cfg = json.loads((out / "config.json").read_text())
+    cfg["finetune"]["source"] = str(src)
+    (out / "config.json").write_text(json.dumps(cfg))
+    for d in ("checkpoints", "final"):
+        shutil.rmtree(out / d)
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    from davs.experiments.checkpoint import CheckpointError
+
+    with pytest.raises(CheckpointError, match="cannot load the normalisation statistics"):
+        finetune(None, out, backend="sim", config=CFG, episodes=1, resume=True)
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+
+
+def _moves(monkeypatch):
+    """Count the sim arms' moves."""
+    from davs.real import sim
+
+    n = {"moves": 0}
+    inner = sim.SimArm.move_to
+
+    def move_to(self, *a, **k):
+        n["moves"] += 1
+        return inner(self, *a, **k)
+
+    monkeypatch.setattr(sim.SimArm, "move_to", move_to)
+    return n
+
+
+def test_operator_input_closed_in_the_first_reset_halts_with_one_line(source, tmp_path,
+                                                                       monkeypatch, capsys,
+                                                                       small_toml):
+    out = tmp_path / "op"
+    argv = ["finetune", "--backend", "sim", "--reset", "operator", "--episodes", "1",
+            "--n-steps", str(N_STEPS), "--config", small_toml, "--out", str(out)]
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))
+    assert main(argv + ["--checkpoint", str(source)]) == 1
+    err = capsys.readouterr().err
+    assert "halted: SafetyStop: the operator's input closed" in err and "Traceback" not in err
+    ck = find_latest(out)  # the source-initialised model, before any step
+    assert (ck.kind, ck.num_timesteps) == ("interrupt", 0)
+    monkeypatch.setattr("sys.stdin", io.StringIO("\n" * 10))
+    assert main(argv + ["--resume"]) == 0
+    assert read_checkpoint(out / "final").num_timesteps % N_STEPS == 0
+    assert _max_weight_change(source / "final", out / "final") < 0.05
+
+
+def test_a_signal_while_the_model_is_built_stops_before_the_first_move(source, tmp_path,
+                                                                        monkeypatch, capsys,
+                                                                        small_toml):
+    from davs.experiments import train as train_mod
+
+    inner, moves = train_mod.build_model, _moves(monkeypatch)
+
+    def build_model(*a, **k):
+        os.kill(os.getpid(), signal.SIGTERM)
+        return inner(*a, **k)
+
+    monkeypatch.setattr(train_mod, "build_model", build_model)
+    out = tmp_path / "sig"
+    argv = ["finetune", "--backend", "sim", "--episodes", "1", "--n-steps", str(N_STEPS),
+            "--config", small_toml, "--out", str(out)]
+    before = moves["moves"]
+    assert main(argv + ["--checkpoint", str(source)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted: SIGTERM received before the first reset" in err
+    assert "Traceback" not in err
+    # the lab's scene build does not move the arms: nothing did
+    assert moves["moves"] == before
+    assert find_latest(out).num_timesteps == 0
+    monkeypatch.setattr(train_mod, "build_model", inner)
+    assert main(argv + ["--resume"]) == 0
+
+
+def test_a_signal_in_the_first_reset_stops_both_arms_with_one_line(source, tmp_path,
+                                                                    monkeypatch, capsys,
+                                                                    small_toml):
+    from davs.real import sim
+
+    inner, sent = sim.SimArm.wait, {"n": 0}
+
+    def wait(self, timeout_s):
+        if not sent["n"]:  # the first reset's first move
+            sent["n"] = 1
+            os.kill(os.getpid(), signal.SIGINT)
+        return inner(self, timeout_s)
+
+    monkeypatch.setattr(sim.SimArm, "wait", wait)
+    out = tmp_path / "reset"
+    assert main(["finetune", "--backend", "sim", "--episodes", "1", "--n-steps",
+                 str(N_STEPS), "--config", small_toml, "--checkpoint", str(source), "--out",
+                 str(out)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted: SIGINT received: both arms stopped" in err and "Traceback" not in err
+    assert (find_latest(out).kind, find_latest(out).num_timesteps) == ("interrupt", 0)
+
+
+_SIGNAL_IN_SETUP = """
+import os, signal, sys
+import davs.experiments.checkpoint as ck
+from davs.cli import main
+inner = ck.resolve_checkpoint
+def resolve(p):
+    os.kill(os.getpid(), signal.SIGTERM)
+    return inner(p)
+ck.resolve_checkpoint = resolve
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _sigcgt(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as fh:
+        return int(next(x for x in fh if x.startswith("SigCgt:")).split()[1], 16)
+
+
+def test_a_signal_during_the_set_up_or_the_imports_is_one_line_and_exit_130(source,
+                                                                             tmp_path,
+                                                                             small_toml):
+    # in a child process: before the fix these signals kill it or print a traceback
+    out = tmp_path / "setup"
+    argv = ["finetune", "--backend", "sim", "--episodes", "1", "--config", small_toml,
+            "--checkpoint", str(source)]
+    p = subprocess.run([sys.executable, "-c", _SIGNAL_IN_SETUP, *argv, "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 130, p.stderr
+    assert "interrupted: SIGTERM received before fine-tuning started; nothing moved" in \
+        p.stderr and "Traceback" not in p.stderr
+    assert not out.exists()
+    # a SIGINT during the imports, once the CLI holds the signals (its SIGTERM handler is
+    # in: SigCgt bit 15), before the rig is open
+    out = tmp_path / "imports"
+    q = subprocess.Popen([sys.executable, "-m", "davs", *argv, "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    while not _sigcgt(q.pid) & (1 << (signal.SIGTERM - 1)):
+        assert q.poll() is None
+        time.sleep(0.005)
+    q.send_signal(signal.SIGINT)
+    _, err = q.communicate(timeout=120)
+    assert q.returncode == 130, err
+    assert "interrupted:" in err and "Traceback" not in err
+    assert find_latest(out) is None if out.exists() else True

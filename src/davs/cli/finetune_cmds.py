@@ -3,7 +3,9 @@
 Exit codes (as ``davs train`` and ``davs deploy``): 0 the episode budget was reached, 2 bad
 arguments, an unusable config or checkpoint, or no robot at a configured address (one line
 on stderr), 1 halted by a safety stop (both arms stopped, a checkpoint saved), 130
-interrupted by SIGINT/SIGTERM (both arms stopped, a checkpoint saved; ``--resume``).
+interrupted by SIGINT/SIGTERM (both arms stopped, a checkpoint saved; ``--resume``; a signal
+before the rig is open saves nothing: run the same command again). Each stop is one line on
+stderr, without a traceback.
 """
 
 from __future__ import annotations
@@ -62,6 +64,9 @@ def _finetune(args: argparse.Namespace) -> int:
     if args.resume and not os.path.isfile(os.path.join(args.out, "config.json")):
         if not args.checkpoint:
             return fail(args, f"--resume: {args.out} holds no run; give --checkpoint to start one")
+    # Held since the CLI's first line (davs.cli.main): a SIGINT or SIGTERM while torch and
+    # SB3 import stops the command here, as one line; finetune() takes the flag over.
+    early = args.early_stop
     import torch
 
     torch.set_num_threads(1)
@@ -69,6 +74,12 @@ def _finetune(args: argparse.Namespace) -> int:
     from davs.real.config import ConfigError, load_config
     from davs.real.finetune import finetune
     from davs.real.interfaces import DeviceUnavailable
+    from davs.real.safety import Interrupted, SafetyStop
+
+    if early.requested:
+        print(f"interrupted: signal {early.signal} before fine-tuning started; nothing moved "
+              "and nothing was written", file=sys.stderr)
+        return 130
 
     try:
         cfg = load_config(args.config)
@@ -96,6 +107,12 @@ def _finetune(args: argparse.Namespace) -> int:
         return fail(args, str(exc))
     except (ValueError, CheckpointError) as exc:
         return fail(args, str(exc))
+    except Interrupted as exc:  # a signal before the first move: the run folder is as it was
+        print(f"interrupted: {exc}; run the same command to start again", file=sys.stderr)
+        return 130
+    except SafetyStop as exc:  # the rig refused to open; both arms were stopped
+        print(f"halted: {exc}", file=sys.stderr)
+        return 1
     t = res.train
     print(f"fine-tuned {res.config.source} on backend {res.config.backend} "
           f"({res.config.reset} reset): {res.episodes} episodes, {t.num_timesteps} steps "
@@ -138,4 +155,4 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     f.add_argument("--out", type=out_dir, required=True, help="run folder")
     f.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     add_verbose(f)
-    f.set_defaults(func=_finetune)
+    f.set_defaults(func=_finetune, holds_early_stop=True)

@@ -262,11 +262,17 @@ def _copy_stats(dst, src) -> None:
 
 
 def write_config(run_dir: Path, cfg: TrainConfig, extra: dict[str, Any] | None = None) -> None:
+    """Write ``run_dir/config.json`` atomically: a stop while it is written (a second signal
+    raises at once) leaves the old file or the new one, never a torn one that a resume
+    cannot read."""
     d = cfg.to_dict()
     if extra:
         d = {**d, **extra}
-    with open(run_dir / "config.json", "w") as fh:
+    p = run_dir / "config.json"
+    tmp = p.with_name(p.name + ".tmp")
+    with open(tmp, "w") as fh:
         json.dump(d, fh, indent=1)
+    os.replace(tmp, p)
 
 
 def read_config(run_dir: str | Path) -> TrainConfig:
@@ -555,7 +561,10 @@ def _learn(cfg: TrainConfig, model, run_dir: Path, wall_offset: float, episode_o
             interrupted, error = True, exc
             # SB3 skips its end-of-training hooks when learn() raises.
             monitor.close()
-            timing.finish()
+            # learn() resets the envs before it gives the callbacks their model: a stop in
+            # that first reset (a signal, a refused reset on the rig) leaves nothing to time.
+            if getattr(timing, "model", None) is not None:
+                timing.finish()
             if hooks.rewind is not None and ckpt.stop_checkpoint is None:
                 rewound = hooks.rewind(exc)
     wall = time.perf_counter() - t0

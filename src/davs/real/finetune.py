@@ -58,16 +58,28 @@ through the safety layer and the episode starts with the bag as the actor's retu
 then press Enter" and reads a line from stdin); on ``sim`` the lab still rebuilds the scene
 first. The default is ``scripted`` on ``sim`` and ``operator`` on ``ur``.
 
-**Stops.** SIGINT/SIGTERM while the rig is moving or sensing (a rollout, or the reset
-before the first): both arms are stopped at once (:class:`~davs.real.safety.Interrupted`
-through :meth:`SafetyLayer.execute`, then :meth:`SafetyLayer.stop_all`, deploy's stop
-path), the rollout under way is dropped, and a checkpoint of the last boundary's state is
-saved (``kind = interrupt``). During a PPO update or a checkpoint save, the update finishes
-and the checkpoint is saved at the next boundary before any further move (a second signal
-stops at once). A safety stop (protective/emergency stop, a refused reset) also saves the
-last boundary's checkpoint and stops both arms. ``--resume`` continues from it. The arms'
-RTDE watchdogs are kicked between the env steps, and during updates before each minibatch
-step (a minibatch must take less than the watchdog's period).
+**Resume** continues from the run's newest intact checkpoint. Fine-tuning never starts from
+fresh weights: a run with no checkpoint of its own (killed during its first rollout, or its
+first start failed after writing ``config.json``) starts again from the source named in its
+``config.json``, whose files must load (a ``CheckpointError`` otherwise: ``davs finetune``
+exits 2 with one line, nothing moved).
+
+**Stops.** Until the first reset nothing moves: a SIGINT/SIGTERM during the set-up (the
+source, the run folder, opening the rig) ends it before the rig opens, or once it is open
+(:class:`~davs.real.safety.Interrupted`, nothing saved, nothing moved); one while the model
+is built ends the session at its first reset, before it moves, with the model saved as a
+checkpoint of the run (``kind = interrupt``), as does a safety stop in the first reset (an
+operator's input that closed, a refused reset). SIGINT/SIGTERM while the rig is moving or
+sensing (a rollout, or the reset before the first): both arms are stopped at once
+(:class:`~davs.real.safety.Interrupted` through :meth:`SafetyLayer.execute`, then
+:meth:`SafetyLayer.stop_all`, deploy's stop path), the rollout under way is dropped, and a
+checkpoint of the last boundary's state is saved (``kind = interrupt``). During a PPO update
+or a checkpoint save, the update finishes and the checkpoint is saved at the next boundary
+before any further move (a second signal stops at once). A safety stop (protective/emergency
+stop, a refused reset) also saves the last boundary's checkpoint and stops both arms.
+``--resume`` continues from it. The arms' RTDE watchdogs are kicked between the env steps,
+and during updates before each minibatch step (a minibatch must take less than the
+watchdog's period).
 """
 
 from __future__ import annotations
@@ -121,14 +133,20 @@ class FinetuneResult:
 
 class EpisodeSeeds(gym.Wrapper):
     """Reset episode ``k`` with seed ``start + k`` (``k`` counts from ``first_index``),
-    whatever seed the vector env passes."""
+    whatever seed the vector env passes; with ``stop``, a reset after a stop request raises
+    :class:`~davs.real.safety.Interrupted` instead of moving."""
 
-    def __init__(self, env: gym.Env, start: int, first_index: int = 0) -> None:
+    def __init__(self, env: gym.Env, start: int, first_index: int = 0,
+                 stop: StopFlag | None = None) -> None:
         super().__init__(env)
         self.start, self.index = int(start), int(first_index)
         self.seeds: list[int] = []
+        self.stop = stop
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if self.stop is not None and self.stop.requested:
+            # A signal held while nothing moved (the model being built): no reset, no move.
+            _check_stop(self.stop, "before the first reset")
         s = self.start + self.index
         self.index += 1
         self.seeds.append(s)
@@ -183,8 +201,8 @@ class RigStopFlag(StopFlag):
             self.signal = signum
         if self.moving or not first:
             raise Interrupted(f"{signal.Signals(signum).name} received: both arms stopped")
-        log.warning("signal %d received during a PPO update: stopping at the rollout "
-                    "boundary, before the next move", signum)
+        log.warning("signal %d received while the rig is still: stopping before the next "
+                    "move", signum)
 
 
 class _RigCallback(BaseCallback):
@@ -286,14 +304,52 @@ def finetune(
         on_episode: ``(run episode index, episode_stats)`` after each finished episode.
 
     Raises:
-        ValueError, ConfigError, CheckpointError: bad arguments (nothing moved).
+        ValueError, ConfigError, CheckpointError: bad arguments, or a source that does not
+            load (nothing moved).
         davs.real.interfaces.DeviceUnavailable: no robot at a configured address.
+        davs.real.safety.Interrupted: SIGINT/SIGTERM before the rig was opened and the run
+            folder written (nothing moved; from then on a signal is a ``stopped`` result).
+        davs.real.safety.SafetyStop: the rig refused to open (both arms stopped).
     """
+    run_dir = Path(out)
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+    # Installed first, over the CLI's import-time flag (whose signal it takes over): until
+    # the first reset nothing moves, so a signal is held (moving=False) and the set-up
+    # stops at its next check, or the session at its first reset, without a move.
+    stop = RigStopFlag()
+    stop.moving = False
+    stop.install()
+    try:
+        return _finetune(checkpoint, run_dir, stop, backend=backend, config=config,
+                         episodes=episodes, n_steps=n_steps, reset=reset, resume=resume,
+                         seed=seed, soi_source=soi_source, confirm=confirm,
+                         operator_check=operator_check, ur_modules=ur_modules,
+                         cameras=cameras, on_episode=on_episode)
+    finally:
+        stop.uninstall()
+
+
+def _check_stop(stop: RigStopFlag, when: str) -> None:
+    """Raise :class:`~davs.real.safety.Interrupted` if a signal came (nothing moved)."""
+    import signal
+
+    from davs.real.safety import Interrupted
+
+    if stop.requested:
+        raise Interrupted(f"{signal.Signals(stop.signal).name} received {when}; nothing "
+                          f"moved")
+
+
+def _finetune(checkpoint, run_dir: Path, stop: RigStopFlag, *, backend, config, episodes,
+              n_steps, reset, resume, seed, soi_source, confirm, operator_check, ur_modules,
+              cameras, on_episode) -> FinetuneResult:
+    """The body of :func:`finetune`, with its stop flag installed."""
     import torch
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from davs.experiments.checkpoint import resolve_checkpoint
+    from davs.experiments.checkpoint import clean_torn, find_latest, resolve_checkpoint
     from davs.experiments.train import (
         SessionHooks,
         prepare_run_dir,
@@ -307,9 +363,6 @@ def finetune(
     from davs.real.interfaces import DeviceUnavailable
     from davs.real.safety import Interrupted, SafetyStop
 
-    run_dir = Path(out)
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
     rcfg = config if isinstance(config, RealConfig) else load_config(config)
     if soi_source is not None:
         if soi_source not in SOI_SOURCES:
@@ -334,11 +387,17 @@ def finetune(
             raise ValueError(f"--resume: {diff} differ from {run_dir}/config.json; resume "
                              f"with the run's settings")
         ft = dataclasses.replace(saved, episodes=episodes)
-        source = resolve_checkpoint(saved.source)
         tc = read_config(run_dir)
+        clean_torn(run_dir)
+        own = find_latest(run_dir) is not None
+        # Fine-tuning never starts from fresh weights: a run without a checkpoint of its
+        # own (stopped or killed before its first) starts again from its source, which
+        # must load (a CheckpointError otherwise: exit 2, nothing moved).
+        source = None if own else resolve_checkpoint(saved.source)
     else:
         if checkpoint is None:
             raise ValueError("give the checkpoint to fine-tune")
+        own = False
         source = resolve_checkpoint(checkpoint)
         backend = backend or "sim"
         ft = FinetuneConfig(
@@ -354,8 +413,14 @@ def finetune(
                         version=__version__)
     if ft.reset == "operator" and confirm is None:
         raise ValueError("the operator reset needs a confirmation (confirm=...)")
-    init_from = None if saved is not None else source.path
-    latest = prepare_run_dir(tc, run_dir, saved is not None, init_from)
+    _check_stop(stop, "before fine-tuning started")
+    if saved is not None and not own:
+        log.warning("%s holds no intact checkpoint of its own: fine-tuning starts again from "
+                    "its source %s", run_dir, source.path)
+        # Its episodes were never in a checkpoint: the new start records them again.
+        (run_dir / "monitor.csv").unlink(missing_ok=True)
+    init_from = None if own else source.path
+    latest = prepare_run_dir(tc, run_dir, own, init_from)
     start = latest.num_timesteps if latest is not None else 0
     done = _episodes_done(run_dir, start) if latest is not None else 0
     tc = tc.replace(total_steps=_step_cap(start, ft.episodes - done, tc.env.max_steps,
@@ -378,13 +443,13 @@ def finetune(
                                 "scene_reset": scene_reset,
                                 "step_failures": (SimFailure,) if lab is not None else ()},
                        tc.method, tc.omega, tc.ppo.gamma)
-        env = EpisodeSeeds(env, ft.scene_seed_start, done)
+        env = EpisodeSeeds(env, ft.scene_seed_start, done, stop=stop)
+        _check_stop(stop, "while the rig was opened")
     except BaseException:
         rig.close()
         raise
     base = env.unwrapped
     write_run_config(run_dir, tc, init_from, latest, {"finetune": ft.to_dict()})
-    stop = RigStopFlag()
     rig_cb = _RigCallback(stop, base.safety.kick, on_episode, done)
 
     def prepare(model, vn) -> None:
@@ -400,6 +465,9 @@ def finetune(
             return inner(*a, **k)
 
         opt.step = step
+        # The first reset moves the arms: from here a signal stops them at once (one held
+        # while the model was built stops the session at that reset, before it moves).
+        stop.moving = True
 
     def rewind(exc: BaseException) -> int | None:
         base.safety.stop_all()  # deploy's stop path, whatever raised
@@ -415,8 +483,9 @@ def finetune(
         stop_raises=True,
         rewind=rewind,
     )
-    with base.safety.guard():  # any exception below stops both arms (deploy's guard)
-        stop.install()  # over the guard's handlers, restored by run_session
+    # Any exception below stops both arms (deploy's guard); the signals are the stop
+    # flag's, installed since the start and uninstalled by run_session.
+    with base.safety.guard(signals=False):
         res = run_session(tc, run_dir, venv, latest=latest, init_from=init_from,
                           stop=stop, hooks=hooks)
     out_res = FinetuneResult(res, ft)

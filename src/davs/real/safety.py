@@ -336,11 +336,15 @@ class SafetyLayer:
         self.actor.kick()
 
     @contextlib.contextmanager
-    def guard(self) -> Iterator[None]:
+    def guard(self, signals: bool = True) -> Iterator[None]:
         """SIGINT/SIGTERM raise :class:`Interrupted` inside; any exception stops both arms.
 
         Signal handlers are installed only in the main thread (elsewhere Python forbids it)
         and restored on exit.
+
+        Args:
+            signals: install the signal handlers; False for a caller whose own stop flag
+                handles the signals (``davs finetune``'s, installed before the rig opens).
         """
         import threading
 
@@ -349,7 +353,7 @@ class SafetyLayer:
         def handler(signum, _frame):
             raise Interrupted(f"{signal.Signals(signum).name} received: both arms stopped")
 
-        if threading.current_thread() is threading.main_thread():
+        if signals and threading.current_thread() is threading.main_thread():
             for s in (signal.SIGINT, signal.SIGTERM):
                 previous[s] = signal.signal(s, handler)
         try:

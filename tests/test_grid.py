@@ -69,8 +69,8 @@ def write_run(out: Path, run, checkpoints=(), final: int | None = None, config=N
 
 
 def write_eval(path: Path, *, steps: int, episodes: int = 2, method: str = "ppo",
-               dynamics: str = "seen", seed: int = 0) -> None:
-    meta = {"env_id": "CubeBagClean-v2", "camera_birth": "fixed", "ee_birth": "fixed",
+               dynamics: str = "seen", seed: int = 0, env_id: str = "CubeBagClean-v2") -> None:
+    meta = {"env_id": env_id, "camera_birth": "fixed", "ee_birth": "fixed",
             "dynamics": dynamics, "shape": "train", "method": method, "omega": None,
             "train_seed": seed, "episodes": episodes, "seed_start": 0, "num_timesteps": steps}
     path.write_text(json.dumps({"meta": meta, "summary": {
@@ -448,6 +448,156 @@ def test_a_stop_cancels_the_running_trials_and_starts_nothing_more(tmp_path):
         "saved a checkpoint at step 128"]
 
 
+def test_the_steps_of_trials_a_stop_ended_are_counted(tmp_path):
+    stop = _DriverStop()
+
+    def train_fn(config, run_dir, cpus):
+        if config["method"] == "ppo":
+            stop.requested = 1  # a SIGTERM while ppo finishes and vs trains
+            return _ok_train(config, run_dir, cpus)
+        return {**_ok_train(config, run_dir, cpus), "interrupted": True,
+                "num_timesteps": 192, "session_steps": 192}
+
+    result, _, _ = _drive(tmp_path, two_run_plan(), train_fn, _ok_eval, stop=stop)
+    assert result.trained == ["train c/ppo_seed0"] and result.stopped == ["train c/vs_seed0"]
+    assert result.env_steps == 256 + 192
+
+
+def test_the_summary_after_a_stop_counts_the_stopped_trials_steps(tmp_path, capsys,
+                                                                  monkeypatch):
+    import davs.experiments.grid as grid
+
+    def stopped_grid(st, **kw):
+        return GridResult(stopped=["train smoke/ppo_seed0"], stopped_results=[
+            {"session_steps": 47104, "num_timesteps": 47104, "interrupted": True}])
+
+    monkeypatch.setattr(grid, "run_grid", stopped_grid)
+    rc, out, _ = _run(["grid", "--plan", str(SMOKE), "--out", str(tmp_path), "--no-progress"],
+                      capsys)
+    assert rc == 130 and "grid: 0 run(s) trained (47104 env steps" in out
+
+
+# ------------------------------------------------------------------------ addresses
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_an_address_where_nothing_listens_exits_2_at_once_before_ray(tmp_path, capsys,
+                                                                     monkeypatch):
+    import time
+
+    import davs.experiments.grid as grid
+
+    def no_ray(local):
+        raise AssertionError("Ray was started")
+
+    monkeypatch.setattr(grid, "_import_ray", no_ray)
+    for addr in (f"127.0.0.1:{_free_port()}", f"ray://127.0.0.1:{_free_port()}"):
+        t0 = time.monotonic()
+        rc, _, err = _run(["grid", "--plan", str(SMOKE), "--out", str(tmp_path / "o"),
+                           "--address", addr, "--no-progress"], capsys)
+        assert rc == 2 and time.monotonic() - t0 < 30
+        assert err.splitlines() == [f"davs grid: error: no Ray cluster at {addr}: "
+                                    "Connection refused"]
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("addr,loop", [("127.0.0.1:6379", True), ("localhost:1", True),
+                                       ("[::1]:6379", True), ("ray://127.0.0.2:10001", True),
+                                       ("10.1.2.3:6379", False), ("head:6379", False),
+                                       ("auto", False)])
+def test_loopback_addresses(addr, loop):
+    from davs.experiments.grid import is_loopback
+
+    assert is_loopback(addr) is loop
+
+
+_CANONICAL = """
+import socket, sys
+import davs.experiments.grid as grid
+from davs.experiments.plan import load_plan
+s = socket.socket(); s.bind(("127.0.0.1", 0)); s.listen(1)  # an address that answers
+addr = "127.0.0.1:%d" % s.getsockname()[1]
+def init(address, **kw):  # what Ray would connect to, then stop there
+    from ray._private.services import canonicalize_bootstrap_address
+    print("CONNECT", canonicalize_bootstrap_address(address), "WANT", addr)
+    raise SystemExit(0)
+inner = grid._import_ray
+def import_ray(local):  # Ray imported where the grid imports it
+    ray = inner(local)
+    ray.init = init
+    return ray
+grid._import_ray = import_ray
+st = grid.grid_status(load_plan(sys.argv[1]), sys.argv[2])
+grid.run_grid(st, address=addr)
+"""
+
+
+def test_a_loopback_cluster_address_stays_on_the_loopback(tmp_path):
+    pytest.importorskip("ray")
+    # a fresh process: Ray reads the setting when it is imported
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"}
+    p = subprocess.run([sys.executable, "-c", _CANONICAL, str(SMOKE), str(tmp_path)],
+                       capture_output=True, text=True, timeout=120, env=env)
+    line = next(x for x in p.stdout.splitlines() if x.startswith("CONNECT"))
+    _, got, _, want = line.split()
+    assert got == want  # not the host's external address
+
+
+# ------------------------------------------------------------------------ leftovers
+_HOLD = "import sys, time; f = open(sys.argv[1], 'a'); print('ready', flush=True); time.sleep(120)"
+
+
+def _holder(path: Path) -> subprocess.Popen:
+    """A process with a log file of a Ray session open, as Ray's processes have."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    p = subprocess.Popen([sys.executable, "-c", _HOLD, str(path)], stdout=subprocess.PIPE,
+                         text=True)
+    assert p.stdout.readline().strip() == "ready"
+    return p
+
+
+def test_the_processes_of_a_dead_grids_ray_are_ended_and_no_others(tmp_path):
+    from davs.experiments.grid import DRIVER_FILE, _start_time, end_orphans, orphans
+
+    dead = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.5)"])
+    dead_tag = {"pid": dead.pid, "start": _start_time(dead.pid)}
+    dead.wait()
+    ray_tmp = tmp_path / "ray"
+    sessions = {"dead": ray_tmp / "session_1_dead", "live": ray_tmp / "session_2_live",
+                "other": ray_tmp / "session_3_other"}
+    procs = {k: _holder(d / "logs" / "dashboard_agent.log") for k, d in sessions.items()}
+    (sessions["dead"] / DRIVER_FILE).write_text(json.dumps(dead_tag))
+    (sessions["live"] / DRIVER_FILE).write_text(json.dumps(
+        {"pid": os.getpid(), "start": _start_time(os.getpid())}))
+    try:
+        assert procs["dead"].pid in orphans()
+        assert procs["live"].pid not in orphans() and procs["other"].pid not in orphans()
+        assert procs["dead"].pid in end_orphans(grace_s=2.0)
+        assert procs["dead"].wait(timeout=10) is not None
+        assert procs["live"].poll() is None and procs["other"].poll() is None
+        assert procs["dead"].pid not in orphans()
+    finally:
+        for p in procs.values():
+            p.kill()
+            p.wait()
+
+
+def test_grid_and_status_end_a_dead_grids_leftovers(tmp_path, capsys, monkeypatch):
+    import davs.experiments.grid as grid
+
+    calls = []
+    monkeypatch.setattr(grid, "end_orphans", lambda: calls.append(1) or [4242, 4343])
+    rc, out, _ = _run(["grid", "--status", "--out", str(tmp_path)], capsys)
+    assert rc == 0 and calls
+    assert out.splitlines()[0] == ("ended 2 process(es) that a killed davs grid left behind "
+                                   "(pids 4242, 4343)")
+
+
 # ------------------------------------------------------------------------ CLI
 def _run(argv, capsys):
     try:
@@ -506,7 +656,7 @@ def test_cli_status_lists_runs_and_the_files_to_commit(tmp_path, capsys):
     ppo, davs = plan.runs
     out = tmp_path / "o"
     d0 = write_run(out, ppo, checkpoints=(192, 512), final=512)
-    write_eval(d0 / "eval.json", steps=512)
+    write_eval(d0 / "eval.json", steps=512, env_id=ppo.config.env_id)
     d1 = write_run(out, davs, checkpoints=(64, 128))
     rc, text, err = _run(["grid", "--status", "--plan", str(SMOKE), "--out", str(out)], capsys)
     assert rc == 0 and err == ""
@@ -528,7 +678,8 @@ def test_cli_status_and_nothing_to_do_import_neither_torch_nor_ray(tmp_path):
     plan = load_plan(SMOKE)
     for run in plan.runs:
         d = write_run(tmp_path, run, final=512)
-        write_eval(d / "eval.json", steps=512, method=run.config.method)
+        write_eval(d / "eval.json", steps=512, method=run.config.method,
+                   env_id=run.config.env_id)
     # the davs run's evaluation needs its omega
     meta = json.loads((tmp_path / "smoke/davs_seed0/eval.json").read_text())
     meta["meta"]["omega"] = 1.0

@@ -72,6 +72,32 @@ def _wait_until_no_trials(timeout: float = 60.0) -> None:
         time.sleep(0.2)
 
 
+def _session_of(driver_pid: int) -> Path:
+    """The Ray session folder the grid driver ``driver_pid`` marked as its own."""
+    import tempfile
+
+    for marker in Path(tempfile.gettempdir(), "ray").glob("session_*/davs_grid_driver.json"):
+        if json.loads(marker.read_text())["pid"] == driver_pid:
+            return marker.parent
+    raise AssertionError(f"no Ray session marked by {driver_pid}")
+
+
+def _holders(session: Path) -> list[int]:
+    """Running processes with a file of ``session`` open (every Ray process has its logs)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            if (d / "stat").read_text().rpartition(")")[2].split()[0] == "Z":
+                continue
+            if any(os.readlink(fd).startswith(f"{session}/") for fd in (d / "fd").iterdir()):
+                pids.append(int(d.name))
+        except OSError:
+            continue
+    return pids
+
+
 def _check_finished(runs: list[Path], resumed_from: dict[Path, int]) -> None:
     for d in runs:
         assert read_checkpoint(d / "final").num_timesteps == 512
@@ -96,6 +122,15 @@ def test_smoke_grid_killed_then_resumed_then_nothing_left(tmp_path):
     p.send_signal(signal.SIGKILL)  # no chance to save: the next run uses the periodic ones
     p.wait(timeout=30)
     _wait_until_no_trials()
+    # Ray's agents outlive the driver; the next davs grid (here --status) ends them
+    session = _session_of(p.pid)
+    left = _holders(session)
+    status = subprocess.run([sys.executable, "-m", "davs", "grid", "--status", "--out",
+                             str(out)], capture_output=True, text=True, env=_env(), timeout=60)
+    assert status.returncode == 0, status.stderr
+    if left:
+        assert f"ended {len(left)} process(es) that a killed davs grid left" in status.stdout
+    assert _holders(session) == []
 
     st = grid_status(plan, out)
     assert [rs.state for rs in st.runs] == ["unfinished", "unfinished"]

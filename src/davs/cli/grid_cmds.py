@@ -127,13 +127,23 @@ class _Printer:
 
 def _grid(args: argparse.Namespace) -> int:
     setup_logging(args.verbose)
-    from davs.experiments.grid import GridError, grid_status, run_grid, scan_status
+    from davs.experiments.grid import (
+        GridError,
+        end_orphans,
+        grid_status,
+        run_grid,
+        scan_status,
+    )
     from davs.experiments.plan import PlanError, load_plan
 
     try:
         plan = load_plan(args.plan) if args.plan else None
     except PlanError as exc:
         return fail(args, str(exc))
+    left = end_orphans()  # a grid killed with SIGKILL leaves two Ray agents behind
+    if left:
+        print(f"ended {len(left)} process(es) that a killed davs grid left behind "
+              f"(pids {', '.join(map(str, left))})")
     if args.status:
         given = [f for f, v in (("--address", args.address),
                                 ("--cpus-per-trial", args.cpus_per_trial),
@@ -185,8 +195,7 @@ def _grid(args: argparse.Namespace) -> int:
         print("stopped before the trials started; run the same command to continue")
         return 130
     printer.close()
-    n_steps = sum(r["session_steps"] for r in res.train_results)
-    print(f"grid: {len(res.trained)} run(s) trained ({n_steps} env steps, "
+    print(f"grid: {len(res.trained)} run(s) trained ({res.env_steps} env steps, "
           f"{res.steps_per_second_summed:.1f} env steps/s summed over trials), "
           f"{len(res.evaluated)} evaluation(s), {len(res.failed)} failed, "
           f"{len(res.not_run)} not run, {res.retries} retried; wall time "

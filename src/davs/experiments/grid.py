@@ -50,19 +50,29 @@ PyBullet envs are built inside the task (``train``'s vec env, ``evaluate``'s env
 never imports pybullet or torch.
 
 **Clusters.** Without ``address`` a local Ray is started, sized to this machine's CPUs, on
-the loopback address, without usage statistics or dashboard. With ``address`` (``auto``,
-``HOST:PORT``, ``ray://HOST:PORT``) the grid joins that cluster; then ``out`` must be a
-folder every node sees at the same path (shared storage), and ``davs`` must be installed on
-every node.
+the loopback address, without usage statistics or dashboard web UI (Ray 2.x still starts
+its API server process and two agents per node, ``ray::DashboardAgent`` and
+``ray::RuntimeEnvAgent``; its API server binds to the loopback). With ``address``
+(``auto``, ``HOST:PORT``, ``ray://HOST:PORT``) the grid joins that cluster; then ``out``
+must be a folder every node sees at the same path (shared storage), and ``davs`` must be
+installed on every node. A ``HOST:PORT`` must accept a connection within
+:data:`CONNECT_TIMEOUT_S` (:func:`check_address`), and a loopback one stays on the loopback
+(Ray would otherwise connect to the host's external address instead).
+
+**A killed driver.** A SIGKILL of the grid's driver takes its trials with it, but Ray's two
+agents outlive it. The grid marks its Ray session with its driver (:data:`DRIVER_FILE`),
+so the next ``davs grid`` (or ``--status``) ends them (:func:`end_orphans`).
 """
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
 import math
 import os
 import signal
+import socket
 import threading
 import time
 import traceback
@@ -83,9 +93,12 @@ __all__ = [
     "GridStatus",
     "Job",
     "RunStatus",
+    "check_address",
     "drive",
+    "end_orphans",
     "eval_status",
     "grid_status",
+    "orphans",
     "pick_next",
     "pin_threads",
     "run_grid",
@@ -103,6 +116,11 @@ RESUMABLE_CHANGES = frozenset({"total_steps", "n_envs", "checkpoint_minutes",
 #: BLAS / OpenMP thread counts set to a trial's CPU share
 THREAD_ENV_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 ERROR_LOG = "grid_errors.log"
+#: written into a local Ray's session folder: the grid driver's pid and start time, by which
+#: a later grid tells the leftovers of a driver that died (:func:`orphans`)
+DRIVER_FILE = "davs_grid_driver.json"
+#: seconds to wait for a cluster address to accept a connection before ray.init
+CONNECT_TIMEOUT_S = 5.0
 
 
 class GridError(Exception):
@@ -502,6 +520,7 @@ class GridResult:
         wall_seconds: driver wall time from Ray's start to the end.
         address, cpus, cpus_per_trial, max_concurrent: the cluster used.
         train_results: the finished trainings' return values (steps, wall time, steps/s).
+        stopped_results: the return values of the trainings a stop ended at a checkpoint.
     """
 
     trained: list[str] = field(default_factory=list)
@@ -516,6 +535,14 @@ class GridResult:
     cpus_per_trial: int = 0
     max_concurrent: int = 0
     train_results: list[dict[str, Any]] = field(default_factory=list)
+    stopped_results: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def env_steps(self) -> int:
+        """Env steps trained in this call: by the finished trainings and by those a stop
+        ended at a checkpoint (a trial killed without saving has none to count)."""
+        return int(sum(r["session_steps"] for r in [*self.train_results,
+                                                     *self.stopped_results]))
 
     @property
     def ok(self) -> bool:
@@ -574,10 +601,162 @@ def _log_error(run_dir: Path, job: Job, exc: BaseException) -> Path:
     return p
 
 
+def _host_port(address: str) -> tuple[str, int] | None:
+    """``(host, port)`` of ``HOST:PORT`` or ``ray://HOST:PORT`` (None for ``auto``)."""
+    if address == "auto":
+        return None
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    return host.strip("[]"), int(port)
+
+
+def is_loopback(address: str | None) -> bool:
+    """Whether ``address`` names this machine's loopback (``localhost``, ``127.x``, ``::1``)."""
+    hp = _host_port(address) if address else None
+    if hp is None:
+        return False
+    if hp[0] == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(hp[0]).is_loopback
+    except ValueError:
+        return False
+
+
+def check_address(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Check that something accepts a connection at a cluster address before ``ray.init``
+    is given it: with nothing there Ray retries for minutes (``davs grid --address
+    127.0.0.1:1``). ``auto`` is left to Ray (it looks up a local cluster and fails at once
+    without one).
+
+    Raises:
+        GridError: nothing accepts a connection at ``address`` within ``timeout_s``.
+    """
+    hp = _host_port(address)
+    if hp is None:
+        return
+    try:
+        socket.create_connection(hp, timeout=timeout_s).close()
+    except OSError as exc:
+        why = (f"no answer within {timeout_s:g} s" if isinstance(exc, TimeoutError)
+               else exc.strerror or str(exc))
+        raise GridError(f"no Ray cluster at {address}: {why}") from None
+
+
+def _start_time(pid: int) -> str | None:
+    """A process's start time (clock ticks since boot; None: no such process), which with
+    its pid names it even after the pid is reused."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rpartition(")")[2].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
+def _driver_alive(session: Path, cache: dict[Path, bool]) -> bool:
+    """Whether the grid driver that started Ray's ``session`` folder lives (True for a
+    session without :data:`DRIVER_FILE`: not a grid's, not ours to judge)."""
+    if session not in cache:
+        try:
+            d = json.loads((session / DRIVER_FILE).read_text())
+            cache[session] = _start_time(int(d["pid"])) == d["start"]
+        except FileNotFoundError:
+            cache[session] = True
+        except (OSError, ValueError, KeyError, TypeError):
+            cache[session] = True  # unreadable: leave it alone
+    return cache[session]
+
+
+def orphans() -> list[int]:
+    """PIDs of the processes a local Ray of ``davs grid`` left when its driver died (a
+    SIGKILL of the driver leaves ``ray::DashboardAgent`` and ``ray::RuntimeEnvAgent``).
+
+    Every Ray process keeps its log files open in its session folder
+    (``/tmp/ray/session_*/logs``), where the grid wrote :data:`DRIVER_FILE` (its driver's
+    pid and start time); a process with a file open in the session of a driver that is gone
+    is a leftover. Other sessions, a running grid's and other users' processes (unreadable)
+    are not. Nothing is found without ``/proc``.
+    """
+    found, alive = [], {}
+    me = os.getpid()
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return found
+    for name in entries:
+        if not name.isdigit() or int(name) == me:
+            continue
+        try:
+            fds = os.listdir(f"/proc/{name}/fd")
+        except OSError:  # gone, or another user's
+            continue
+        sessions = set()
+        for fd in fds:
+            try:
+                target = os.readlink(f"/proc/{name}/fd/{fd}")
+            except OSError:
+                continue
+            head, sep, tail = target.partition("/session_")
+            if sep and head:
+                sessions.add(Path(head) / ("session_" + tail.split("/", 1)[0]))
+        if any(not _driver_alive(sd, alive) for sd in sessions):
+            found.append(int(name))
+    return sorted(found)
+
+
+def end_orphans(grace_s: float = 3.0) -> list[int]:
+    """End the processes of dead grids (:func:`orphans`): SIGTERM, then SIGKILL for those
+    still there after ``grace_s`` (Ray's agents log that their raylet is dead and that they
+    exit, then hang). Returns their PIDs."""
+    found = {pid: _start_time(pid) for pid in orphans()}
+
+    def alive() -> list[int]:  # the same processes (a reused pid has another start time)
+        return [p for p, t in found.items() if t is not None and _start_time(p) == t
+                and not _zombie(p)]
+
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for pid in alive():
+            try:
+                os.kill(pid, sig)
+            except OSError:  # gone meanwhile
+                pass
+        deadline = time.monotonic() + grace_s
+        while alive() and time.monotonic() < deadline:
+            time.sleep(0.1)
+    if found:
+        log.info("ended %d process(es) left by a davs grid whose driver died: %s",
+                 len(found), sorted(found))
+    return sorted(found)
+
+
+def _zombie(pid: int) -> bool:
+    """Whether ``pid`` has exited and waits for its parent (or is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rpartition(")")[2].split()[0] == "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def _mark_session(ray) -> None:
+    """Write :data:`DRIVER_FILE` into the local Ray's session folder: should this driver
+    die without shutting Ray down (SIGKILL), the next grid ends what it left
+    (:func:`end_orphans`)."""
+    try:
+        # Private in Ray 2.x; without it only the leftovers' cleanup is lost.
+        session = Path(ray._private.worker._global_node.get_session_dir_path())
+        (session / DRIVER_FILE).write_text(json.dumps(
+            {"pid": os.getpid(), "start": _start_time(os.getpid())}))
+    except Exception as exc:  # noqa: BLE001 - the grid runs on without the mark
+        log.warning("cannot mark the Ray session with this driver (%s): a SIGKILL of the "
+                    "grid would leave Ray's agents running", exc)
+
+
 def _import_ray(local: bool):
     if local:
         # Read when ray is imported: the node's address is the loopback one (not found by
-        # asking the network), and no usage statistics are sent.
+        # asking the network), and no usage statistics are sent. For a cluster on the
+        # loopback it also keeps Ray from rewriting 127.0.0.1 to the host's external
+        # address, so that nothing leaves the loopback.
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     try:
@@ -638,15 +817,22 @@ def run_grid(
     train_jobs = [j for j in jobs if j.kind == "train"]
     cpus = int(cpus_per_trial or max([j.run.config.n_envs for j in train_jobs] or [1]))
     local = address is None
-    ray = _import_ray(local)
+    if not local:
+        check_address(address)
+    ray = _import_ray(local or is_loopback(address))
     t0 = time.perf_counter()
+    # include_dashboard=False leaves out the dashboard's web UI and modules; Ray 2.x still
+    # starts its API server and, per node, ray::DashboardAgent and ray::RuntimeEnvAgent
+    # (no option of ray.init omits them): bound to the loopback here.
     init: dict[str, Any] = {"include_dashboard": False, "log_to_driver": log_to_driver,
                             "logging_level": logging.WARNING,
                             "runtime_env": {"env_vars": thread_env(cpus)}}
     try:
         if local:
-            ray.init(address="local", num_cpus=local_cpus(),
+            end_orphans()
+            ray.init(address="local", num_cpus=local_cpus(), dashboard_host="127.0.0.1",
                      object_store_memory=256 * 2**20, **init)
+            _mark_session(ray)
         else:
             ray.init(address=address, **init)
     except Exception as exc:  # noqa: BLE001 - connection, version and config errors alike
@@ -775,6 +961,7 @@ class _Scheduler:
             return
         if stopping and job.kind == "train" and res.get("interrupted"):
             self.result.stopped.append(job.key)
+            self.result.stopped_results.append(res)
             self.event("stopped", job, f"saved a checkpoint at step {res['num_timesteps']}",
                        res)
             return

@@ -70,3 +70,16 @@ def test_sphere_convention_is_pybullets_yaw_pitch(pitch_deg, yaw_deg):
         p.computeViewMatrixFromYawPitchRoll(target.tolist(), r, yaw_deg, pitch_deg, 0.0, 2)
     ).reshape(4, 4).T
     np.testing.assert_allclose(ours, ref, atol=1e-5)
+
+
+def test_loop_area_of_known_loops():
+    from davs.perception import loop_area
+
+    square = np.array([[0, 0, 1], [2, 0, 1], [2, 1, 1], [0, 1, 1]], dtype=float)
+    assert loop_area(square) == pytest.approx(2.0)
+    assert loop_area(square[::-1]) == pytest.approx(2.0)  # either direction
+    # in any plane: the same square stood up in x-z
+    assert loop_area(square[:, [0, 2, 1]]) == pytest.approx(2.0)
+    # a bow tie (two vertices swapped) encloses nothing net
+    assert loop_area(square[[0, 1, 3, 2]]) == pytest.approx(0.0, abs=1e-12)
+    assert loop_area(square[:2]) == 0.0

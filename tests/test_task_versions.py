@@ -129,3 +129,37 @@ def test_settings_round_trip_through_json():
     cfg = CubeBagConfig.for_env("CubeBagObst-v2", physics_substeps=4)
     back = CubeBagConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
     assert back == cfg and back.physics_substeps == 4
+
+
+def test_v3_changes_only_the_tote_focus_and_ee_boxes_from_v2():
+    v2, v3 = (CubeBagConfig.from_dict({"task_version": v}) for v in (2, 3))
+    diff = {k for k in FIELDS if getattr(v2, k) != getattr(v3, k)}
+    assert diff == {"tote", "flap_length", "focus_offset", "ee_box_low", "ee_box_high",
+                    "ee_random_low", "ee_random_high"}
+    # What the issue keeps: the camera birth, limits and step, the thresholds, Eq. 6's scales.
+    for k in ("camera_fixed_deg", "pitch_limits_deg", "yaw_limits_deg", "camera_max_step_deg",
+              "success_cube_fraction", "success_ring_fraction", "shaping_rigid",
+              "shaping_ring", "final_scale", "physics_substeps", "physics_time_step"):
+        assert getattr(v2, k) == getattr(v3, k)
+    assert (v3.tote, v3.flap_length) == ("lid", 0.0)
+    with pytest.raises(ValueError, match="flap or a"):
+        CubeBagConfig.for_env("CubeBagClean-v3", flap_length=0.7)
+    with pytest.raises(ValueError, match="tote"):
+        CubeBagConfig.for_env("CubeBagClean-v3", tote="sack")
+
+
+def test_v3_builds_the_lid_tote_and_v2_the_flap_tote():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        envs = {v: gym.make(f"CubeBagClean-v{v}") for v in (2, 3)}
+    try:
+        for env in envs.values():
+            env.reset(seed=0)
+        m3, m2 = (envs[v].unwrapped.scene.mesh for v in (3, 2))
+        assert m3.meta["shape"].lid and not m2.meta["shape"].lid
+        assert m2.meta["shape"].flap == 0.7 and m3.meta["shape"].flap == 0.0
+        # the same rim (the SOI) on both totes
+        assert len(m3.rim) == len(m2.rim) == 36
+    finally:
+        for env in envs.values():
+            env.close()

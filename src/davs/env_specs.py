@@ -12,13 +12,16 @@ __all__ = ["ALL_ENV_IDS", "DEPRECATION_REASONS", "ENV_IDS", "LATEST_VERSION", "E
            "SPECS", "env_id_for", "env_spec"]
 
 #: the newest task version; older versions stay registered, deprecated
-LATEST_VERSION = 2
+LATEST_VERSION = 3
 
 #: why each older task version is deprecated (``gym.make`` warns with it)
 DEPRECATION_REASONS: dict[int, str] = {
     0: "its task can be solved without opening the bag",
     1: ("its reset takes some 28 env steps and starts the episode with the bag still "
         "swinging; v2 lays the cube in and starts at rest"),
+    2: ("its reward pays nothing for the some 40 actions that open the bag: the rim is "
+        "visible before anything moves and opening hides it (the ring term punishes "
+        "opening); v3's lid tote pays for every step of the solution"),
 }
 
 
@@ -52,6 +55,8 @@ def _spec(name: str, obstacle: bool, version: int) -> EnvSpec:
 SPECS: dict[str, EnvSpec] = {
     s.env_id: s
     for s in (
+        _spec("CubeBagClean", False, 3),
+        _spec("CubeBagObst", True, 3),
         _spec("CubeBagClean", False, 2),
         _spec("CubeBagObst", True, 2),
         _spec("CubeBagClean", False, 1),

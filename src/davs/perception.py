@@ -29,6 +29,7 @@ __all__ = [
     "camera_depth",
     "count_pixels",
     "look_at",
+    "loop_area",
     "perspective",
     "project_points",
     "quantize_depth",
@@ -179,3 +180,24 @@ def quantize_depth(depth: np.ndarray, near: float, far: float) -> np.ndarray:
     d = np.nan_to_num(np.asarray(depth, dtype=float), nan=far, posinf=far, neginf=near)
     q = (np.clip(d, near, far) - near) / (far - near)
     return np.rint(q * 255.0).astype(np.uint8)
+
+
+def loop_area(points_world: np.ndarray) -> float:
+    """Area enclosed by a closed loop of points: the norm of its vector area
+    ``0.5 * sum(p_i x p_{i+1})``, whatever plane the loop lies in.
+
+    The bag envs report it for the rim (``info["mouth_area"]``): how far the mouth is opened,
+    a number that any policy's episode has, so that a learned actor can be judged against the
+    oracle's.
+
+    Args:
+        points_world: ``(N, 3)`` the loop's points in order (world frame, units); ``N < 3``
+            encloses nothing.
+
+    Returns:
+        The area (units^2).
+    """
+    p = np.asarray(points_world, dtype=float)
+    if len(p) < 3:
+        return 0.0
+    return float(0.5 * np.linalg.norm(np.cross(p, np.roll(p, -1, axis=0)).sum(axis=0)))

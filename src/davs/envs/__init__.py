@@ -1,4 +1,4 @@
-"""Gymnasium environments of the bag task (CubeBagClean-v2, CubeBagObst-v2; v1, v0 deprecated)."""
+"""Gymnasium environments of the bag task: CubeBagClean-v3, CubeBagObst-v3 (v0-v2 deprecated)."""
 
 from davs.envs.config import ALLOWED, CubeBagConfig
 

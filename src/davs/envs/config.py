@@ -23,6 +23,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "dynamics": ("seen", "new"),
     "shape": ("train", "unseen"),
     "cube_placement": ("laid", "drop"),
+    "tote": ("flap", "lid"),
 }
 
 
@@ -40,16 +41,21 @@ def _pair(name: str, v: Any) -> tuple[float, float]:
 class CubeBagConfig:
     """Every knob of the bag envs (units: scene units, s, deg).
 
-    The field defaults are the newest task version's (v2: ``CubeBagClean-v2`` /
-    ``CubeBagObst-v2``). Build a config with :meth:`for_env` to get the defaults of an env
+    The field defaults are the newest task version's (v3: ``CubeBagClean-v3`` /
+    ``CubeBagObst-v3``). Build a config with :meth:`for_env` to get the defaults of an env
     id's task version: :data:`VERSION_SETTINGS` writes out every version's settings in full,
     physics and mesh included.
 
     Attributes:
         obstacle: add the circular obstacle (CubeBagObst); set by the env id.
-        task_version: the task version (0, 1 or 2); set by the env id.
+        task_version: the task version (0 to 3); set by the env id.
+        tote: the generated tote's design. ``"lid"`` (v3): a lid hinged on a strip that
+            raises the far wall, lying over both lips of the mouth and beyond the near one,
+            the EE holding its free edge, the near lip clamped (:class:`BagShape`'s lid
+            geometry). ``"flap"`` (v0-v2): the flap tote below (``flap_length`` 0: none).
         flap_length: length of the tote's flap (units), hinged on the near wall's rim and
-            lying over the mouth, its handle held by the EE; 0 is v0's tote without flap.
+            lying over the mouth, its handle held by the EE; 0 is v0's tote without flap
+            and the only value with ``tote="lid"``.
         obstacle_offset: ``(x, y, z)`` of the obstacle disc's centre (world frame, units):
             ``x, y`` from the bag's axis, ``z`` above the rim's mean height at rest
             (v0: ``(0, 0, 0.6)``, centred over the mouth).
@@ -57,7 +63,9 @@ class CubeBagConfig:
             of the settled bag's bottom. v1: 0.35 towards the pinned handle (-x), so that
             the top-down views look past the mouth's far edge and the views that succeed
             form a band whose place depends on how the bag was opened
-            (``docs/task-calibration.md``); v0: zero, V0 is that centre.
+            (``docs/task-calibration.md``); v0: zero, V0 is that centre. v3: 0.6 units
+            towards -x and 0.4 below the bottom, which brings the views into the opened
+            mouth closer to the cube.
         ee_hold_position: the EE holds its position under a zero action, as a real arm's
             position controller does (v1); v0's EE is a pure velocity controller, under which
             a loaded handle drifts.
@@ -109,10 +117,11 @@ class CubeBagConfig:
     """
 
     obstacle: bool = False
-    task_version: int = 2
-    flap_length: float = 0.7
+    task_version: int = 3
+    tote: str = "lid"
+    flap_length: float = 0.0
     obstacle_offset: tuple[float, float, float] = (0.0, -0.35, 0.6)
-    focus_offset: tuple[float, float, float] = (-0.35, 0.0, 0.0)
+    focus_offset: tuple[float, float, float] = (-0.6, 0.0, -0.4)
     ee_hold_position: bool = True
     cube_placement: str = "laid"
     camera_birth: str = "fixed"
@@ -130,11 +139,11 @@ class CubeBagConfig:
     camera_max_step_deg: float = 2.0
     depth_range: tuple[float, float] = (0.5, 6.5)
     ee_max_speed: float = 2.0
-    ee_box_low: tuple[float, float, float] = (-0.3, -0.4, -0.6)
-    ee_box_high: tuple[float, float, float] = (1.8, 0.4, 0.6)
+    ee_box_low: tuple[float, float, float] = (-1.8, -0.4, -0.6)
+    ee_box_high: tuple[float, float, float] = (0.3, 0.4, 0.9)
     ee_fixed_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    ee_random_low: tuple[float, float, float] = (-0.2, -0.25, -0.3)
-    ee_random_high: tuple[float, float, float] = (0.6, 0.25, 0.3)
+    ee_random_low: tuple[float, float, float] = (-0.2, -0.2, -0.2)
+    ee_random_high: tuple[float, float, float] = (0.1, 0.2, 0.2)
     success_cube_fraction: float = 0.02
     success_ring_fraction: float = 0.5
     shaping_rigid: float = 5.0
@@ -170,6 +179,9 @@ class CubeBagConfig:
         fl = self.flap_length
         if not (isinstance(fl, int | float) and math.isfinite(fl) and 0 <= fl <= 2.0):
             raise ValueError(f"flap_length must be a number in [0, 2] units, got {fl!r}")
+        if self.tote == "lid" and fl != 0:
+            raise ValueError(f"flap_length must be 0 with tote='lid' (a tote has a flap or a "
+                             f"lid), got {fl!r}")
         if self.bag_mesh is not None:
             # Not an int: open(2) would read, then close, file descriptor 2 (stderr).
             if isinstance(self.bag_mesh, bool | int) or not isinstance(self.bag_mesh,
@@ -326,8 +338,44 @@ OPTION_DEFAULTS: dict[str, Any] = {
 #: another (a test checks that each is complete and that the field defaults are the
 #: newest version's).
 VERSION_SETTINGS: dict[int, dict[str, Any]] = {
+    # v3: the lid tote, V0 moved out and down, the EE box turned towards the far wall.
+    3: {
+        "tote": "lid",
+        "flap_length": 0.0,
+        "obstacle_offset": (0.0, -0.35, 0.6),
+        "focus_offset": (-0.6, 0.0, -0.4),
+        "ee_hold_position": True,
+        "cube_placement": "laid",
+        "max_steps": 200,
+        "sphere_radius": 3.0,
+        "fov_deg": 45.0,
+        "pitch_limits_deg": (-89.0, -30.0),
+        "yaw_limits_deg": (45.0, 135.0),
+        "camera_fixed_deg": (-35.0, 60.0),
+        "camera_max_step_deg": 2.0,
+        "depth_range": (0.5, 6.5),
+        "ee_max_speed": 2.0,
+        "ee_box_low": (-1.8, -0.4, -0.6),
+        "ee_box_high": (0.3, 0.4, 0.9),
+        "ee_fixed_offset": (0.0, 0.0, 0.0),
+        "ee_random_low": (-0.2, -0.2, -0.2),
+        "ee_random_high": (0.1, 0.2, 0.2),
+        "success_cube_fraction": 0.02,
+        "success_ring_fraction": 0.5,
+        "shaping_rigid": 5.0,
+        "shaping_ring": 5.0,
+        "final_scale": 100.0,
+        "max_stretch": 3.0,
+        "max_step_seconds": 2.0,
+        "new_elastic_range": (60.0, 160.0),
+        "new_damping_range": (0.05, 0.4),
+        "physics_time_step": 1.0 / 500.0,
+        "physics_substeps": 8,
+        "cloth_spacing": 1.0 / 6.0,
+    },
     # v2: v1's task with the cube laid on the settled bag's bottom at reset.
     2: {
+        "tote": "flap",
         "flap_length": 0.7,
         "obstacle_offset": (0.0, -0.35, 0.6),
         "focus_offset": (-0.35, 0.0, 0.0),
@@ -362,6 +410,7 @@ VERSION_SETTINGS: dict[int, dict[str, Any]] = {
     },
     # v1: the flap tote; the cube dropped in from above the rim at reset.
     1: {
+        "tote": "flap",
         "flap_length": 0.7,
         "obstacle_offset": (0.0, -0.35, 0.6),
         "focus_offset": (-0.35, 0.0, 0.0),
@@ -396,6 +445,7 @@ VERSION_SETTINGS: dict[int, dict[str, Any]] = {
     },
     # v0: the tote without flap, a 5-degree camera step, the smaller EE boxes.
     0: {
+        "tote": "flap",
         "flap_length": 0.0,
         "obstacle_offset": (0.0, 0.0, 0.6),
         "focus_offset": (0.0, 0.0, 0.0),

@@ -25,7 +25,7 @@ from davs.envs import spaces as env_spaces
 from davs.envs.action import check_action
 from davs.envs.camera import SphereCamera
 from davs.envs.config import CubeBagConfig
-from davs.envs.reward import Visibility, is_success, reward
+from davs.envs.reward import Visibility, is_success, potential, reward
 from davs.sim.bag_mesh import (
     BagMesh,
     generate_bag,
@@ -36,8 +36,9 @@ from davs.sim.bag_mesh import (
 )
 from davs.sim.scene import BagScene, SceneParams, SimFailure
 
-__all__ = ["CubeBagCleanEnv", "CubeBagCleanV0Env", "CubeBagCleanV1Env", "CubeBagEnv",
-           "CubeBagObstEnv", "CubeBagObstV0Env", "CubeBagObstV1Env"]
+__all__ = ["CubeBagCleanEnv", "CubeBagCleanV0Env", "CubeBagCleanV1Env", "CubeBagCleanV2Env",
+           "CubeBagEnv", "CubeBagObstEnv", "CubeBagObstV0Env", "CubeBagObstV1Env",
+           "CubeBagObstV2Env"]
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +86,7 @@ class CubeBagEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     #: the registered id this class implements (:mod:`davs.env_specs`)
-    ENV_ID = "CubeBagClean-v2"
+    ENV_ID = "CubeBagClean-v3"
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode not in (None, "rgb_array"):
@@ -133,8 +134,9 @@ class CubeBagEnv(gym.Env):
                 shape = self._unseen[shape_index]
             else:
                 shape, shape_index = training_shape(), -1
-            # Every shape of a task version carries that version's flap (none in v0).
-            shape = dataclasses.replace(shape, flap=cfg.flap_length, spacing=cfg.cloth_spacing)
+            # Every shape of a task version carries that version's flap (none in v0) or lid.
+            shape = dataclasses.replace(shape, flap=cfg.flap_length, spacing=cfg.cloth_spacing,
+                                        lid=cfg.tote == "lid")
             mesh = generate_bag(shape)
             shape_desc = {"shape_index": shape_index, **shape.__dict__}
         params = SceneParams(obstacle=cfg.obstacle,
@@ -368,6 +370,13 @@ class CubeBagEnv(gym.Env):
         cam = self._camera
         return {
             "success": is_success(frame.vis, cfg.success_cube_fraction, cfg.success_ring_fraction),
+            # Eq. 6's potential at this state and pose: the shaping terms are its differences.
+            "potential": potential(frame.vis, radius=cfg.sphere_radius,
+                                   cube_threshold=cfg.success_cube_fraction,
+                                   shaping_rigid=cfg.shaping_rigid,
+                                   shaping_ring=cfg.shaping_ring),
+            # How far the bag is opened: the area the rim encloses (units^2).
+            "mouth_area": perception.loop_area(frame.soi_world),
             "cube_pixels": frame.cube_pixels,
             "cube_fraction": frame.vis.cube_fraction,
             "ring_visible": frame.vis.ring_visible,
@@ -543,8 +552,8 @@ class CubeBagEnv(gym.Env):
 
         Returns:
             ``success``, ``cube_pixels``, ``cube_fraction``, ``ring_fraction``,
-            ``ring_visible``, ``camera_world`` (``(3,)``, world frame), ``pitch_deg``,
-            ``yaw_deg``.
+            ``ring_visible``, ``camera_world`` (``(3,)``, world frame), ``potential`` (Eq. 6's
+            potential from that pose), ``pitch_deg``, ``yaw_deg``.
         """
         if self._camera is None:
             raise RuntimeError("call reset() before view_from()")
@@ -561,7 +570,7 @@ class CubeBagEnv(gym.Env):
             cam.pitch_rad, cam.yaw_rad = saved
             self._timing = timing
         keys = ("success", "cube_pixels", "cube_fraction", "ring_fraction", "ring_visible",
-                "camera_world")
+                "camera_world", "potential")
         return {**{k: info[k] for k in keys}, "pitch_deg": p_deg, "yaw_deg": y_deg}
 
     # ------------------------------------------------------------------ extras
@@ -610,24 +619,26 @@ class CubeBagEnv(gym.Env):
 
 
 class CubeBagCleanEnv(CubeBagEnv):
-    """CubeBagClean-v2: lift a tote's flap and pull its mouth open with one arm, find the cube
-    inside with a camera on the other.
+    """CubeBagClean-v3: fold a tote's lid back and pull its mouth open with one arm, find the
+    cube inside with a camera on the other.
 
     **Scene.** A mass-spring tote (2 x 1 x 1 units at the bottom; its mouth a slit, the rim
-    0.6 x 0.2 of the bottom, running along world y) hangs in the air from two handles. The
-    left handle, on the far (-x) wall, is pinned. A cloth **flap** (``flap_length`` 0.7
-    units) is hinged on the near (+x) wall's rim and lies over the mouth to beyond the far
-    wall; the end-effector (EE) holds the handle on the flap's free edge, next to the pinned
-    one. At rest the flap covers the mouth and, being taut, draws the near rim towards the
-    far one: the cube is hidden from every camera pose. Lifting the flap's handle towards
-    the camera (+x) and up, over the near wall, uncovers the mouth and pulls it open
-    (about 1.6 units of travel, some 50 actions). A cube (0.28 units) lies on the bag's
-    bottom: at reset it is laid there on the settled bag and the scene settles by kinetic
-    damping, so that the episode starts at rest (the cube moves at most 0.005 units over
-    three zero actions). The camera lives on the sphere of radius ``sphere_radius`` (3) around V0,
-    looking at V0; V0 is the centre of the settled bag's bottom moved ``focus_offset`` (0.35
-    units) towards the pinned handle, so that the views into the opened mouth form a band
-    below the top of the sphere whose place depends on how the flap was lifted.
+    0.6 x 0.2 of the bottom, running along world y) hangs in the air. A strip raises its far
+    (-x) wall 0.5 units above the rim, and from the strip's top a cloth **lid** runs over the
+    mouth, down to 0.05 above the near (+x) lip and 0.12 beyond it, 30 % wider than the rim
+    so that it covers the slit's ends (``tote="lid"``, :class:`~davs.sim.bag_mesh.BagShape`).
+    The near lip is clamped to the world over its middle 0.67 units; the end-effector (EE)
+    holds a handle on the lid's free edge, in front of the near wall. At rest the lid lies
+    over both lips: a side view must look through it to see either, so the rim is hidden
+    from the fixed camera birth, and the cube from every pose. Driving the lid's handle back
+    over the far wall and up folds the lid back about its hinge and pulls the far wall open:
+    each step uncovers more of the rim, then of the cube (the oracle succeeds after some 25
+    actions). A cube (0.28 units) lies on the bag's bottom: at reset it is laid there on the
+    settled bag and the scene settles by kinetic damping, so that the episode starts at rest.
+    The camera lives on the sphere of radius ``sphere_radius`` (3) around V0, looking at V0;
+    V0 is the centre of the settled bag's bottom moved ``focus_offset`` (0.6 units towards
+    -x and 0.4 below it), so that the views into the mouth, opened towards -x, come close
+    to the cube.
 
     **Actions** ``Box(-1, 1, (5,), float32)``; out-of-range values are clipped, NaN/inf
     raise ``ValueError``. EE and camera move simultaneously.
@@ -638,7 +649,7 @@ class CubeBagCleanEnv(CubeBagEnv):
     0-2   ee_v        EE velocity, x ``ee_max_speed`` (2 units/s) per axis, world frame;
                       held for one action (8 physics steps of 2 ms), force-limited
                       (20 N), stopped at the EE box faces (offsets ``ee_box_low`` ..
-                      ``ee_box_high`` = (-0.3, -0.4, -0.6) .. (1.8, 0.4, 0.6) from rest).
+                      ``ee_box_high`` = (-1.8, -0.4, -0.6) .. (0.3, 0.4, 0.9) from rest).
                       A zero action holds the EE where it is, under load too
                       (``ee_hold_position``), as a real arm does
     3     cam_up      camera tangent move toward higher elevation
@@ -660,16 +671,19 @@ class CubeBagCleanEnv(CubeBagEnv):
 
     ``info`` holds the privileged state the DAVS wrapper and the oracle read (``soi_world``,
     ``camera_world``, ``ee_world``, ``ee_rest_world``, ``cube_world``, ...), the visibility
-    (``cube_pixels``, ``ring_fraction``, ...), ``reward_terms`` and ``sim_failure``.
+    (``cube_pixels``, ``ring_fraction``, ...), ``reward_terms``, ``potential`` (Eq. 6's
+    potential Phi, whose differences the shaping terms are), ``mouth_area`` (how far the bag
+    is opened: the area the rim encloses, units^2, for any policy's episode) and
+    ``sim_failure``.
     :meth:`view_from` measures any other camera pose without stepping.
 
-    **Birth modes.** ``camera_birth="fixed"``: pitch -35 deg, yaw 60 deg, a side view
-    17 camera actions from the nearest pose that succeeds on the opened bag;
-    ``"random"``: uniform within the limits, redrawn while it would already succeed.
-    ``ee_birth="fixed"``: the flap handle's rest pose (bag covered); ``"random"``: uniform
-    in the offsets ``ee_random_low..ee_random_high`` ((-0.2, -0.25, -0.3) .. (0.6, 0.25,
-    0.3)) around it, where the flap still covers the mouth. ``dynamics="seen"|"new"``,
-    ``shape="train"|"unseen"`` (the 36 held-out totes, each with the flap),
+    **Birth modes.** ``camera_birth="fixed"``: pitch -35 deg, yaw 60 deg, a side view that
+    sees none of the rim, 17 camera actions from the nearest pose that succeeds on the
+    opened bag; ``"random"``: uniform within the limits, redrawn while it would already
+    succeed. ``ee_birth="fixed"``: the lid handle's rest pose (bag covered); ``"random"``:
+    uniform in the offsets ``ee_random_low..ee_random_high`` ((-0.2, -0.2, -0.2) .. (0.1,
+    0.2, 0.2)) around it, where the lid still covers the mouth. ``dynamics="seen"|"new"``,
+    ``shape="train"|"unseen"`` (the 36 held-out totes, each with the lid),
     ``bag_mesh=PATH``. Every draw (shape, dynamics, cube place, births) comes from the
     ``reset`` seed.
 
@@ -687,6 +701,17 @@ class CubeBagCleanEnv(CubeBagEnv):
 
     **Version history.**
 
+    * v3: the lid tote (``tote="lid"``) instead of the flap tote; V0 moved from (-0.35, 0,
+      0) to (-0.6, 0, -0.4) units from the bottom's centre; the EE box turned towards the
+      far wall ((-1.8, -0.4, -0.6) .. (0.3, 0.4, 0.9)) and the random EE birth box shrunk to
+      where the lid covers the mouth. The camera birth, limits and step, the success
+      thresholds, Eq. 6's scales, the reset and the physics are v2's. Why: on v2, Eq. 6 paid
+      nothing for the 40 actions that open the bag - the rim was 97-100 % visible from the
+      birth, lifting the flap towards the camera hid it (Phi fell to about -4.5) and Phi
+      regained its start only at action 41-42 - so no learner saw the cube in 2 996
+      training episodes (``results/v1``). On v3 the rim is hidden at birth and every step
+      of the oracle's opening uncovers more of it, then of the cube (properties L1-L4 of
+      ``davs probe-task``; ``docs/task-calibration.md``, "Task v3").
     * v2: the reset lays the cube on the bottom of the settled bag (its empty shape cached
       per process) and settles cube, cloth and EE by kinetic damping, so that the episode
       starts at rest (``cube_placement="laid"``); v1 dropped the cube in from above the
@@ -710,11 +735,11 @@ class CubeBagCleanEnv(CubeBagEnv):
     * v0: initial release (deprecated; ``gym.make`` warns, as for v1).
     """
 
-    ENV_ID = "CubeBagClean-v2"
+    ENV_ID = "CubeBagClean-v3"
 
 
 class CubeBagObstEnv(CubeBagEnv):
-    """CubeBagObst-v2: CubeBagClean-v2 plus a circular obstacle above the bag.
+    """CubeBagObst-v3: CubeBagClean-v3 plus a circular obstacle above the bag.
 
     A static grey disc of radius ``SceneParams.obstacle_radius`` (0.45 units) and thickness
     0.04, centred ``obstacle_offset`` = (0, -0.35, 0.6) units from the rim's centre at rest
@@ -723,11 +748,24 @@ class CubeBagObstEnv(CubeBagEnv):
     Everything else (actions, observations, births, reward, success) is as in
     :class:`CubeBagCleanEnv`, whose task sheet applies.
 
-    **Version history.** v2: as CubeBagClean-v2 (the cube laid in at reset). v1: as
-    CubeBagClean-v1, and the disc moves off the axis (on the flap tote a centred disc hid
-    every grid pose from the cube). v0: initial release, disc centred. v1 and v0 are
-    deprecated.
+    **Version history.** v3: as CubeBagClean-v3 (the lid tote), the disc where v2 had it.
+    v2: as CubeBagClean-v2 (the cube laid in at reset). v1: as CubeBagClean-v1, and the
+    disc moves off the axis (on the flap tote a centred disc hid every grid pose from the
+    cube). v0: initial release, disc centred. v2, v1 and v0 are deprecated.
     """
+
+    ENV_ID = "CubeBagObst-v3"
+
+
+class CubeBagCleanV2Env(CubeBagCleanEnv):
+    """CubeBagClean-v2 (deprecated): the flap tote, whose reward pays nothing for opening;
+    see :class:`CubeBagCleanEnv`'s version history."""
+
+    ENV_ID = "CubeBagClean-v2"
+
+
+class CubeBagObstV2Env(CubeBagObstEnv):
+    """CubeBagObst-v2 (deprecated): the flap tote; see :class:`CubeBagObstEnv`."""
 
     ENV_ID = "CubeBagObst-v2"
 

@@ -16,6 +16,13 @@ key in the ``.npz``        shape        meaning
 ``cube_fraction``          (E, T+1)     visible cube pixels / image pixels
 ``ring_fraction``          (E, T+1)     visible rim vertices / rim vertices
 ``reward``                 (E, T+1)     reward of the step that led to the row (0 at reset)
+``reward_rigid``,          (E, T+1)     its three terms (Eq. 6; 0 at reset): they sum to
+``reward_ring``,                        ``reward``
+``reward_final``
+``potential``              (E, T+1)     Eq. 6's potential Phi at the row's state and pose:
+                                        the shaping terms are its differences
+``mouth_area``             (E, T+1)     how far the bag is opened: the area the rim
+                                        encloses, units^2 (``info["mouth_area"]``)
 =========================  ===========  ==============================================
 
 Row 0 is the state after ``reset``; row ``t`` the state after action ``t``. ``T`` is the env's
@@ -46,6 +53,12 @@ class _Episode:
     cube: list[float] = field(default_factory=list)
     ring: list[float] = field(default_factory=list)
     reward: list[float] = field(default_factory=list)
+    terms: list[tuple[float, float, float]] = field(default_factory=list)
+    potential: list[float] = field(default_factory=list)
+    mouth: list[float] = field(default_factory=list)
+
+
+_TERMS = ("rigid", "ring", "final")
 
 
 class TraceRecorder:
@@ -71,6 +84,10 @@ class TraceRecorder:
         ep.cube.append(float(info["cube_fraction"]))
         ep.ring.append(float(info["ring_fraction"]))
         ep.reward.append(0.0 if action is None else float(sum(info["reward_terms"].values())))
+        terms = info.get("reward_terms") if action is not None else None
+        ep.terms.append(tuple(float(terms[k]) for k in _TERMS) if terms else (0.0, 0.0, 0.0))
+        ep.potential.append(float(info.get("potential", np.nan)))
+        ep.mouth.append(float(info.get("mouth_area", np.nan)))
 
     def end_episode(self, seed: int, length: int, success: bool) -> None:
         """Label the episode just run (call once per episode, after it ended)."""
@@ -90,6 +107,9 @@ class TraceRecorder:
             "cube_fraction": np.full((n, rows), np.nan),
             "ring_fraction": np.full((n, rows), np.nan),
             "reward": np.zeros((n, rows)),
+            **{f"reward_{k}": np.zeros((n, rows)) for k in _TERMS},
+            "potential": np.full((n, rows), np.nan),
+            "mouth_area": np.full((n, rows), np.nan),
         }
         for i, ep in enumerate(self._episodes[:n]):
             k = min(len(ep.cube), rows)
@@ -98,6 +118,11 @@ class TraceRecorder:
             out["cube_fraction"][i, :k] = ep.cube[:k]
             out["ring_fraction"][i, :k] = ep.ring[:k]
             out["reward"][i, :k] = ep.reward[:k]
+            terms = np.array(ep.terms[:k])
+            for j, name in enumerate(_TERMS):
+                out[f"reward_{name}"][i, :k] = terms[:, j]
+            out["potential"][i, :k] = ep.potential[:k]
+            out["mouth_area"][i, :k] = ep.mouth[:k]
         return out
 
 

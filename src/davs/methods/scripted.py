@@ -5,11 +5,13 @@ Both act on the env's own 5-D action ``(v_x, v_y, v_z, a_up, a_side)`` and read 
 
 Oracle law
 ----------
-1. Open the bag. Task v1 (``open_offset`` set): drive the end-effector at full speed to
-   ``ee_rest_world + open_offset`` (:data:`V1_OPEN_OFFSET`: towards the camera and up, which
-   lifts the flap off the mouth and over the near wall, then pulls the mouth open), and hold
-   it there. Task v0: pull the near handle towards the camera and down with the constant
-   ``open_velocity`` for ``open_steps`` actions, then hold.
+1. Open the bag. Tasks v1-v3 (``open_offset`` set): drive the end-effector at full speed
+   to ``ee_rest_world + open_offset`` and hold it there. v1, v2 (:data:`V1_OPEN_OFFSET`):
+   towards the camera and up, which lifts the flap off the mouth and over the near wall,
+   then pulls the mouth open. v3 (:data:`V3_OPEN_OFFSET`): back over the far wall and up,
+   which folds the lid back about its hinge and pulls the far wall open. Task v0: pull
+   the near handle towards the camera and down with the constant ``open_velocity`` for
+   ``open_steps`` actions, then hold.
 2. Look in, at the same time: move the camera along the geodesic towards a viewpoint high
    above the bag (``look_pitch_yaw_deg``), from which the opened mouth shows the bottom;
    with the obstacle, a viewpoint beside the disc.
@@ -26,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from davs.env_specs import LATEST_VERSION
 from davs.geometry import sphere
 
 __all__ = ["OraclePolicy", "RandomPolicy", "make_scripted"]
@@ -127,10 +130,17 @@ V1_OPEN_OFFSET = (1.6, 0.0, 0.6)
 #: v1: the oracle's viewpoints (pitch, yaw in degrees): without and with the obstacle
 V1_LOOK_PITCH_YAW_DEG = (-78.0, 90.0)
 V1_OBSTACLE_LOOK_PITCH_YAW_DEG = (-76.0, 95.0)
+#: v3: where the oracle drives the EE: back over the far wall and up, which folds the lid
+#: back about its hinge and pulls the far wall open (offset from the rest pose, units)
+V3_OPEN_OFFSET = (-1.5, 0.0, 0.6)
+#: v3: the oracle's viewpoints (pitch, yaw in degrees): without and with the obstacle
+V3_LOOK_PITCH_YAW_DEG = (-70.0, 90.0)
+V3_OBSTACLE_LOOK_PITCH_YAW_DEG = (-70.0, 110.0)
 
 
 def make_scripted(
-    name: str, seed: int | None = None, obstacle: bool = False, task_version: int = 1
+    name: str, seed: int | None = None, obstacle: bool = False,
+    task_version: int = LATEST_VERSION,
 ) -> OraclePolicy | RandomPolicy:
     """``"oracle"`` or ``"random"``; ``obstacle`` aims the oracle around CubeBagObst's disc.
 
@@ -138,10 +148,13 @@ def make_scripted(
         name: the policy.
         seed: the random policy's generator seed.
         obstacle: the env has the disc (CubeBagObst).
-        task_version: the env's task version (:attr:`CubeBagConfig.task_version`): the
-            oracle's opening move and viewpoint depend on it.
+        task_version: the env's task version (:attr:`CubeBagConfig.task_version`; by default
+            the newest): the oracle's opening move and viewpoint depend on it.
     """
     if name == "oracle":
+        if task_version >= 3:
+            look = V3_OBSTACLE_LOOK_PITCH_YAW_DEG if obstacle else V3_LOOK_PITCH_YAW_DEG
+            return OraclePolicy(open_offset=V3_OPEN_OFFSET, look_pitch_yaw_deg=look)
         if task_version >= 1:
             look = V1_OBSTACLE_LOOK_PITCH_YAW_DEG if obstacle else V1_LOOK_PITCH_YAW_DEG
             return OraclePolicy(open_offset=V1_OPEN_OFFSET, look_pitch_yaw_deg=look)

@@ -88,10 +88,11 @@ class BagShape:
             free edge instead of the right wall (0: no flap, task v0's tote).
         flap_rise: how much the flap rises from its hinge to its free edge, so that it
             clears the left wall's rim.
-        lid: a lid instead of the flap (``flap`` must then be 0), measured as a candidate
-            for task v3 and not yet any task version's tote (``docs/task-calibration.md``,
-            "Task v3"): the left wall rises ``lid_hinge_height`` above the rim, and from
-            that strip's top a cloth lid runs over the mouth, descending to
+        lid: a lid instead of the flap (``flap`` must then be 0), task v3's tote (its
+            geometry here is v3's; the other layouts measured as candidates are in
+            ``docs/task-calibration.md``, "Task v3"): the left wall rises
+            ``lid_hinge_height`` above the rim, and from that strip's top a cloth lid runs
+            over the mouth, descending to
             ``lid_front_height`` above the right wall's rim at its free edge,
             ``lid_overhang`` beyond that rim, and widening by ``lid_flare`` (a fraction of
             the rim's width) so that it covers the slit's ends. Both lips then lie under the
@@ -121,9 +122,9 @@ class BagShape:
     flap_rise: float = 0.08
     lid: bool = False
     lid_hinge_height: float = 0.5
-    lid_overhang: float = 0.35
-    lid_front_height: float = 0.1
-    lid_flare: float = 0.45
+    lid_overhang: float = 0.12
+    lid_front_height: float = 0.05
+    lid_flare: float = 0.3
     lid_clamp: str = "front"
     front_height: float = 1.0
     tab_height: float = 0.1

@@ -188,12 +188,14 @@ def test_phi_from_info_and_view_pay_the_shaping_terms():
         for a in ([0, 0, 0, 1, 0], [1, 0, 1, 0, -1], [1, 0, 1, 1, 1]):
             _, _, _, _, info = env.step(np.array(a, dtype=np.float32))
             cur = phi_from_info(info, cfg)
+            assert cur == pytest.approx(info["potential"], abs=1e-12)  # the env's own Phi
             t = info["reward_terms"]
             assert t["rigid"] + t["ring"] == pytest.approx(cur - prev, abs=1e-12)
             prev = cur
         pitch, yaw = np.degrees(info["camera_pitch_yaw"])
         view = env.unwrapped.view_from(pitch, yaw)
         assert _views_phi(env, [view])[0] == pytest.approx(prev, abs=1e-12)
+        assert view["potential"] == pytest.approx(prev, abs=1e-12)
     finally:
         env.close()
 

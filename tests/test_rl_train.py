@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from davs.cli import main
+from davs.env_specs import ENV_IDS
 from davs.envs.config import CubeBagConfig
 from davs.experiments.checkpoint import CheckpointError, find_latest, read_checkpoint
 from davs.experiments.config import PPOConfig, TrainConfig
@@ -210,7 +211,8 @@ def test_cli_evaluate_scripted_policy(tmp_path, capsys):
     assert main(["evaluate", "--policy", "oracle", "--episodes", "1", "--seed-start", "0",
                  "--out", str(out)]) == 0
     d = json.loads(out.read_text())
-    assert d["meta"]["method"] == "oracle" and d["meta"]["env_id"] == "CubeBagClean-v2"
+    # the newest task's clean env by default (davs.env_specs.ENV_IDS[0])
+    assert d["meta"]["method"] == "oracle" and d["meta"]["env_id"] == ENV_IDS[0]
     assert d["meta"]["camera_birth"] == "fixed"
     assert "success rate" in capsys.readouterr().out
 

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from davs.env_specs import ENV_IDS
 from davs.experiments.config import PPOConfig, TrainConfig, check_method, check_omega
 from davs.geometry import sphere
 from davs.methods.servo import ServoLaw
@@ -211,7 +212,7 @@ def test_config_validation():
     assert TrainConfig(method="ppo", omega=0.5).omega is None
     with pytest.raises(ValueError, match="n_steps"):
         PPOConfig(n_steps=0)
-    cfg = TrainConfig(env_id="CubeBagObst-v2", method="davs", omega=0.5)
+    cfg = TrainConfig(env_id=ENV_IDS[1], method="davs", omega=0.5)  # the newest obstacle env
     assert cfg.env.obstacle and "obstacle" not in cfg.env_kwargs
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ValueError, match="unknown"):

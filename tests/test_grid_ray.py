@@ -82,6 +82,14 @@ def _session_of(driver_pid: int) -> Path:
     raise AssertionError(f"no Ray session marked by {driver_pid}")
 
 
+def _alive(pid: int) -> bool:
+    """``pid`` runs (a zombie does not)."""
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rpartition(")")[2].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 def _holders(session: Path) -> list[int]:
     """Running processes with a file of ``session`` open (every Ray process has its logs)."""
     pids = []
@@ -129,7 +137,12 @@ def test_smoke_grid_killed_then_resumed_then_nothing_left(tmp_path):
                              str(out)], capture_output=True, text=True, env=_env(), timeout=60)
     assert status.returncode == 0, status.stderr
     if left:
-        assert f"ended {len(left)} process(es) that a killed davs grid left" in status.stdout
+        # Some of them may exit on their own between the two looks (a race, not a defect):
+        # the status ends the rest, and says how many.
+        m = re.search(r"ended (\d+) process\(es\) that a killed davs grid left", status.stdout)
+        assert m is not None or all(not _alive(pid) for pid in left), status.stdout
+        if m is not None:
+            assert 1 <= int(m.group(1)) <= len(left)
     assert _holders(session) == []
 
     st = grid_status(plan, out)

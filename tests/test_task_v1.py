@@ -33,20 +33,22 @@ def _threshold(cfg):
 
 
 def test_env_specs_one_table():
-    assert ENV_IDS == ("CubeBagClean-v2", "CubeBagObst-v2")
-    assert set(ALL_ENV_IDS) == {"CubeBagClean-v2", "CubeBagObst-v2", "CubeBagClean-v1",
+    assert ENV_IDS == ("CubeBagClean-v3", "CubeBagObst-v3")
+    assert set(ALL_ENV_IDS) == {"CubeBagClean-v3", "CubeBagObst-v3",
+                                "CubeBagClean-v2", "CubeBagObst-v2", "CubeBagClean-v1",
                                 "CubeBagObst-v1", "CubeBagClean-v0", "CubeBagObst-v0"}
     assert env_spec("CubeBagObst-v1").obstacle and not env_spec("CubeBagClean-v1").obstacle
     assert env_spec("CubeBagObst-v0").version == 0 and env_spec("CubeBagObst-v0").deprecated
-    assert env_spec("CubeBagClean-v1").deprecated and not env_spec("CubeBagClean-v2").deprecated
-    assert env_id_for(True, 0) == "CubeBagObst-v0" and env_id_for(False) == "CubeBagClean-v2"
+    assert env_spec("CubeBagClean-v1").deprecated and env_spec("CubeBagClean-v2").deprecated
+    assert not env_spec("CubeBagClean-v3").deprecated
+    assert env_id_for(True, 0) == "CubeBagObst-v0" and env_id_for(False) == "CubeBagClean-v3"
     assert env_id_for(True, 1) == "CubeBagObst-v1"
     with pytest.raises(ValueError, match="unknown env id"):
         env_spec("CubeBagClean-v7")
 
 
 def test_v0_is_deprecated_and_keeps_its_task():
-    with pytest.warns(DeprecationWarning, match="without opening the bag; use CubeBagClean-v2"):
+    with pytest.warns(DeprecationWarning, match="without opening the bag; use CubeBagClean-v3"):
         env = gym.make("CubeBagClean-v0")
     try:
         cfg = env.unwrapped.config
@@ -57,11 +59,11 @@ def test_v0_is_deprecated_and_keeps_its_task():
         env.close()
     with warnings.catch_warnings():
         warnings.simplefilter("error", DeprecationWarning)
-        gym.make("CubeBagObst-v2").close()
+        gym.make("CubeBagObst-v3").close()
 
 
 def test_v1_is_deprecated_and_keeps_its_drop():
-    with pytest.warns(DeprecationWarning, match="swinging; .* use CubeBagObst-v2"):
+    with pytest.warns(DeprecationWarning, match="swinging; .* use CubeBagObst-v3"):
         env = gym.make("CubeBagObst-v1")
     try:
         cfg = env.unwrapped.config
@@ -98,7 +100,7 @@ def test_config_versions_and_hash():
     with pytest.raises(ValueError, match="flap_length"):
         CubeBagConfig.for_env("CubeBagClean-v1", flap_length=-1)
     with pytest.raises(ValueError, match="task_version"):
-        CubeBagConfig(task_version=3)
+        CubeBagConfig(task_version=4)
 
 
 def test_train_config_records_version_and_hash():
@@ -106,7 +108,7 @@ def test_train_config_records_version_and_hash():
     d = tc.to_dict()
     assert d["env_version"] == 1 and d["task_hash"] == tc.env.task_hash()
     assert TrainConfig.from_dict(json.loads(json.dumps(d))) == tc
-    with pytest.raises(ValueError, match="task v2 but CubeBagClean-v0 is task v0"):
+    with pytest.raises(ValueError, match="task v3 but CubeBagClean-v0 is task v0"):
         TrainConfig(env_id="CubeBagClean-v0", env=CubeBagConfig())
 
 
@@ -196,7 +198,7 @@ def test_oracle_solves_v1_and_actor_or_camera_alone_does_not(env_id):
     try:
         cfg = env.unwrapped.config
         for move_ee, move_camera, want in ((True, True, True), (True, False, False)):
-            pol = make_scripted("oracle", obstacle=cfg.obstacle, task_version=1)
+            pol = make_scripted("oracle", obstacle=cfg.obstacle, task_version=cfg.task_version)
             pol.move_ee, pol.move_camera = move_ee, move_camera
             obs, info = env.reset(seed=3)
             pol.reset(info)

@@ -54,8 +54,8 @@ def test_the_oracle_solves_scene_0_and_phi_pays_along_the_way(oracle_run):
     # The shaping terms are the potential's differences (Eq. 6, potential-based).
     shaped = [i["reward_terms"]["rigid"] + i["reward_terms"]["ring"] for i in infos[1:]]
     np.testing.assert_allclose(shaped, np.diff(phi), atol=1e-9)
-    # Phi climbs from the birth (nothing seen) to success.
-    assert phi[0] < 0.5 and phi[-1] > 5.0
+    # Phi climbs from the birth (no cube, at most a quarter of the rim: 5 * 0.25) to success.
+    assert phi[0] <= 1.25 and phi[-1] > 5.0
     assert np.all(np.diff(phi[:-1]) > -0.6)  # no deep fall on the way
 
 

@@ -18,9 +18,9 @@ from davs.envs.config import OPTION_DEFAULTS, VERSION_DEFAULTS, VERSION_SETTINGS
 
 FIELDS = {f.name for f in dataclasses.fields(CubeBagConfig)} - {"obstacle", "task_version"}
 
-#: sha256 (first 32 hex digits) of the observations and rewards of 12 seeded random actions,
-#: recorded at f3329ad (before the versions were written out and the physics became config
-#: fields) with the script in ``_fingerprint``'s docstring.
+#: sha256 (first 32 hex digits) of the observations and rewards of 12 seeded random actions
+#: (``_fingerprint``): v0-v2 recorded at f3329ad, before the versions were written out and
+#: the physics became config fields; v3 when it was frozen.
 GOLDEN = {
     ("CubeBagClean-v2", (), 0): "705476e5c84778f7db78dcf935edb112",
     ("CubeBagClean-v2", (("camera_birth", "random"), ("ee_birth", "random")), 3):
@@ -28,6 +28,10 @@ GOLDEN = {
     ("CubeBagObst-v2", (("ee_birth", "random"),), 1): "7e8d052a40f692d55ad39363e4416a9d",
     ("CubeBagClean-v1", (), 0): "b55639344a03939c9fcc537773da5a23",
     ("CubeBagClean-v0", (), 0): "ce7fe99aecd4afccdaae54b9e3763bf9",
+    # v3 as calibrated (docs/task-calibration.md, "Task v3"), recorded when it was frozen
+    ("CubeBagClean-v3", (), 0): "ba5c1763a8fadc556b1f3ff14258b8ff",
+    ("CubeBagObst-v3", (("camera_birth", "random"), ("ee_birth", "random")), 2):
+        "7452361fa3ebea20739b6a117787a476",
 }
 
 
@@ -93,6 +97,7 @@ def test_versions_differ_where_their_history_says():
 
 @pytest.mark.parametrize("case", sorted(GOLDEN, key=str), ids=lambda c: f"{c[0]}-seed{c[2]}")
 def test_released_versions_are_bit_for_bit_what_they_were(case):
+    """A change that alters any released version's episodes needs a new version."""
     env_id, kwargs, seed = case
     assert _fingerprint(env_id, dict(kwargs), seed) == GOLDEN[case]
 

@@ -64,7 +64,7 @@ class CubeBagConfig:
             the top-down views look past the mouth's far edge and the views that succeed
             form a band whose place depends on how the bag was opened
             (``docs/task-calibration.md``); v0: zero, V0 is that centre. v3: 0.6 units
-            towards -x and 0.4 below the bottom, which brings the views into the opened
+            towards -x and 0.3 below the bottom, which brings the views into the opened
             mouth closer to the cube.
         ee_hold_position: the EE holds its position under a zero action, as a real arm's
             position controller does (v1); v0's EE is a pure velocity controller, under which
@@ -121,7 +121,7 @@ class CubeBagConfig:
     tote: str = "lid"
     flap_length: float = 0.0
     obstacle_offset: tuple[float, float, float] = (0.0, -0.35, 0.6)
-    focus_offset: tuple[float, float, float] = (-0.6, 0.0, -0.4)
+    focus_offset: tuple[float, float, float] = (-0.6, 0.0, -0.3)
     ee_hold_position: bool = True
     cube_placement: str = "laid"
     camera_birth: str = "fixed"
@@ -343,7 +343,7 @@ VERSION_SETTINGS: dict[int, dict[str, Any]] = {
         "tote": "lid",
         "flap_length": 0.0,
         "obstacle_offset": (0.0, -0.35, 0.6),
-        "focus_offset": (-0.6, 0.0, -0.4),
+        "focus_offset": (-0.6, 0.0, -0.3),
         "ee_hold_position": True,
         "cube_placement": "laid",
         "max_steps": 200,

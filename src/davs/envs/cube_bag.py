@@ -637,7 +637,7 @@ class CubeBagCleanEnv(CubeBagEnv):
     settled bag and the scene settles by kinetic damping, so that the episode starts at rest.
     The camera lives on the sphere of radius ``sphere_radius`` (3) around V0, looking at V0;
     V0 is the centre of the settled bag's bottom moved ``focus_offset`` (0.6 units towards
-    -x and 0.4 below it), so that the views into the mouth, opened towards -x, come close
+    -x and 0.3 below it), so that the views into the mouth, opened towards -x, come close
     to the cube.
 
     **Actions** ``Box(-1, 1, (5,), float32)``; out-of-range values are clipped, NaN/inf
@@ -702,7 +702,7 @@ class CubeBagCleanEnv(CubeBagEnv):
     **Version history.**
 
     * v3: the lid tote (``tote="lid"``) instead of the flap tote; V0 moved from (-0.35, 0,
-      0) to (-0.6, 0, -0.4) units from the bottom's centre; the EE box turned towards the
+      0) to (-0.6, 0, -0.3) units from the bottom's centre; the EE box turned towards the
       far wall ((-1.8, -0.4, -0.6) .. (0.3, 0.4, 0.9)) and the random EE birth box shrunk to
       where the lid covers the mouth. The camera birth, limits and step, the success
       thresholds, Eq. 6's scales, the reset and the physics are v2's. Why: on v2, Eq. 6 paid

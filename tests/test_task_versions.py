@@ -31,7 +31,7 @@ GOLDEN = {
     # v3 as calibrated (docs/task-calibration.md, "Task v3"), recorded when it was frozen
     ("CubeBagClean-v3", (), 0): "ba5c1763a8fadc556b1f3ff14258b8ff",
     ("CubeBagObst-v3", (("camera_birth", "random"), ("ee_birth", "random")), 2):
-        "7452361fa3ebea20739b6a117787a476",
+        "bc0cc1fb63624a3046e1fd81e3e7e800",
 }
 
 
@@ -136,11 +136,11 @@ def test_settings_round_trip_through_json():
     assert back == cfg and back.physics_substeps == 4
 
 
-def test_v3_changes_only_the_tote_focus_and_ee_boxes_from_v2():
+def test_v3_changes_only_the_tote_focus_disc_and_ee_boxes_from_v2():
     v2, v3 = (CubeBagConfig.from_dict({"task_version": v}) for v in (2, 3))
     diff = {k for k in FIELDS if getattr(v2, k) != getattr(v3, k)}
     assert diff == {"tote", "flap_length", "focus_offset", "ee_box_low", "ee_box_high",
-                    "ee_random_low", "ee_random_high"}
+                    "ee_random_low", "ee_random_high", "obstacle_offset"}
     # What the issue keeps: the camera birth, limits and step, the thresholds, Eq. 6's scales.
     for k in ("camera_fixed_deg", "pitch_limits_deg", "yaw_limits_deg", "camera_max_step_deg",
               "success_cube_fraction", "success_ring_fraction", "shaping_rigid",

@@ -58,7 +58,8 @@ class CubeBagConfig:
             and the only value with ``tote="lid"``.
         obstacle_offset: ``(x, y, z)`` of the obstacle disc's centre (world frame, units):
             ``x, y`` from the bag's axis, ``z`` above the rim's mean height at rest
-            (v0: ``(0, 0, 0.6)``, centred over the mouth).
+            (v0: ``(0, 0, 0.6)``, centred over the mouth; v1, v2: ``(0, -0.35, 0.6)``;
+            v3: ``(-0.4, 0, 0.9)``, over V0, so that it hides the top-down views).
         focus_offset: offset (world frame, units) of the camera's focus V0 from the centre
             of the settled bag's bottom. v1: 0.35 towards the pinned handle (-x), so that
             the top-down views look past the mouth's far edge and the views that succeed
@@ -120,7 +121,7 @@ class CubeBagConfig:
     task_version: int = 3
     tote: str = "lid"
     flap_length: float = 0.0
-    obstacle_offset: tuple[float, float, float] = (0.0, -0.35, 0.6)
+    obstacle_offset: tuple[float, float, float] = (-0.4, 0.0, 0.9)
     focus_offset: tuple[float, float, float] = (-0.6, 0.0, -0.3)
     ee_hold_position: bool = True
     cube_placement: str = "laid"
@@ -342,7 +343,7 @@ VERSION_SETTINGS: dict[int, dict[str, Any]] = {
     3: {
         "tote": "lid",
         "flap_length": 0.0,
-        "obstacle_offset": (0.0, -0.35, 0.6),
+        "obstacle_offset": (-0.4, 0.0, 0.9),
         "focus_offset": (-0.6, 0.0, -0.3),
         "ee_hold_position": True,
         "cube_placement": "laid",

@@ -742,13 +742,15 @@ class CubeBagObstEnv(CubeBagEnv):
     """CubeBagObst-v3: CubeBagClean-v3 plus a circular obstacle above the bag.
 
     A static grey disc of radius ``SceneParams.obstacle_radius`` (0.45 units) and thickness
-    0.04, centred ``obstacle_offset`` = (0, -0.35, 0.6) units from the rim's centre at rest
-    (0.35 off the bag's axis along world y, 0.6 above the rim), hides the cube from the
-    top-down views and from the -y side, so the camera must find an oblique view beside it.
-    Everything else (actions, observations, births, reward, success) is as in
-    :class:`CubeBagCleanEnv`, whose task sheet applies.
+    0.04, centred ``obstacle_offset`` = (-0.4, 0, 0.9) units from the rim's centre at rest
+    (0.4 towards the far wall, over V0, and 0.9 above the rim), hides the cube from the
+    top-down views, so the camera must find an oblique view beside it (the oracle's:
+    pitch -72 deg, yaw 122 deg). Everything else (actions, observations, births, reward,
+    success) is as in :class:`CubeBagCleanEnv`, whose task sheet applies.
 
-    **Version history.** v3: as CubeBagClean-v3 (the lid tote), the disc where v2 had it.
+    **Version history.** v3: as CubeBagClean-v3 (the lid tote); the disc moves over V0
+    and up, to (-0.4, 0, 0.9): where v2 had it, the oracle's actions replayed blind under
+    random births succeeded in 80 % of scenes (T6), all ending in the top-down views.
     v2: as CubeBagClean-v2 (the cube laid in at reset). v1: as CubeBagClean-v1, and the
     disc moves off the axis (on the flap tote a centred disc hid every grid pose from the
     cube). v0: initial release, disc centred. v2, v1 and v0 are deprecated.

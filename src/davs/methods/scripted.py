@@ -135,7 +135,7 @@ V1_OBSTACLE_LOOK_PITCH_YAW_DEG = (-76.0, 95.0)
 V3_OPEN_OFFSET = (-1.5, 0.0, 0.6)
 #: v3: the oracle's viewpoints (pitch, yaw in degrees): without and with the obstacle
 V3_LOOK_PITCH_YAW_DEG = (-70.0, 90.0)
-V3_OBSTACLE_LOOK_PITCH_YAW_DEG = (-70.0, 110.0)
+V3_OBSTACLE_LOOK_PITCH_YAW_DEG = (-72.0, 122.0)
 
 
 def make_scripted(

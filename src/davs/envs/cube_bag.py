@@ -629,8 +629,9 @@ class CubeBagCleanEnv(CubeBagEnv):
     so that it covers the slit's ends (``tote="lid"``, :class:`~davs.sim.bag_mesh.BagShape`).
     The near lip is clamped to the world over its middle 0.67 units; the end-effector (EE)
     holds a handle on the lid's free edge, in front of the near wall. At rest the lid lies
-    over both lips: a side view must look through it to see either, so the rim is hidden
-    from the fixed camera birth, and the cube from every pose. Driving the lid's handle back
+    over both lips: a side view must look through it to see either, so the fixed camera
+    birth sees at most 5 of the 36 rim vertices (11-14 %, probe property L1), and no pose
+    sees the cube. Driving the lid's handle back
     over the far wall and up folds the lid back about its hinge and pulls the far wall open:
     each step uncovers more of the rim, then of the cube (the oracle succeeds after some 25
     actions). A cube (0.28 units) lies on the bag's bottom: at reset it is laid there on the
@@ -678,7 +679,7 @@ class CubeBagCleanEnv(CubeBagEnv):
     :meth:`view_from` measures any other camera pose without stepping.
 
     **Birth modes.** ``camera_birth="fixed"``: pitch -35 deg, yaw 60 deg, a side view that
-    sees none of the rim, 17 camera actions from the nearest pose that succeeds on the
+    sees at most 14 % of the rim, 17 camera actions from the nearest pose that succeeds on the
     opened bag; ``"random"``: uniform within the limits, redrawn while it would already
     succeed. ``ee_birth="fixed"``: the lid handle's rest pose (bag covered); ``"random"``:
     uniform in the offsets ``ee_random_low..ee_random_high`` ((-0.2, -0.2, -0.2) .. (0.1,
@@ -709,8 +710,8 @@ class CubeBagCleanEnv(CubeBagEnv):
       nothing for the 40 actions that open the bag - the rim was 97-100 % visible from the
       birth, lifting the flap towards the camera hid it (Phi fell to about -4.5) and Phi
       regained its start only at action 41-42 - so no learner saw the cube in 2 996
-      training episodes (``results/v1``). On v3 the rim is hidden at birth and every step
-      of the oracle's opening uncovers more of it, then of the cube (properties L1-L4 of
+      training episodes (``results/v1``). On v3 the birth sees at most 14 % of the rim and
+      every step of the oracle's opening uncovers more of it, then of the cube (properties L1-L4 of
       ``davs probe-task``; ``docs/task-calibration.md``, "Task v3").
     * v2: the reset lays the cube on the bottom of the settled bag (its empty shape cached
       per process) and settles cube, cloth and EE by kinetic damping, so that the episode

@@ -168,11 +168,10 @@ FLAP_TOTE_DIGEST = "a77f2ab4a01a577c"
 PLAIN_TOTE_DIGEST = "4908958c0b969b1c"
 
 
-@pytest.mark.parametrize("clamp", ["front", "hinge", "ends", "lid"])
-def test_lid_mesh_covers_both_lips(clamp):
+def test_lid_mesh_covers_both_lips():
     from davs.sim.bag_mesh import check_cloth_mesh
 
-    shape = BagShape(lid=True, lid_clamp=clamp)
+    shape = BagShape(lid=True)
     m = generate_bag(shape)
     plain = generate_bag(BagShape())
     check_cloth_mesh(m.vertices, m.faces)  # a mesh the cloth simulation can use
@@ -193,28 +192,19 @@ def test_lid_mesh_covers_both_lips(clamp):
     front = lv[np.isclose(lv[:, 1], right_y + shape.lid_overhang)]
     assert np.isclose(front[:, 2].min(), top + shape.lid_front_height)
     assert np.ptp(front[:, 0]) > np.ptp(rim[:, 0]) * (1 + shape.lid_flare) - 1e-9
+    # The front lip's middle is clamped; the EE's handle stands on the lid's free edge, in
+    # front of the right lip.
     held = m.vertices[m.left_handle]
-    if clamp == "front":
-        assert np.allclose(held[:, 1], right_y) and np.all(np.abs(held[:, 0]) <= 0.34)
-        assert set(m.left_handle.tolist()) <= set(m.rim.tolist())
-    if clamp == "ends":
-        assert np.allclose(np.abs(held[:, 0]), np.abs(rim[:, 0]).max())
-    if clamp == "lid":
-        assert np.allclose(held[:, 1], right_y + shape.lid_overhang)
-        # the EE's tab stands on the front lip, tab_height high
-        ee = m.vertices[m.right_handle]
-        assert np.all(ee[:, 2] <= top + shape.tab_height + shape.spacing + 1e-9)
-    else:
-        # the EE's handle stands on the lid's free edge, in front of the right lip
-        assert np.allclose(m.vertices[m.right_handle, 1], right_y + shape.lid_overhang)
+    assert np.allclose(held[:, 1], right_y) and np.all(np.abs(held[:, 0]) <= 0.34)
+    assert set(m.left_handle.tolist()) <= set(m.rim.tolist()) and len(m.left_handle) >= 3
+    assert np.allclose(m.vertices[m.right_handle, 1], right_y + shape.lid_overhang)
+    assert np.all(m.vertices[m.right_handle, 2] > top + shape.lid_front_height)
 
 
 def test_bad_lid_parameters():
     with pytest.raises(ValueError, match="flap or a lid"):
         BagShape(lid=True, flap=0.7)
-    with pytest.raises(ValueError, match="lid_clamp"):
-        BagShape(lid=True, lid_clamp="glue")
     with pytest.raises(ValueError, match="lid_overhang"):
         BagShape(lid=True, lid_overhang=-0.1)
-    with pytest.raises(ValueError, match="front_height"):
-        BagShape(front_height=0.1)
+    with pytest.raises(ValueError, match="lid_front_height"):
+        BagShape(lid=True, lid_front_height=5.0)

@@ -32,7 +32,6 @@ written as OBJ text, which :mod:`davs.sim.scene` then loads as a PyBullet soft b
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import os
@@ -58,9 +57,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-#: what the world holds on a tote with a lid (:attr:`BagShape.lid_clamp`)
-LID_CLAMPS = ("front", "hinge", "ends", "lid")
 
 #: Node budget of an external mesh; a larger one is simplified to it: at 500 Hz x 8
 #: substeps a 1300-node bag costs ~50 ms per action, far from the env's speed target.
@@ -99,15 +95,10 @@ class BagShape:
             lid, which a side view must look through to see them.
         lid_hinge_height, lid_overhang, lid_front_height, lid_flare: the lid's geometry
             (units; ``lid_flare`` a fraction; ``lid_front_height`` may be negative).
-        lid_clamp: what the world holds (the *left* anchor set) and where the EE's handle
-            stands, with a lid. ``"front"``: the right wall's rim within
-            ``handle_width / 2`` of its middle (the front lip clamped), the EE's handle on
-            the lid's free edge. ``"hinge"``: the same span of the lid's hinge row instead.
-            ``"ends"``: the end walls' rims. ``"lid"``: the lid's free edge is held, and the
-            EE holds a tab ``tab_height`` high on the front lip.
-        front_height: the right wall's height as a fraction of ``height`` (the end walls'
-            tops slope between the two); 1 for every released tote.
-        tab_height: height of the EE's tab with ``lid_clamp="lid"``.
+        The world holds the right wall's rim within ``handle_width / 2`` of its middle
+        (the front lip clamped: the *left* anchor set), and the EE's handle stands on the
+        lid's free edge. (Other clamps, a low front wall and an EE tab were measured as
+        candidates with variants of this generator; ``docs/task-calibration.md``.)
     """
 
     width: float = 2.0
@@ -125,9 +116,6 @@ class BagShape:
     lid_overhang: float = 0.12
     lid_front_height: float = 0.05
     lid_flare: float = 0.3
-    lid_clamp: str = "front"
-    front_height: float = 1.0
-    tab_height: float = 0.1
 
     def __post_init__(self) -> None:
         for name in (
@@ -144,20 +132,12 @@ class BagShape:
                                  f"got {v!r}")
         if self.opening > 1.0 or self.opening_width > 1.0:
             raise ValueError("BagShape.opening and opening_width must be in (0, 1]")
-        if not (isinstance(self.front_height, int | float) and 0.3 <= self.front_height <= 1.0):
-            raise ValueError("BagShape.front_height must be a fraction in [0.3, 1], got "
-                             f"{self.front_height!r}")
         if not (isinstance(self.lid_front_height, int | float)
                 and abs(self.lid_front_height) <= self.height):
             raise ValueError("BagShape.lid_front_height must be a number within +-height, got "
                              f"{self.lid_front_height!r}")
         if not isinstance(self.lid, bool):
             raise ValueError(f"BagShape.lid must be True or False, got {self.lid!r}")
-        if self.lid_clamp not in LID_CLAMPS:
-            raise ValueError(f"BagShape.lid_clamp={self.lid_clamp!r}; choose one of "
-                             f"{list(LID_CLAMPS)}")
-        if not (isinstance(self.tab_height, int | float) and 0 < self.tab_height <= 1.0):
-            raise ValueError(f"BagShape.tab_height must be in (0, 1], got {self.tab_height!r}")
         if self.lid and self.flap > 0:
             raise ValueError("BagShape: a tote has a flap or a lid, not both")
         if self.handle_width >= self.opening_width * self.width - 2 * self.spacing:
@@ -262,10 +242,7 @@ def generate_bag(shape: BagShape | None = None) -> BagMesh:
             # The long walls lean in linearly from depth D at the bottom to opening * D.
             taper = 1.0 - (1.0 - shape.opening) * zs[r] / H
             taper_x = 1.0 - (1.0 - shape.opening_width) * zs[r] / H
-            # A low front (task v3): the right wall is front_height of the left one, the
-            # end walls' tops slope between them.
-            lean = 1.0 - (1.0 - shape.front_height) * (ys[j] / D + 0.5)
-            verts.append((xs[i] * taper_x, ys[j] * taper, zs[r] * lean))
+            verts.append((xs[i] * taper_x, ys[j] * taper, zs[r]))
     for r in range(nz):
         for k in range(nu):
             k2 = (k + 1) % nu
@@ -337,19 +314,8 @@ def generate_bag(shape: BagShape | None = None) -> BagMesh:
             _add_strip(faces, prev, row, flip=bool(q % 2))
             prev = row
         hw = shape.handle_width / 2
-        if shape.lid_clamp == "lid":
-            # The lid's free edge is held by the stand; the EE holds a tab on the front lip.
-            clamp = np.array([i for i in prev if abs(verts[i][0]) <= hw + 1e-9], dtype=int)
-            tab = dataclasses.replace(shape, handle_height=shape.tab_height)
-            handles = [clamp, _add_handle(verts, faces, right_edge, tab, +1)]
-        elif shape.lid_clamp == "ends":
-            xr = np.array([verts[i][0] for i in rim])
-            clamp = rim[np.abs(xr) >= np.abs(xr).max() - 1e-9]
-            handles = [clamp, _add_handle(verts, faces, prev, shape, +1)]
-        else:
-            held = right_edge if shape.lid_clamp == "front" else hinge
-            clamp = np.array([i for i in held if abs(verts[i][0]) <= hw + 1e-9], dtype=int)
-            handles = [clamp, _add_handle(verts, faces, prev, shape, +1)]
+        clamp = np.array([i for i in right_edge if abs(verts[i][0]) <= hw + 1e-9], dtype=int)
+        handles = [clamp, _add_handle(verts, faces, prev, shape, +1)]
     else:
         handles = []
         for side, edge in ((-1, left_edge),

@@ -273,17 +273,48 @@ def test_replay_plays_the_recording_then_holds_still():
     np.testing.assert_array_equal(r({}, {}), rec[0])
 
 
-def test_stability_check_counts_steps_and_failures():
+def test_stability_check_counts_steps_failures_and_stretch(tmp_path, capsys):
     from davs.probe import stability_check
 
-    st = stability_check("CubeBagClean-v2", episodes=1, seed=2, actions=4)
-    assert set(st.sim_failures) == {"fixed_camera_fixed_ee", "fixed_camera_random_ee",
-                                    "random_camera_fixed_ee", "random_camera_random_ee"}
-    assert st.steps == 16 and st.summary()["sim_failures_total"] == 0
+    out = tmp_path / "stability.json"
+    assert main(["probe-task", "--env", "CubeBagClean-v2", "--stability", "--episodes", "1",
+                 "--seed", "2", "--actions", "4", "--out", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    st = json.loads(out.read_text())
+    assert st == printed
+    assert set(st["sim_failures"]) == {"fixed_camera_fixed_ee", "fixed_camera_random_ee",
+                                       "random_camera_fixed_ee", "random_camera_random_ee"}
+    assert st["steps"] == 16 and st["actions"] == 4 and st["sim_failures_total"] == 0
+    # then the oracle once per scene, from fixed births (it opens v2's flap in ~50 actions)
+    assert st["oracle_successes"] == 1
+    assert 1.0 < st["max_handle_stretch_oracle"] <= st["max_stretch_oracle"] < 3.0
+    assert 0.5 < st["max_handle_stretch_random"] <= st["max_stretch_random"] < 3.0
     with pytest.raises(ValueError, match="episodes"):
         stability_check("CubeBagClean-v2", episodes=0)
     with pytest.raises(ValueError, match="unknown env id"):
         stability_check("CubeBagClean-v9")
+
+
+def test_handle_stretch_reads_only_the_edges_at_the_held_handle():
+    env = gym.make("CubeBagClean-v3")
+    try:
+        env.reset(seed=0)
+        sc = env.unwrapped.scene
+        nodes = sc.bag_nodes_world()
+        base_any, base_handle = sc.max_stretch(nodes), sc.handle_stretch(nodes)
+        assert 0.5 < base_handle <= base_any < 1.5
+        at_handle = sc._edges[sc._handle_edges]
+        assert len(at_handle) == 15  # v3's lid tote: the edges at its held nodes
+        handle = int(np.bincount(at_handle.ravel()).argmax())  # a node on several of them
+        other = int(np.setdiff1d(np.arange(len(nodes)), at_handle.ravel())[0])
+        far = nodes.copy()
+        far[other] += [0.0, 0.0, 5.0]
+        assert sc.max_stretch(far) > 5 and sc.handle_stretch(far) == base_handle
+        pulled = nodes.copy()
+        pulled[handle] += [0.0, 0.0, 5.0]
+        assert sc.handle_stretch(pulled) > 5
+    finally:
+        env.close()
 
 
 def test_probe_summary_has_the_issue_keys():

@@ -108,3 +108,57 @@ def test_evaluate_trace_matches_the_episodes(tmp_path, capsys):
     assert ok.any()
     last = tr["length"][ok]
     assert (tr["cube_fraction"][ok, last] >= 0.02).all()
+
+
+def _ladder_trace() -> dict[str, np.ndarray]:
+    """Two episodes with known camera paths, cube sightings, openings and potentials."""
+    rec = TraceRecorder(max_steps=6)
+
+    def step(pitch, yaw, cube, phi, mouth, first=False):
+        info = _info(pitch, yaw, [0, 0, 0], cube, 0.5)
+        info.update(potential=phi, mouth_area=mouth)
+        rec.on_step({}, info, None if first else np.zeros(5))
+
+    # episode 0 (success at action 5): the camera climbs 1 deg of pitch per action; Phi
+    # rises at actions 1 and 2, stays flat over 3 and 4 (a plateau of 2), and the end
+    # (action 5) is high; the mouth opens 0.3 -> 0.5; a cube pixel from row 3.
+    phis = [0.0, 0.5, 1.0, 1.0, 1.0, 3.0]
+    for t, phi in enumerate(phis):
+        step(-35 - t, 60, 0.0 if t < 3 else 0.01, phi, 0.3 + 0.04 * t, first=t == 0)
+    rec.end_episode(seed=0, length=5, success=True)
+    # episode 1 (the full 6 actions, no success): the yaw turns 2 deg per action at a pitch
+    # of 0 (the equator, where a degree of yaw is a degree of arc); Phi falls by 0.6 after
+    # birth and never rises; no cube pixel; the mouth stays shut at 0.2.
+    for t in range(7):
+        step(0.0 - 1e-9, 60 + 2 * t, 0.0, 0.0 if t == 0 else -0.6, 0.2, first=t == 0)
+    rec.end_episode(seed=1, length=6, success=False)
+    return rec.arrays()
+
+
+def test_behaviour_summary_reads_the_camera_path_the_opening_and_the_ladder():
+    b = summarize_behaviour(_ladder_trace(), delta=0.1)
+    path = b["camera_path_deg"]
+    assert path["min"] == pytest.approx(5.0)  # episode 0: 5 actions of 1 deg of pitch
+    assert path["max"] == pytest.approx(12.0)  # episode 1: 6 actions of 2 deg at the equator
+    assert b["episodes_with_cube_pixel"] == 1
+    assert b["first_cube_pixel_step"]["mean"] == 3
+    assert b["mouth_area_birth"]["mean"] == pytest.approx((0.3 + 0.2) / 2)
+    assert b["mouth_area_max"]["max"] == pytest.approx(0.5)
+    assert b["mouth_area_final"]["min"] == pytest.approx(0.2)
+    assert b["potential_birth"]["mean"] == 0.0
+    assert b["potential_max"]["max"] == 3.0 and b["potential_final"]["min"] == -0.6
+    # episode 0: rises at 1 and 2, then the plateau 3..4 up to the end event at 5
+    # episode 1: no rise, one plateau of 6 - 1 actions; drawdown 0.6
+    lp, fr, lr, dd = (b[f"potential_{k}"] for k in ("longest_plateau", "first_rise",
+                                                     "last_rise", "drawdown"))
+    assert (lp["min"], lp["max"]) == (2, 5)
+    assert (fr["min"], fr["max"]) == (1, 6)
+    assert (lr["min"], lr["max"]) == (0, 2)
+    assert (dd["min"], dd["max"]) == (0.0, pytest.approx(0.6))
+
+
+def test_behaviour_summary_of_an_old_trace_without_potential():
+    tr = _synthetic()
+    b = summarize_behaviour(tr)
+    assert "potential_birth" not in b and "mouth_area_max" not in b
+    assert b["episodes_with_cube_pixel"] == 1 and b["first_cube_pixel_step"]["mean"] == 1

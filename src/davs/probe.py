@@ -726,6 +726,15 @@ class StabilityResult:
     failures: list[str]
     steps: int
     seconds: float
+    #: largest edge stretch ratio over every random action (any edge of the cloth)
+    max_stretch_random: float = 0.0
+    #: largest stretch ratio of the edges at the EE-held handle over every random action
+    max_handle_stretch_random: float = 0.0
+    #: the same two over the oracle's episodes from fixed births on the same scenes
+    max_stretch_oracle: float = 0.0
+    max_handle_stretch_oracle: float = 0.0
+    #: the oracle's successes on those scenes (a stretch read from failed openings says less)
+    oracle_successes: int = 0
 
     def summary(self) -> dict[str, Any]:
         d = asdict(self)
@@ -740,7 +749,10 @@ def stability_check(env_id: str, episodes: int = 20, seed: int = 0, actions: int
     ``seed ..`` in each of the four birth modes; counts simulation failures.
 
     An episode that ends early (success) is followed by the next scene; each scene gets at
-    most ``actions`` actions.
+    most ``actions`` actions. Then the scripted oracle runs once per scene from fixed births.
+    Both phases record the largest cloth edge stretch and the largest stretch of the edges
+    at the EE-held handle (task v3's speed rule: a faster physics must not stretch the
+    handle more under the oracle than v2's does).
     """
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
@@ -751,6 +763,15 @@ def stability_check(env_id: str, episodes: int = 20, seed: int = 0, actions: int
     fails: dict[str, int] = {}
     why: list[str] = []
     steps = 0
+    stretch = {"random": [0.0, 0.0], "oracle": [0.0, 0.0]}  # [any edge, handle edges]
+
+    def measure(env, phase: str) -> None:
+        sc = env.unwrapped.scene
+        nodes = sc.bag_nodes_world()
+        m = stretch[phase]
+        m[0] = max(m[0], sc.max_stretch(nodes))
+        m[1] = max(m[1], sc.handle_stretch(nodes))
+
     t0 = time.perf_counter()
     for cam in ("fixed", "random"):
         for ee in ("fixed", "random"):
@@ -766,10 +787,34 @@ def stability_check(env_id: str, episodes: int = 20, seed: int = 0, actions: int
                         if info.get("sim_failure"):
                             n += 1
                             why.append(f"{cam}/{ee} seed {s}: {info['sim_failure']}")
+                        else:
+                            measure(env, "random")
                         if term or trunc:
                             break
             finally:
                 env.close()
             fails[f"{cam}_camera_{ee}_ee"] = n
+    cfg = CubeBagConfig.for_env(env_id, **kwargs)
+    env = gym.make(env_id, camera_birth="fixed", ee_birth="fixed", **kwargs)
+    successes = 0
+    try:
+        for s in range(seed, seed + episodes):
+            oracle = make_scripted("oracle", obstacle=cfg.obstacle,
+                                   task_version=cfg.task_version)
+            agent = Agent("oracle", env_id, cfg, None, oracle, oracle.reset)
+            ep = run_episode(agent, env, s,
+                             on_step=lambda obs, info, action: measure(env, "oracle")
+                             if not info.get("sim_failure") else None)
+            if ep.sim_failure:
+                fails["oracle_fixed_births"] = fails.get("oracle_fixed_births", 0) + 1
+                why.append(f"oracle seed {s}: {ep.sim_failure}")
+            successes += bool(ep.success)
+    finally:
+        env.close()
     return StabilityResult(env_id, episodes, seed, actions, fails, why, steps,
-                           time.perf_counter() - t0)
+                           time.perf_counter() - t0,
+                           max_stretch_random=stretch["random"][0],
+                           max_handle_stretch_random=stretch["random"][1],
+                           max_stretch_oracle=stretch["oracle"][0],
+                           max_handle_stretch_oracle=stretch["oracle"][1],
+                           oracle_successes=successes)

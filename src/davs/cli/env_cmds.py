@@ -103,11 +103,19 @@ def _probe_or_stability(args: argparse.Namespace, kwargs: dict) -> int:
         from davs.probe import stability_check
 
         st = stability_check(args.env, episodes=args.episodes, seed=args.seed,
-                             env_kwargs=kwargs)
+                             actions=args.actions, env_kwargs=kwargs)
         for line in st.failures:
             print(f"simulation failure: {line}")
-        print(f"{st.steps} random full-speed actions in 4 birth modes x {st.episodes} scenes: "
-              f"{sum(st.sim_failures.values())} simulation failure(s)")
+        print(f"{st.steps} random full-speed actions in 4 birth modes x {st.episodes} scenes, "
+              f"then the oracle once per scene: {sum(st.sim_failures.values())} simulation "
+              f"failure(s); largest edge stretch {st.max_stretch_random:.3f} (random) / "
+              f"{st.max_stretch_oracle:.3f} (oracle), at the EE-held handle "
+              f"{st.max_handle_stretch_random:.3f} / {st.max_handle_stretch_oracle:.3f}; "
+              f"oracle successes {st.oracle_successes}/{st.episodes}")
+        if args.out:
+            with open(args.out, "w") as fh:
+                json.dump(st.summary(), fh, indent=1)
+            print(f"wrote {args.out}")
         print(json.dumps(st.summary()))
         return 0
     res = probe_task(args.env, episodes=args.episodes, seed=args.seed, env_kwargs=kwargs,
@@ -159,8 +167,12 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     pt.add_argument("--out", type=out_file,
                     help="JSON file for the summary and the per-scene values")
     pt.add_argument("--stability", action="store_true",
-                    help="instead: 200 random full-speed actions per scene in each of the "
-                         "4 birth modes; count simulation failures")
+                    help="instead: random full-speed actions (--actions per scene) in each "
+                         "of the 4 birth modes, then the oracle once per scene from fixed "
+                         "births; count simulation failures and report the largest edge "
+                         "stretch (any edge, and at the EE-held handle)")
+    pt.add_argument("--actions", type=int_at_least(1), default=200,
+                    help="with --stability: random actions per scene and birth mode")
     add_verbose(pt)
     pt.set_defaults(func=_probe_task)
 

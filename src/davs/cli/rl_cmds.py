@@ -158,7 +158,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     if "behaviour" in res:
         b = res["behaviour"]
         print("  behaviour (mean ± std over episodes): " + "; ".join(
-            f"{k} {b[k]['mean']:.3g} ± {b[k]['std']:.2g}" for k in b if k != "episodes"))
+            f"{k} {v['mean']:.3g} ± {v['std']:.2g}" if isinstance(v, dict) else f"{k} {v}"
+            for k, v in b.items() if k != "episodes"))
         print(f"wrote {args.trace}")
     if args.out:
         print(f"wrote {args.out}")

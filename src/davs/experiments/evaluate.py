@@ -38,6 +38,7 @@ from davs.envs.config import CubeBagConfig
 from davs.experiments.checkpoint import CheckpointError, CheckpointInfo, resolve_checkpoint
 from davs.experiments.config import SCRIPTED_POLICIES, TrainConfig
 from davs.experiments.trace import TraceRecorder, summarize_behaviour, write_trace
+from davs.ladder import ladder_delta
 
 __all__ = [
     "Agent",
@@ -355,7 +356,8 @@ def evaluate(
     if recorder is not None:
         arrays = recorder.arrays()
         write_trace(trace, arrays)
-        result["behaviour"] = summarize_behaviour(arrays)
+        result["behaviour"] = summarize_behaviour(
+            arrays, delta=ladder_delta(cfg.shaping_rigid, cfg.shaping_ring))
         meta["trace"] = str(trace)
     if out is not None:
         p = Path(out)

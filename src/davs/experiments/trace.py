@@ -31,8 +31,10 @@ episode stack. An episode ended by a simulation failure has ``length`` ``T`` (th
 rule) but holds rows only up to the failed step, which repeats the last valid state.
 
 :func:`summarize_behaviour` reduces a trace to the per-episode quantities the README reads:
-the highest EE lift above rest, the largest EE displacement, the final camera pose, and the
-largest cube and ring fractions seen, each as mean, std, min and max over episodes.
+the highest EE lift above rest, the largest EE displacement, the final camera pose, the
+camera's path, the largest cube and ring fractions seen, how far the bag was opened
+(``mouth_area``), and how Eq. 6's potential climbed (``potential`` read as a ladder,
+:mod:`davs.ladder`), each as mean, std, min and max over episodes.
 """
 
 from __future__ import annotations
@@ -42,6 +44,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from davs.geometry import sphere
+from davs.ladder import ladder
 
 __all__ = ["TraceRecorder", "summarize_behaviour", "write_trace"]
 
@@ -138,14 +143,67 @@ def _last_valid(a: np.ndarray) -> np.ndarray:
     return a[np.arange(len(a)), last]
 
 
-def summarize_behaviour(trace: dict[str, np.ndarray]) -> dict[str, Any]:
+def _camera_path_deg(cam_deg: np.ndarray) -> np.ndarray:
+    """(E, T+1, 2) pitch/yaw in degrees -> (E,) the geodesic length of each episode's camera
+    path on the viewing sphere, degrees (NaN rows are past the episode's end)."""
+    out = np.zeros(len(cam_deg))
+    for i, rows in enumerate(cam_deg):
+        rows = rows[~np.isnan(rows[:, 0])]
+        u = [sphere.unit_from_pitch_yaw(*np.radians(r)) for r in rows]
+        out[i] = sum(np.degrees(sphere.distance(a, b)) for a, b in zip(u, u[1:],
+                                                                       strict=False))
+    return out
+
+
+def _first_step(x: np.ndarray) -> np.ndarray:
+    """(E, T+1) -> (E,) the first row with a value above 0, NaN if none."""
+    hit = np.nan_to_num(x, nan=0.0) > 0
+    return np.where(hit.any(axis=1), np.argmax(hit, axis=1), np.nan).astype(float)
+
+
+def _potential_ladder(trace: dict[str, np.ndarray], delta: float) -> dict[str, np.ndarray]:
+    """Each episode's potential as a ladder (:func:`davs.ladder.ladder`): the trace runs
+    from the reset to the action before the episode's end, the end's own value only
+    confirming a rise at the last action; as the probe's L2 reads the oracle's."""
+    keys = ("longest_plateau", "first_rise", "last_rise", "drawdown")
+    out = {k: np.full(len(trace["seed"]), np.nan) for k in keys}
+    for i, (n, phi) in enumerate(zip(trace["length"], trace["potential"], strict=True)):
+        rows = phi[~np.isnan(phi)]
+        n = min(int(n), len(rows) - 1)  # a sim failure holds fewer rows than its length
+        if n < 1:
+            continue
+        lad = ladder(rows[:n], delta, after=float(rows[n]))
+        out["longest_plateau"][i] = lad.longest_plateau
+        out["first_rise"][i] = lad.first_rise
+        out["last_rise"][i] = lad.rises[-1] if lad.rises else 0
+        out["drawdown"][i] = lad.drawdown
+    return out
+
+
+def summarize_behaviour(trace: dict[str, np.ndarray], delta: float = 0.1) -> dict[str, Any]:
     """Per-episode behaviour figures of a trace, as ``{name: {mean, std, min, max}}``.
 
     * ``ee_max_lift``: highest EE z above its rest position (units);
     * ``ee_max_displacement``: largest EE distance from rest (units);
     * ``ee_final_offset_x/y/z``: EE offset from rest at the episode's end (units);
     * ``camera_final_pitch_deg`` / ``camera_final_yaw_deg``: camera pose at the end;
-    * ``max_cube_fraction`` / ``max_ring_fraction``: the best view of the episode.
+    * ``camera_path_deg``: the camera's geodesic path length on the sphere (degrees);
+    * ``max_cube_fraction`` / ``max_ring_fraction``: the best view of the episode;
+    * ``first_cube_pixel_step``: the first row with a cube pixel in view, over the
+      episodes that have one (``episodes_with_cube_pixel`` counts them; the key is absent
+      when none does);
+    * ``mouth_area_birth`` / ``_max`` / ``_final``: how far the bag is opened (the area
+      its rim encloses, units^2) at the reset, at most, and at the end;
+    * ``potential_birth`` / ``_max`` / ``_final``: Eq. 6's potential Phi;
+    * ``potential_longest_plateau``, ``potential_first_rise``, ``potential_last_rise``,
+      ``potential_drawdown``: Phi read as a ladder with ``delta`` (the probe's L2
+      measures; ``last_rise`` is the action after which Phi stopped climbing, 0 without a
+      rise). Traces written before ``potential`` and ``mouth_area`` existed lack these.
+
+    Args:
+        trace: :meth:`TraceRecorder.arrays`, or a loaded ``.npz``.
+        delta: the ladder's ``delta`` (:func:`davs.ladder.ladder_delta` of the env's
+            shaping scales; 0.1 with Eq. 6's).
 
     Raises:
         ValueError: an empty trace.
@@ -155,6 +213,24 @@ def summarize_behaviour(trace: dict[str, np.ndarray]) -> dict[str, Any]:
     ee = trace["ee_offset_world"]
     cam_end = _last_valid(trace["camera_pitch_yaw_deg"])
     ee_end = _last_valid(ee)
+    extra: dict[str, Any] = {
+        "camera_path_deg": _stats(_camera_path_deg(trace["camera_pitch_yaw_deg"])),
+    }
+    first = _first_step(trace["cube_fraction"])
+    extra["episodes_with_cube_pixel"] = int(np.sum(~np.isnan(first)))
+    if extra["episodes_with_cube_pixel"]:
+        extra["first_cube_pixel_step"] = _stats(first[~np.isnan(first)])
+    for key in ("mouth_area", "potential"):
+        x = trace.get(key)
+        if x is None or np.isnan(x[:, 0]).all():
+            continue
+        extra[f"{key}_birth"] = _stats(x[:, 0])
+        extra[f"{key}_max"] = _stats(np.nanmax(x, axis=1))
+        extra[f"{key}_final"] = _stats(_last_valid(x[..., None])[:, 0])
+    if "potential_birth" in extra:
+        for k, v in _potential_ladder(trace, delta).items():
+            if not np.isnan(v).all():
+                extra[f"potential_{k}"] = _stats(v[~np.isnan(v)])
     return {
         "episodes": int(len(trace["seed"])),
         "ee_max_lift": _stats(np.nanmax(ee[..., 2], axis=1)),
@@ -166,6 +242,7 @@ def summarize_behaviour(trace: dict[str, np.ndarray]) -> dict[str, Any]:
         "camera_final_yaw_deg": _stats(cam_end[:, 1]),
         "max_cube_fraction": _stats(np.nanmax(trace["cube_fraction"], axis=1)),
         "max_ring_fraction": _stats(np.nanmax(trace["ring_fraction"], axis=1)),
+        **extra,
     }
 
 

@@ -97,6 +97,7 @@ class BagScene:
         self._edges: np.ndarray | None = None
         self._ee_setpoint = [0.0, 0.0, 0.0]
         self._rest_len: np.ndarray | None = None
+        self._handle_edges: np.ndarray | None = None
         self.ee_low = np.zeros(3)
         self.ee_high = np.zeros(3)
         self.time_physics = 0.0  # seconds of wall time spent in stepSimulation (cumulative)
@@ -223,6 +224,11 @@ class BagScene:
         e = mesh.edges()
         self._edges = e
         self._rest_len = np.linalg.norm(mesh.vertices[e[:, 0]] - mesh.vertices[e[:, 1]], axis=1)
+        # The edges at the EE-held handle carry the actor's whole pull: task v3's speed rule
+        # compares their largest stretch under the oracle across versions.
+        held = np.zeros(len(mesh.vertices), dtype=bool)
+        held[np.asarray(mesh.right_handle, dtype=int)] = True
+        self._handle_edges = np.flatnonzero(held[e[:, 0]] | held[e[:, 1]])
         if cloth_nodes_world is not None:
             # One physics step first: the first step after a load initialises solver state
             # from the nodes' positions at that time, so nodes moved before it fall freely
@@ -371,6 +377,17 @@ class BagScene:
         e = self._edges
         lengths = np.linalg.norm(nodes_world[e[:, 0]] - nodes_world[e[:, 1]], axis=1)
         return float(np.max(lengths / self._rest_len))
+
+    def handle_stretch(self, nodes_world: np.ndarray) -> float:
+        """Largest stretch ratio (current over rest length) of the edges with an end at the
+        EE-held handle's nodes.
+
+        Args:
+            nodes_world: ``(V, 3)`` cloth node positions, world frame, OBJ vertex order.
+        """
+        e = self._edges[self._handle_edges]
+        lengths = np.linalg.norm(nodes_world[e[:, 0]] - nodes_world[e[:, 1]], axis=1)
+        return float(np.max(lengths / self._rest_len[self._handle_edges]))
 
     def check(self, nodes_world: np.ndarray, max_stretch: float, bag_box_margin: float) -> None:
         """Raise :class:`SimFailure` if the cloth blew up or the cube left the bag.

@@ -176,6 +176,33 @@ def test_init_from_other_env_config(davs_run, tmp_path):
         train(tiny_cfg("ppo", steps=64), tmp_path / "bad", init_from=src)
 
 
+def test_resume_of_an_init_from_run_without_checkpoint_restarts_from_its_source(
+        davs_run, tmp_path):
+    """A run started with init_from and stopped before its first checkpoint restarts from its
+    source's weights, not from fresh ones."""
+    import shutil
+
+    from davs.experiments.checkpoint import load_ppo, resolve_checkpoint
+
+    src, _ = davs_run
+    out = tmp_path / "ft"
+    cfg = tiny_cfg("davs", steps=64, seed=5)  # another seed: fresh weights differ from src's
+    train(cfg, out, init_from=src)
+    # as after a stop before the first checkpoint: config.json only
+    for p in out.iterdir():
+        if p.name != "config.json":
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    res = train(cfg, out, resume=True)
+    assert res.num_timesteps == 64
+    want = load_ppo(resolve_checkpoint(src).model_path).policy.state_dict()
+    got = load_ppo(resolve_checkpoint(out).model_path).policy.state_dict()
+    # one PPO update (2 Adam steps of ~3e-4 each) away from the source; fresh weights of
+    # seed 5 lie some 0.1 away
+    gap = max(float((want[k] - got[k]).abs().max()) for k in want)
+    assert gap < 5e-3, gap
+    assert json.loads((out / "config.json").read_text())["init_from"] == str(src)
+
+
 def test_cli_errors_on_bad_checkpoints(davs_run, tmp_path, capsys):
     out, _ = davs_run
     # missing

@@ -192,7 +192,7 @@ def load_agent(
     Args:
         checkpoint: run directory, checkpoint directory or ``model.zip``.
         policy: ``oracle`` or ``random``.
-        env_id: env id (scripted: default ``CubeBagClean-v0``; learned: default the
+        env_id: env id (scripted: default the newest clean id, ``ENV_IDS[0]``; learned: default the
             training env).
         overrides: env options from :data:`OVERRIDABLE` (None values are ignored).
         seed: the random policy's generator seed.

@@ -302,7 +302,8 @@ def train(
         cfg: the run config. With ``resume`` it must equal the saved one except for
             ``total_steps`` / ``n_envs`` / ``checkpoint_minutes`` (the budget may grow).
         run_dir: the run directory (created).
-        resume: continue from the newest checkpoint in ``run_dir`` (start fresh if none).
+        resume: continue from the newest checkpoint in ``run_dir``; with none, start again
+            from the run's saved ``init_from`` if it has one, fresh otherwise.
         init_from: a checkpoint (run dir, checkpoint dir or ``model.zip``) whose policy
             weights and normalisation statistics initialise a new run.
         progress: show a progress bar (stderr).
@@ -317,6 +318,14 @@ def train(
 
     run_dir = Path(run_dir)
     latest = prepare_run_dir(cfg, run_dir, resume, init_from)
+    if resume and latest is None:
+        # A run started with init_from and stopped before its first checkpoint: it restarts
+        # from its source, not from fresh weights (as ``davs finetune --resume`` does).
+        init_from = saved_init_from(run_dir)
+        if init_from is not None:
+            log.warning("no checkpoint in %s: restarting from its --init-from %s", run_dir,
+                        init_from)
+            resolve_checkpoint(init_from)  # CheckpointError before any worker starts
     torch.set_num_threads(1)
     set_random_seed(cfg.seed)
     write_run_config(run_dir, cfg, init_from, latest)
@@ -436,6 +445,16 @@ def prepare_run_dir(cfg: TrainConfig, run_dir: Path, resume: bool,
     if latest is None:
         log.warning("no checkpoint in %s: starting from scratch", run_dir)
     return latest
+
+
+def saved_init_from(run_dir: Path) -> str | None:
+    """The ``init_from`` that ``run_dir/config.json`` records, if any."""
+    try:
+        with open(run_dir / "config.json") as fh:
+            v = json.load(fh).get("init_from")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return str(v) if v else None
 
 
 def write_run_config(run_dir: Path, cfg: TrainConfig, init_from: str | Path | None,

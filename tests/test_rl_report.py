@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 
 import pytest
 
@@ -180,3 +181,259 @@ def test_a_second_shorter_evaluation_of_a_seed_is_not_a_second_seed(tmp_path):
     build_report(runs, tmp_path / "out")
     md = (tmp_path / "out" / "tables.md").read_text()
     assert "| Seen | DAVS (ω=1) | 70.0 / 12000.0 / 75.0 [2] |" in md
+
+
+# ---------------------------------------------------------------------------- runs.md, learning
+Z95 = 1.959963984540054  # the normal 97.5 % quantile
+
+
+def _monitor(dirpath, rows, method="ppo", omega=None, seed=0):
+    """A run directory whose monitor has ``rows`` of ``(timesteps, success, return)`` (an
+    optional 4th item is the sim failure)."""
+    dirpath.mkdir(parents=True, exist_ok=True)
+    cfg = {"env_id": "CubeBagClean-v1", "method": method, "omega": omega, "seed": seed,
+           "env": {"camera_birth": "fixed", "ee_birth": "fixed", "dynamics": "seen",
+                   "shape": "train"}}
+    (dirpath / "config.json").write_text(json.dumps(cfg))
+    with open(dirpath / "monitor.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(MONITOR_COLUMNS)
+        for i, (t, ok, ret, *fail) in enumerate(rows):
+            w.writerow([t, i, 0, ret, ret, 50 if ok else 200, int(ok),
+                        fail[0] if fail else "", 0, i])
+    return dirpath
+
+
+def _stats(dirpath):
+    from davs.experiments.monitor_csv import read_monitor
+    from davs.experiments.report import learning_stats
+
+    return learning_stats(read_monitor(dirpath / "monitor.csv"))
+
+
+def _wilson(k, n, z=Z95):
+    """The Wilson score interval, written out here from its formula."""
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return centre - half, centre + half
+
+
+def _t_ci(x):
+    """Student t 95 % interval of the mean of ``x``, from its formula."""
+    from scipy import stats
+
+    n = len(x)
+    m = sum(x) / n
+    s = math.sqrt(sum((v - m) ** 2 for v in x) / (n - 1))
+    h = stats.t.ppf(0.975, n - 1) * s / math.sqrt(n)
+    return m, m - h, m + h
+
+
+def test_first_success_is_the_first_successful_episode(tmp_path):
+    rows = [((i + 1) * 100, i in (7, 9), 1.0) for i in range(20)]
+    st = _stats(_monitor(tmp_path / "a", rows))
+    assert (st.first_success_step, st.first_success_episode) == (800, 7)
+    assert (st.final_steps, st.episodes, st.sim_failures) == (2000, 20, 0)
+    none = _stats(_monitor(tmp_path / "b", [((i + 1) * 100, False, 0.0, "nan") for i in
+                                            range(5)]))
+    assert (none.first_success_step, none.first_success_episode) == (None, None)
+    assert none.sim_failures == 5
+
+
+def test_steps_to_50_and_90_use_full_50_episode_windows(tmp_path):
+    # Successes from episode 35 on: the window ending at episode i (i >= 49) holds i - 34 of
+    # them, 25 (50 %) first at i = 59, 45 (90 %) first at i = 79; episode i ends at
+    # (i + 1) * 100 steps.
+    rows = [((i + 1) * 100, i >= 35, 0.0) for i in range(100)]
+    st = _stats(_monitor(tmp_path / "a", rows))
+    assert (st.steps_to_50, st.steps_to_90) == (6000, 8000)
+    # A lucky first episode is 100 % over a window of one: it must not count.
+    lucky = _stats(_monitor(tmp_path / "b", [((i + 1) * 100, i == 0, 0.0) for i in range(60)]))
+    assert (lucky.steps_to_50, lucky.steps_to_90) == (None, None)
+    assert lucky.first_success_step == 100
+    # 25 successes, then failures: the first full window (episode 49) is exactly 50 %.
+    front = _stats(_monitor(tmp_path / "c", [((i + 1) * 100, i < 25, 0.0) for i in range(60)]))
+    assert (front.steps_to_50, front.steps_to_90) == (5000, None)
+
+
+def _two_windows(success_prev, success_last, ret_prev, ret_last):
+    """40 episodes ending every 500 steps up to 20 000: 20 in (0, 10 000], 20 in
+    (10 000, 20 000]; the step-10 000 episode belongs to the previous window."""
+    rows = []
+    for i in range(40):
+        last = i >= 20
+        ok = (success_last if last else success_prev)(i)
+        ret = (ret_last if last else ret_prev)(i)
+        rows.append(((i + 1) * 500, ok, ret))
+    return rows
+
+
+def test_still_improving_yes_with_newcombe_and_welch_intervals(tmp_path):
+    from scipy import stats
+
+    rows = _two_windows(lambda i: False, lambda i: True,
+                        lambda i: 2.0 * (i % 2), lambda i: 10.0 + 6.0 * (i % 2))
+    im = _stats(_monitor(tmp_path / "a", rows)).improvement
+    assert im.verdict is True and im.reason is None
+    assert (im.last_episodes, im.previous_episodes) == (20, 20)
+    assert (im.success_last, im.success_previous, im.success_diff) == (1.0, 0.0, 1.0)
+    # Newcombe (method 10): (d - sqrt((p1 - l1)^2 + (u2 - p2)^2), d + sqrt((u1 - p1)^2 +
+    # (p2 - l2)^2)); for 20/20 and 0/20 the Wilson bounds are l1 = n / (n + z^2) = 1 - gap,
+    # u2 = z^2 / (n + z^2) = gap, u1 = 1, l2 = 0.
+    gap = Z95 ** 2 / (20 + Z95 ** 2)
+    assert gap == pytest.approx(_wilson(0, 20)[1])
+    assert im.success_diff_ci95 == pytest.approx((1 - math.sqrt(2) * gap, 1.0))
+    # Welch: the previous window alternates 0, 2 (mean 1, variance 20/19), the last 10, 16
+    # (mean 13, variance 9 * 20/19): s^2/n = 1/19 and 9/19, se = sqrt(10/19), and the
+    # Welch-Satterthwaite df = (10/19)^2 / ((1/19)^2/19 + (9/19)^2/19) = 1900/82 (not the
+    # pooled test's 38).
+    se = math.sqrt(10 / 19)
+    h = stats.t.ppf(0.975, 1900 / 82) * se
+    assert im.return_diff == pytest.approx(12.0)
+    assert im.return_diff_ci95 == pytest.approx((12.0 - h, 12.0 + h), rel=1e-9)
+    assert (im.return_last, im.return_previous) == (pytest.approx(13.0), pytest.approx(1.0))
+
+
+@pytest.mark.parametrize("which", ["success", "return"])
+def test_either_interval_above_zero_is_still_improving(tmp_path, which):
+    # success 0 % -> 100 % while the return falls; or the same success rate and a return up
+    # by 10 (+-1)
+    if which == "success":
+        rows = _two_windows(lambda i: False, lambda i: True,
+                            lambda i: 10.0 + 2.0 * (i % 2), lambda i: 2.0 * (i % 2))
+    else:
+        rows = _two_windows(lambda i: i % 2 == 0, lambda i: i % 2 == 0,
+                            lambda i: 2.0 * (i % 2), lambda i: 10.0 + 2.0 * (i % 2))
+    im = _stats(_monitor(tmp_path / "a", rows)).improvement
+    assert im.verdict is True
+    assert (im.success_diff_ci95[0] > 0) == (which == "success")
+    assert (im.return_diff_ci95[0] > 0) == (which == "return")
+
+
+def test_a_flat_run_is_not_still_improving(tmp_path):
+    rows = _two_windows(lambda i: i % 2 == 0, lambda i: i % 2 == 0,
+                        lambda i: 3.0 * (i % 2), lambda i: 3.0 * (i % 2))
+    im = _stats(_monitor(tmp_path / "a", rows)).improvement
+    assert im.verdict is False and im.reason is None
+    assert im.success_diff == 0.0 and im.return_diff == 0.0
+    assert im.success_diff_ci95[0] < 0 < im.success_diff_ci95[1]
+    assert im.return_diff_ci95[0] < 0 < im.return_diff_ci95[1]
+
+
+def test_a_window_with_fewer_than_two_episodes_has_no_verdict(tmp_path):
+    # 10 episodes up to step 10 000, then one at 25 000: the last window (15 000, 25 000]
+    # holds one episode.
+    rows = [((i + 1) * 1000, False, 0.0) for i in range(10)] + [(25_000, True, 5.0)]
+    im = _stats(_monitor(tmp_path / "a", rows)).improvement
+    assert im.verdict is None and "1 episode" in im.reason
+    assert (im.last_episodes, im.previous_episodes) == (1, 5)
+    assert im.success_diff is None and im.return_diff_ci95 is None
+
+
+def test_learning_md_and_json(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    _monitor(runs / "up", _two_windows(lambda i: False, lambda i: True,
+                                       lambda i: 2.0 * (i % 2), lambda i: 10.0 + 2.0 * (i % 2)),
+             method="davs", omega=1.0, seed=3)
+    _monitor(runs / "flat", _two_windows(lambda i: i % 2 == 0, lambda i: i % 2 == 0,
+                                         lambda i: 3.0 * (i % 2), lambda i: 3.0 * (i % 2)),
+             seed=1)
+    _monitor(runs / "short", [((i + 1) * 1000, False, 0.0) for i in range(10)]
+             + [(25_000, True, 5.0)], seed=2)
+    out = tmp_path / "report"
+    assert main(["report", "--runs", str(runs), "--out", str(out), "--smooth", "5"]) == 0
+    printed = capsys.readouterr().out
+    for kind, name in (("runs", "runs.md"), ("learning", "learning.md"),
+                       ("learning_json", "learning.json")):
+        assert f"wrote {kind}: {out / name}" in printed
+    md = (out / "learning.md").read_text()
+    # ppo before davs; 50 % of the last 20 successes; --smooth 5 does not move the 50-episode
+    # window (40 episodes: never full, so no "steps to 50 %")
+    assert ("| ppo (w/o DAVS) | 1 | 20000 | 40 | 0 | 500, 0 | – | – | 50.0 % vs 50.0 % (+0.0 "
+            in md)
+    assert "| ppo (w/o DAVS) | 2 | 25000 | 11 | 0 | 25000, 10 | – | – | – | – | – |" in md
+    assert ("| davs (ω=1) | 3 | 20000 | 40 | 0 | 10500, 20 | – | – | 100.0 % vs 0.0 % "
+            "(+100.0 [" in md)
+    assert md.index("| ppo (w/o DAVS) | 1 |") < md.index("| davs (ω=1) | 3 |")
+    lines = {ln.split(" | ")[1]: ln for ln in md.splitlines() if ln.startswith("| ")}
+    assert lines["1"].endswith("| no |") and lines["3"].endswith("| yes |")
+    assert lines["2"].endswith("| – |")
+    j = json.loads((out / "learning.json").read_text())
+    assert (j["improvement_window_steps"], j["success_window_episodes"]) == (10_000, 50)
+    by_seed = {r["seed"]: r for r in j["runs"]}
+    assert by_seed[3]["improvement"]["verdict"] is True
+    assert by_seed[1]["improvement"]["verdict"] is False
+    assert by_seed[2]["improvement"]["verdict"] is None
+    assert by_seed[2]["first_success_step"] == 25_000
+    assert isinstance(json.loads((out / "summary.json").read_text()), list)
+
+
+def _eval_eps(path, seed, episodes, method="davs", omega=1.0):
+    """An evaluation JSON of ``episodes``: ``(success, length, reward, sim_failure)``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    eps = [{"seed": i, "success": ok, "length": n, "reward": r, "discounted_return": r,
+            "sim_failure": f, "davs_fallback": 0} for i, (ok, n, r, f) in enumerate(episodes)]
+    k = sum(e["success"] for e in eps)
+    d = {"meta": {"env_id": "CubeBagClean-v1", "camera_birth": "fixed", "ee_birth": "fixed",
+                  "dynamics": "seen", "shape": "train", "method": method, "omega": omega,
+                  "train_seed": seed},
+         "summary": {"episodes": len(eps), "success_rate": k / len(eps),
+                     "mean_length": 0.0, "mean_reward": 0.0},
+         "episodes": eps}
+    path.write_text(json.dumps(d))
+
+
+def test_runs_md_rows_per_seed_and_pooled(tmp_path):
+    # seed 0: 3/10 successes, seed 1: 7/10 (one failure a sim failure). A success takes 50
+    # steps for 100.0 reward, a failure 200 steps for 1.0: length and reward differ in every
+    # row, and so do the two seeds.
+    s0 = [(True, 50, 100.0, None)] * 3 + [(False, 200, 1.0, None)] * 7
+    s1 = ([(True, 50, 100.0, None)] * 7 + [(False, 200, 1.0, None)] * 2
+          + [(False, 200, 1.0, "nan_state")])
+    runs = tmp_path / "runs"
+    # seed 1 first in path order; and a shorter second evaluation of seed 0, never counted
+    _eval_eps(runs / "a" / "eval.json", 1, s1)
+    _eval_eps(runs / "b" / "eval.json", 0, s0)
+    _eval_eps(runs / "c" / "short.json", 0, [(True, 10, 500.0, None)] * 5)
+    _eval_eps(runs / "d" / "ppo.json", 0, [(False, 200, 0.5, None), (False, 200, 0.25, None)],
+              method="ppo", omega=None)
+    res = build_report(runs, tmp_path / "out")
+    md = (tmp_path / "out" / "runs.md").read_text()
+    assert res["runs"] == str(tmp_path / "out" / "runs.md")
+
+    def row(name, seed, eps, fails):
+        lengths = [float(n) for _, n, _, _ in eps]
+        rewards = [r for _, _, r, _ in eps]
+        k = sum(ok for ok, *_ in eps)
+        lo, hi = _wilson(k, len(eps))
+        ml, ml_lo, ml_hi = _t_ci(lengths)
+        mr, mr_lo, mr_hi = _t_ci(rewards)
+        pct = f"{100 * k / len(eps):.1f}".removesuffix(".0")
+        return (f"| {name} | {seed} | {len(eps)} | {ml:.1f} [{ml_lo:.1f}, {ml_hi:.1f}] | "
+                f"{mr:.3f} [{mr_lo:.3f}, {mr_hi:.3f}] | {pct} % [{100 * lo:.1f}, "
+                f"{100 * hi:.1f}] | {fails} |")
+
+    r0, r1, pooled = row("davs (ω=1)", 0, s0, 0), row("davs (ω=1)", 1, s1, 1), \
+        row("davs (ω=1)", "pooled", s0 + s1, 1)
+    assert r0.startswith("| davs (ω=1) | 0 | 10 | 155.0 [") and "| 30 % [" in r0
+    assert "| 70.300 [" in r1 and "| 70 % [" in r1
+    # pooled: 10/20, Wilson of 10/20 = 0.5 -+ z sqrt(1/80 + z^2/1600) / (1 + z^2/20)
+    half = Z95 * math.sqrt(0.25 / 20 + Z95 ** 2 / 1600) / (1 + Z95 ** 2 / 20)
+    assert f"| 50 % [{100 * (0.5 - half):.1f}, {100 * (0.5 + half):.1f}] |" in pooled
+    assert "| 50 % [29.9, 70.1] |" in pooled
+    assert "| 20 | 125.0 [" in pooled and "| 50.500 [" in pooled
+    assert r0 in md and r1 in md and pooled in md
+    assert md.index(r0) < md.index(r1) < md.index(pooled)
+    # two constant-length ppo episodes: the length's interval has no width, the mean alone
+    assert "| ppo (w/o DAVS) | 0 | 2 | 200.0 | 0.375 [" in md
+    assert md.index("| ppo (w/o DAVS) | pooled |") < md.index(r0)
+
+
+def test_runs_md_without_episodes_shows_the_summary_and_no_pooled_row(tmp_path):
+    runs = tmp_path / "runs"
+    _eval(runs / "davs_seed0" / "eval.json", "davs", 1.0, 0, 1.0, 40.0, 16000.0)
+    build_report(runs, tmp_path / "out")
+    md = (tmp_path / "out" / "runs.md").read_text()
+    assert "| davs (ω=1) | 0 | 10 | 40.0 | 16000.000 | 100 % | – |" in md
+    assert "| davs (ω=1) | pooled | – | – | – | – | – |" in md

@@ -20,7 +20,36 @@ every group and in curves of their own.
 
 Outputs in ``out``: ``tables.md`` (Table 1 layout: rows dynamics x method, columns birth
 modes, CubeBagClean; Table 2 layout: methods x envs; and a list of every evaluation group),
-``summary.json`` (the aggregated numbers) and ``curves_*.png``.
+``summary.json`` (the aggregated numbers), ``runs.md``, ``learning.md`` with
+``learning.json``, and ``curves_*.png``.
+
+``runs.md`` (:func:`runs_table`) has one table per cell (env, births, dynamics, shape,
+variant): a row per method and training seed (the evaluation :func:`_one_per_seed` keeps),
+then a *pooled* row per method, computed over every kept evaluation's episodes together
+(``episodes`` of the JSON) with :func:`davs.experiments.evaluate.summarize`: a Wilson 95 %
+interval of the success rate over the pooled episodes and Student t 95 % intervals of the
+mean length and mean undiscounted reward. An evaluation without per-episode rows shows its
+stored summary, and its method's pooled row is ``–``.
+
+``learning.md`` and ``learning.json`` (:func:`learning_stats`, one entry per run directory)
+read the training episodes of ``monitor.csv``:
+
+* ``final_steps``, ``episodes``, ``sim_failures``: the last episode's ``timesteps``, the
+  number of episodes and of episodes ended by a simulation failure;
+* ``first_success_step`` / ``first_success_episode``: ``timesteps`` and monitor ``episode``
+  index of the first successful episode (None if none);
+* ``steps_to_50`` / ``steps_to_90``: the first ``timesteps`` at which the trailing moving
+  average of success over :data:`SUCCESS_WINDOW_EPISODES` episodes (the curves'
+  :func:`_smooth`, whatever ``--smooth`` says) is >= 0.5 / >= 0.9, counting only episodes
+  with a full window behind them (None if never);
+* ``improvement`` (:func:`still_improving`): the episodes that ended in the run's last
+  :data:`IMPROVEMENT_WINDOW_STEPS` env steps (``timesteps > last - W``) against those of the
+  ``W`` before (``last - 2W < timesteps <= last - W``; from step 0 in a run shorter than
+  ``2W``). ``success_diff`` (last minus previous success rate) has Newcombe's hybrid score
+  95 % interval (his method 10, built from the two Wilson intervals); ``return_diff`` (last
+  minus previous mean undiscounted return) has a Welch t 95 % interval. ``verdict`` is True
+  ("still improving") when either interval lies wholly above 0, False otherwise, None (with
+  ``reason``) when a window holds fewer than 2 episodes.
 
 Cells read ``Episode Length / Reward / Success %`` (the paper's ``↓ / ↑ / ↑``), with the number
 of training seeds averaged in brackets. Table 2's birth mode is not stated in the paper; here
@@ -33,6 +62,7 @@ import json
 import logging
 import math
 from collections import defaultdict
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -41,9 +71,11 @@ import numpy as np
 from davs.env_specs import ALL_ENV_IDS, LATEST_VERSION, env_id_for, env_spec
 from davs.envs.config import CubeBagConfig
 from davs.experiments.config import method_label
+from davs.experiments.evaluate import EvalEpisode, summarize, wilson_interval
 
-__all__ = ["PAPER_TABLE1", "PAPER_TABLE2", "build_report", "find_evals", "find_runs",
-           "variant"]
+__all__ = ["IMPROVEMENT_WINDOW_STEPS", "PAPER_TABLE1", "PAPER_TABLE2", "SUCCESS_WINDOW_EPISODES",
+           "Improvement", "LearningStats", "build_report", "find_evals", "find_runs",
+           "learning_stats", "learning_table", "runs_table", "still_improving", "variant"]
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +84,14 @@ BIRTH_LABELS = ("Fix Cam, Fix EE", "Rand Cam, Fix EE", "Fix Cam, Rand EE", "Rand
 CONDITIONS = (("Seen", "seen", "train"), ("New Dynamics", "new", "train"),
               ("New Shapes", "seen", "unseen"))
 METHOD_ORDER = ("ppo", "davs", "vs", "static")
+
+# Both windows come from issue 20 (the first learning result on task v3), which asks whether a
+# run has learnt and whether it has stopped learning, so that a budget is judged on numbers.
+#: env steps of each of the two windows of :func:`still_improving`
+IMPROVEMENT_WINDOW_STEPS = 10_000
+#: episodes of the success moving average behind ``steps_to_50`` / ``steps_to_90``; also the
+#: default smoothing of the curves (``--smooth``)
+SUCCESS_WINDOW_EPISODES = 50
 
 #: the paper's Table 1 (CubeBagClean): condition -> method -> 4 births (length, reward, %)
 PAPER_TABLE1: dict[str, dict[str, list[tuple[float, float, float]]]] = {
@@ -412,8 +452,360 @@ def learning_curves(runs: list[tuple[dict, Path]], out_dir: Path, smooth: int) -
     return paths
 
 
-def build_report(runs_dir: str | Path, out_dir: str | Path, smooth: int = 50) -> dict[str, str]:
-    """Write ``tables.md``, ``summary.json`` and learning-curve PNGs; returns their paths.
+# ---------------------------------------------------------------------------- per-seed rows
+def _cell_key(k: tuple) -> tuple:
+    """The cell of an aggregation key (:func:`_key` without method and omega)."""
+    return k[:6]
+
+
+def _cell_title(cell: tuple) -> str:
+    env, cam, ee, dyn, shape, var = cell
+    return (f"**{env}{f' [{var}]' if var else ''}: {cam} camera, {ee} EE, {dyn} dynamics, "
+            f"{shape} shape.**")
+
+
+def _method_order(mw: tuple[str, float | None]) -> tuple:
+    m, w = mw
+    return (METHOD_ORDER.index(m) if m in METHOD_ORDER else 99, m, -1.0 if w is None else w)
+
+
+def _method_name(m: str, w: float | None) -> str:
+    """``ppo (w/o DAVS)``, ``davs (ω=1)``, ``vs``: the method as the CLI spells it, with the
+    paper's label where that says more."""
+    if m == "davs":
+        return f"davs (ω={1.0 if w is None else float(w):g})"
+    label = method_label(m, w)
+    return m if label.lower() == m else f"{m} ({label})"
+
+
+def _num(x: float | None, nd: int) -> str:
+    return "–" if x is None or not math.isfinite(x) else f"{x:.{nd}f}"
+
+
+def _with_ci(m: float | None, ci: Any, nd: int) -> str:
+    """``mean [lo, hi]``; the mean alone when the interval is missing or of zero width
+    (every episode the same, e.g. 200 steps each)."""
+    lo, hi = (ci if isinstance(ci, list | tuple) and len(ci) == 2 else (None, None))
+    if lo is None or hi is None or (lo == hi == m):
+        return _num(m, nd)
+    return f"{_num(m, nd)} [{_num(lo, nd)}, {_num(hi, nd)}]"
+
+
+def _pct(x: float | None) -> str:
+    if x is None or not math.isfinite(x):
+        return "–"
+    t = f"{100 * x:.1f}"
+    return t[:-2] if t.endswith(".0") else t
+
+
+def _success_cell(rate: float | None, ci: Any) -> str:
+    if rate is None or not math.isfinite(rate):
+        return "–"
+    if isinstance(ci, list | tuple) and len(ci) == 2 and None not in ci:
+        return f"{_pct(rate)} % [{_pct(ci[0])}, {_pct(ci[1])}]"
+    return f"{_pct(rate)} %"
+
+
+_EPISODE_FIELDS = tuple(f.name for f in fields(EvalEpisode))
+
+
+def _episodes(e: dict[str, Any]) -> list[EvalEpisode] | None:
+    """The evaluation's per-episode rows, or None when it has none (or unreadable ones)."""
+    rows = e.get("episodes")
+    if not isinstance(rows, list) or not rows:
+        return None
+    try:
+        return [EvalEpisode(**{k: r[k] for k in _EPISODE_FIELDS}) for r in rows]
+    except (KeyError, TypeError):
+        return None
+
+
+def _stats_cells(st: dict[str, Any] | None) -> list[str]:
+    """Episodes, length, reward, success and sim-failure cells of a summary."""
+    if st is None:
+        return ["–"] * 5
+    sf = st.get("sim_failures")
+    return [str(int(st.get("episodes", 0))),
+            _with_ci(st.get("mean_length"), st.get("mean_length_ci95"), 1),
+            _with_ci(st.get("mean_reward"), st.get("mean_reward_ci95"), 3),
+            _success_cell(st.get("success_rate"), st.get("success_rate_ci95")),
+            "–" if sf is None else str(int(sf))]
+
+
+def runs_table(evals: list[dict[str, Any]]) -> str:
+    """``runs.md``: per cell, a row per method and training seed, then each method's row
+    pooled over the episodes of its seeds (see the module docstring)."""
+    groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
+    for e in evals:
+        groups[_key(e["meta"])].append(e)
+    cells: dict[tuple, dict[tuple, list[dict[str, Any]]]] = defaultdict(dict)
+    for k, es in groups.items():
+        cells[_cell_key(k)][(k[6], k[7])] = _one_per_seed(es)
+    lines = ["# Evaluations per training seed", "",
+             "One evaluation per training seed (the one with the most episodes). Length ↓ and "
+             "reward ↑ (undiscounted) are means with Student t 95 % intervals, success ↑ has a "
+             "Wilson 95 % interval. *pooled* puts every seed's evaluation episodes together.",
+             ""]
+    if not cells:
+        lines.append("No evaluation JSONs found.")
+    for cell in sorted(cells, key=lambda c: tuple(str(x) for x in c)):
+        lines += [_cell_title(cell), "",
+                  "| method | seed | episodes | length ↓ | reward ↑ | success ↑ | "
+                  "sim failures |",
+                  "| --- | --- | --- | --- | --- | --- | --- |"]
+        for mw in sorted(cells[cell], key=_method_order):
+            name = _method_name(*mw)
+            es = sorted(cells[cell][mw], key=lambda e: (e["meta"].get("train_seed") is None,
+                                                        e["meta"].get("train_seed") or 0,
+                                                        e["_path"]))
+            pooled: list[EvalEpisode] | None = []
+            for e in es:
+                eps = _episodes(e)
+                # An evaluation without episodes shows its stored summary; nothing to pool.
+                st = summarize(eps) if eps is not None else e["summary"]
+                if eps is None or pooled is None:
+                    pooled = None
+                else:
+                    pooled += eps
+                seed = e["meta"].get("train_seed")
+                lines.append(f"| {name} | {'–' if seed is None else seed} | "
+                             + " | ".join(_stats_cells(st)) + " |")
+            lines.append(f"| {name} | pooled | "
+                         + " | ".join(_stats_cells(summarize(pooled) if pooled else None))
+                         + " |")
+        lines.append("")
+    return "\n".join(lines).rstrip("\n")
+
+
+# ---------------------------------------------------------------------------- learning numbers
+@dataclass(frozen=True)
+class Improvement:
+    """The last :data:`IMPROVEMENT_WINDOW_STEPS` env steps of a run against the ones before.
+
+    Attributes:
+        verdict: True if either difference's 95 % interval lies wholly above 0, False if
+            neither does, None when a window holds fewer than 2 episodes.
+        reason: why ``verdict`` is None (else None).
+        last_window: ``(lo, hi]`` env steps of the last window.
+        previous_window: ``(lo, hi]`` env steps of the previous window.
+        last_episodes, previous_episodes: episodes that ended in each window.
+        success_last, success_previous: success rates of the windows.
+        success_diff: ``success_last - success_previous``.
+        success_diff_ci95: Newcombe's hybrid score interval (method 10) of ``success_diff``.
+        return_last, return_previous: mean undiscounted returns of the windows.
+        return_diff: ``return_last - return_previous``.
+        return_diff_ci95: Welch t interval of ``return_diff``.
+    """
+
+    verdict: bool | None
+    reason: str | None
+    last_window: tuple[int, int]
+    previous_window: tuple[int, int]
+    last_episodes: int
+    previous_episodes: int
+    success_last: float | None = None
+    success_previous: float | None = None
+    success_diff: float | None = None
+    success_diff_ci95: tuple[float, float] | None = None
+    return_last: float | None = None
+    return_previous: float | None = None
+    return_diff: float | None = None
+    return_diff_ci95: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class LearningStats:
+    """What one run's ``monitor.csv`` says about its learning (module docstring).
+
+    Attributes:
+        final_steps: ``timesteps`` of the last episode (0 for an empty monitor).
+        episodes: training episodes.
+        sim_failures: episodes ended by a simulation failure.
+        first_success_step: ``timesteps`` of the first successful episode (None if none).
+        first_success_episode: its monitor ``episode`` index.
+        steps_to_50: first ``timesteps`` where the full-window success average is >= 0.5.
+        steps_to_90: the same for >= 0.9.
+        success_window: episodes of that average.
+        improvement: :func:`still_improving`.
+    """
+
+    final_steps: int
+    episodes: int
+    sim_failures: int
+    first_success_step: int | None
+    first_success_episode: int | None
+    steps_to_50: int | None
+    steps_to_90: int | None
+    success_window: int
+    improvement: Improvement
+
+
+def _newcombe_diff(k1: int, n1: int, k2: int, n2: int) -> tuple[float, float, float]:
+    """``(p1 - p2, lo, hi)``: Newcombe's hybrid score 95 % interval (method 10 of his 1998
+    paper), from the Wilson intervals of the two proportions."""
+    p1, p2 = k1 / n1, k2 / n2
+    l1, u1 = wilson_interval(k1, n1)
+    l2, u2 = wilson_interval(k2, n2)
+    d = p1 - p2
+    return (d, d - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2),
+            d + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2))
+
+
+def _welch_diff(x1: np.ndarray, x2: np.ndarray, level: float = 0.95
+                ) -> tuple[float, float, float]:
+    """``(mean1 - mean2, lo, hi)``: Welch's t interval (each needs >= 2 values)."""
+    from scipy import stats
+
+    n1, n2 = len(x1), len(x2)
+    v1, v2 = float(np.var(x1, ddof=1)) / n1, float(np.var(x2, ddof=1)) / n2
+    d = float(np.mean(x1) - np.mean(x2))
+    se = math.sqrt(v1 + v2)
+    if se == 0.0:  # both windows constant: no spread, the difference is exact
+        return d, d, d
+    df = (v1 + v2) ** 2 / (v1 ** 2 / (n1 - 1) + v2 ** 2 / (n2 - 1))
+    h = float(stats.t.ppf(0.5 + level / 2, df)) * se
+    return d, d - h, d + h
+
+
+def still_improving(rows: list[dict[str, Any]],
+                    window_steps: int = IMPROVEMENT_WINDOW_STEPS) -> Improvement:
+    """Compare the episodes of the last ``window_steps`` env steps of a run (monitor rows of
+    :func:`davs.experiments.monitor_csv.read_monitor`) with those of the ``window_steps``
+    before (module docstring)."""
+    last = rows[-1]["timesteps"] if rows else 0
+    lw = (last - window_steps, last)
+    pw = (last - 2 * window_steps, last - window_steps)
+    a = [r for r in rows if lw[0] < r["timesteps"] <= lw[1]]
+    b = [r for r in rows if pw[0] < r["timesteps"] <= pw[1]]
+    if len(a) < 2 or len(b) < 2:
+        return Improvement(None, f"{len(a)} episode(s) in the last {window_steps} steps and "
+                           f"{len(b)} in the {window_steps} before; each needs >= 2",
+                           lw, pw, len(a), len(b))
+    ka, kb = sum(r["success"] for r in a), sum(r["success"] for r in b)
+    sd, slo, shi = _newcombe_diff(ka, len(a), kb, len(b))
+    ra = np.array([r["return"] for r in a], dtype=float)
+    rb = np.array([r["return"] for r in b], dtype=float)
+    rd, rlo, rhi = _welch_diff(ra, rb)
+    return Improvement(slo > 0 or rlo > 0, None, lw, pw, len(a), len(b),
+                       ka / len(a), kb / len(b), sd, (slo, shi),
+                       float(ra.mean()), float(rb.mean()), rd, (rlo, rhi))
+
+
+def _steps_to(t: np.ndarray, avg: np.ndarray, level: float, window: int) -> int | None:
+    # Points before the window is full average fewer episodes: a lucky first episode would
+    # be "100 %" there, so they never count.
+    hit = np.nonzero(avg[window - 1:] >= level)[0]
+    return None if len(hit) == 0 else int(t[window - 1 + hit[0]])
+
+
+def learning_stats(rows: list[dict[str, Any]], window: int = SUCCESS_WINDOW_EPISODES,
+                   window_steps: int = IMPROVEMENT_WINDOW_STEPS) -> LearningStats:
+    """The learning numbers of one run from its monitor rows (module docstring)."""
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}")
+    t = np.array([r["timesteps"] for r in rows], dtype=np.int64)
+    avg = _smooth(np.array([float(r["success"]) for r in rows]), window)
+    first = next((r for r in rows if r["success"]), None)
+    return LearningStats(
+        final_steps=int(t[-1]) if len(t) else 0,
+        episodes=len(rows),
+        sim_failures=sum(r["sim_failure"] is not None for r in rows),
+        first_success_step=None if first is None else int(first["timesteps"]),
+        first_success_episode=None if first is None else int(first["episode"]),
+        steps_to_50=_steps_to(t, avg, 0.5, window),
+        steps_to_90=_steps_to(t, avg, 0.9, window),
+        success_window=window,
+        improvement=still_improving(rows, window_steps),
+    )
+
+
+def _signed(x: float, nd: int, scale: float = 1.0) -> str:
+    return f"{scale * x:+.{nd}f}".replace("-", "−")
+
+
+def _diff_cell(last: float | None, prev: float | None, d: float | None,
+               ci: tuple[float, float] | None, nd: int, scale: float, unit: str) -> str:
+    if d is None or ci is None or last is None or prev is None:
+        return "–"
+    return (f"{scale * last:.{nd}f}{unit} vs {scale * prev:.{nd}f}{unit} "
+            f"({_signed(d, nd, scale)} [{_signed(ci[0], nd, scale)}, "
+            f"{_signed(ci[1], nd, scale)}])")
+
+
+def learning_table(runs: list[tuple[dict[str, Any], Path]],
+                   window: int = SUCCESS_WINDOW_EPISODES,
+                   window_steps: int = IMPROVEMENT_WINDOW_STEPS
+                   ) -> tuple[str, list[dict[str, Any]]]:
+    """``learning.md`` and the entries of ``learning.json``: :func:`learning_stats` of every
+    run, one table per cell."""
+    from davs.experiments.monitor_csv import read_monitor
+
+    entries = []
+    for cfg, mon in runs:
+        e = cfg["env"]
+        st = learning_stats(read_monitor(mon), window, window_steps)
+        entries.append({
+            "run": str(mon.parent), "env_id": cfg["env_id"], "camera_birth": e["camera_birth"],
+            "ee_birth": e["ee_birth"], "dynamics": e.get("dynamics", "seen"),
+            "shape": e.get("shape", "train"), "variant": variant(cfg["env_id"], e),
+            "method": cfg["method"], "omega": cfg.get("omega"), "seed": cfg.get("seed"),
+            **asdict(st)})
+    k = window_steps / 1000
+    kk = f"{k:g} k"
+    lines = ["# Learning per run", "",
+             f"From each run's `monitor.csv` (training episodes). *First success*: env step "
+             f"and episode index of the first successful episode. *Steps to 50 % / 90 %*: "
+             f"first env step where the success rate over the trailing {window} episodes "
+             f"reaches it (only once {window} episodes are in). *Last {kk} vs previous "
+             f"{kk}*: episodes that ended in the last {window_steps} env steps against the "
+             f"{window_steps} before, difference last − previous with a 95 % interval "
+             f"(success: Newcombe's hybrid score, percentage points; return: undiscounted, "
+             f"Welch t). *Still improving*: yes if either interval lies wholly above 0; – if "
+             f"a window has fewer than 2 episodes.", ""]
+    cells: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
+    for en in entries:
+        cells[(en["env_id"], en["camera_birth"], en["ee_birth"], en["dynamics"],
+               en["shape"], en["variant"])].append(en)
+    if not cells:
+        lines.append("No run directories (config.json + monitor.csv) found.")
+    for cell in sorted(cells, key=lambda c: tuple(str(x) for x in c)):
+        lines += [_cell_title(cell), "",
+                  f"| method | seed | final steps | episodes | sim failures | first success "
+                  f"(step, episode) | steps to 50 % | steps to 90 % | success last {kk} vs "
+                  f"previous {kk} (diff [CI]) | return last {kk} vs previous (diff [CI]) | "
+                  f"still improving |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        rows = sorted(cells[cell], key=lambda en: (*_method_order((en["method"], en["omega"])),
+                                                   str(en["seed"]), en["run"]))
+        for en in rows:
+            im = en["improvement"]
+            first = ("–" if en["first_success_step"] is None
+                     else f"{en['first_success_step']}, {en['first_success_episode']}")
+            verdict = {True: "yes", False: "no", None: "–"}[im["verdict"]]
+            lines.append(
+                f"| {_method_name(en['method'], en['omega'])} | "
+                f"{'–' if en['seed'] is None else en['seed']} | {en['final_steps']} | "
+                f"{en['episodes']} | {en['sim_failures']} | {first} | "
+                f"{'–' if en['steps_to_50'] is None else en['steps_to_50']} | "
+                f"{'–' if en['steps_to_90'] is None else en['steps_to_90']} | "
+                + _diff_cell(im["success_last"], im["success_previous"], im["success_diff"],
+                             im["success_diff_ci95"], 1, 100.0, " %")
+                + " | "
+                + _diff_cell(im["return_last"], im["return_previous"], im["return_diff"],
+                             im["return_diff_ci95"], 3, 1.0, "")
+                + f" | {verdict} |")
+        lines.append("")
+    return "\n".join(lines).rstrip("\n"), entries
+
+
+def build_report(runs_dir: str | Path, out_dir: str | Path,
+                 smooth: int = SUCCESS_WINDOW_EPISODES) -> dict[str, str]:
+    """Write ``tables.md``, ``summary.json``, ``runs.md``, ``learning.md``,
+    ``learning.json`` and learning-curve PNGs; returns their paths (keys ``tables``,
+    ``summary``, ``runs``, ``learning``, ``learning_json``, ``curves0`` ...).
+
+    ``smooth`` is the curves' moving-average window only: the learning numbers use
+    :data:`SUCCESS_WINDOW_EPISODES`, so that they do not change with a plotting choice.
 
     Raises:
         ValueError: ``runs_dir`` does not exist or holds neither evaluations nor runs.
@@ -458,6 +850,19 @@ def build_report(runs_dir: str | Path, out_dir: str | Path, smooth: int = 50) ->
         json.dump([_clean(dict(a)) for a in agg.values()], fh, indent=1, allow_nan=False,
                   default=str)
     files["summary"] = str(s)
+    p = out / "runs.md"
+    p.write_text(runs_table(evals) + "\n")
+    files["runs"] = str(p)
+    learning_md, learning = learning_table(runs)
+    p = out / "learning.md"
+    p.write_text(learning_md + "\n")
+    files["learning"] = str(p)
+    p = out / "learning.json"
+    with open(p, "w") as fh:
+        json.dump(_clean({"improvement_window_steps": IMPROVEMENT_WINDOW_STEPS,
+                          "success_window_episodes": SUCCESS_WINDOW_EPISODES,
+                          "runs": learning}), fh, indent=1, allow_nan=False, default=str)
+    files["learning_json"] = str(p)
     for i, c in enumerate(learning_curves(runs, out, smooth)):
         files[f"curves{i}"] = str(c)
     return files

@@ -437,3 +437,47 @@ def test_runs_md_without_episodes_shows_the_summary_and_no_pooled_row(tmp_path):
     md = (tmp_path / "out" / "runs.md").read_text()
     assert "| davs (ω=1) | 0 | 10 | 40.0 | 16000.000 | 100 % | – |" in md
     assert "| davs (ω=1) | pooled | – | – | – | – | – |" in md
+
+
+def _traced_eval(path, method, omega, seed, successes, behaviour):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    d = {"meta": {"env_id": "CubeBagClean-v3", "camera_birth": "fixed", "ee_birth": "fixed",
+                  "dynamics": "seen", "shape": "train", "method": method, "omega": omega,
+                  "train_seed": seed},
+         "summary": {"episodes": 20, "successes": successes, "success_rate": successes / 20,
+                     "mean_length": 30.0, "mean_reward": 1.0},
+         "episodes": [],
+         "behaviour": {k: {"mean": v, "std": 0.0, "min": v, "max": v}
+                       for k, v in behaviour.items()}}
+    path.write_text(json.dumps(d))
+
+
+def test_behaviour_md_puts_each_figure_in_its_column(tmp_path):
+    from davs.experiments.report import BEHAVIOUR_COLUMNS
+
+    keys = [k for _, ks, _ in BEHAVIOUR_COLUMNS for k in ks]
+    # every figure a distinct value, so that a swapped column shows
+    full = {k: 1.0 + i for i, k in enumerate(keys)}
+    _traced_eval(tmp_path / "runs" / "davs_seed1" / "trace.json", "davs", 1.0, 1, 19, full)
+    old = {k: v for k, v in full.items() if not k.startswith(("potential", "mouth"))}
+    _traced_eval(tmp_path / "runs" / "oracle.json", "oracle", None, None, 20, old)
+    _eval(tmp_path / "runs" / "untraced.json", "ppo", None, 0, 0.5, 100.0, 2.0,
+          env="CubeBagClean-v3")
+    md = (tmp_path / "out" / "behaviour.md")
+    build_report(tmp_path / "runs", tmp_path / "out")
+    rows = [r for r in md.read_text().splitlines() if r.startswith("| ")]
+    head = [c.strip() for c in rows[0].strip("|").split("|")]
+    cells = {r.split("|")[1].strip(): [c.strip() for c in r.strip("|").split("|")]
+             for r in rows[2:]}
+    assert set(cells) == {"davs (ω=1)", "oracle"}  # the untraced evaluation has no row
+    davs, oracle = cells["davs (ω=1)"], cells["oracle"]
+    assert davs[1:3] == ["1", "19/20"] and oracle[1:3] == ["–", "20/20"]
+    for (h, ks, nd), cell in zip(BEHAVIOUR_COLUMNS, davs[3:], strict=True):
+        assert head[3 + BEHAVIOUR_COLUMNS.index((h, ks, nd))] == h
+        sep = " → " if "→" in h else ", "
+        assert cell == sep.join(f"{full[k]:.{nd}f}" for k in ks), h
+    # an old trace without potential and mouth area: those cells are dashes
+    col = {h: c for (h, _, _), c in zip(BEHAVIOUR_COLUMNS, oracle[3:], strict=True)}
+    assert col["Φ drawdown"] == "–" and col["opening: mouth area at birth → most (units²)"] \
+        == "– → –"
+    assert col["camera path (°)"] == f"{full['camera_path_deg']:.1f}"

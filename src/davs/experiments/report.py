@@ -21,7 +21,8 @@ every group and in curves of their own.
 Outputs in ``out``: ``tables.md`` (Table 1 layout: rows dynamics x method, columns birth
 modes, CubeBagClean; Table 2 layout: methods x envs; and a list of every evaluation group),
 ``summary.json`` (the aggregated numbers), ``runs.md``, ``learning.md`` with
-``learning.json``, and ``curves_*.png``.
+``learning.json``, ``behaviour.md`` (:func:`behaviour_table`: what the traced evaluations'
+policies did) and ``curves_*.png``.
 
 ``runs.md`` (:func:`runs_table`) has one table per cell (env, births, dynamics, shape,
 variant): a row per method and training seed (the evaluation :func:`_one_per_seed` keeps),
@@ -73,8 +74,9 @@ from davs.envs.config import CubeBagConfig
 from davs.experiments.config import method_label
 from davs.experiments.evaluate import EvalEpisode, summarize, wilson_interval
 
-__all__ = ["IMPROVEMENT_WINDOW_STEPS", "PAPER_TABLE1", "PAPER_TABLE2", "SUCCESS_WINDOW_EPISODES",
-           "Improvement", "LearningStats", "build_report", "find_evals", "find_runs",
+__all__ = ["BEHAVIOUR_COLUMNS", "IMPROVEMENT_WINDOW_STEPS", "PAPER_TABLE1", "PAPER_TABLE2",
+           "SUCCESS_WINDOW_EPISODES", "Improvement", "LearningStats", "behaviour_table",
+           "build_report", "find_evals", "find_runs",
            "learning_stats", "learning_table", "runs_table", "still_improving", "variant"]
 
 log = logging.getLogger(__name__)
@@ -798,11 +800,68 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
     return "\n".join(lines).rstrip("\n"), entries
 
 
+# ---------------------------------------------------------------------------- behaviour
+#: (heading, behaviour keys, decimals): the columns of ``behaviour.md``; ``a → b`` cells show
+#: two keys' means, one cell per row of the table
+BEHAVIOUR_COLUMNS: tuple[tuple[str, tuple[str, ...], int], ...] = (
+    ("opening: mouth area at birth → most (units²)", ("mouth_area_birth", "mouth_area_max"), 3),
+    ("EE highest lift, final offset x (units)", ("ee_max_lift", "ee_final_offset_x"), 2),
+    ("camera final pitch, yaw (°)", ("camera_final_pitch_deg", "camera_final_yaw_deg"), 1),
+    ("camera path (°)", ("camera_path_deg",), 1),
+    ("first cube pixel (action)", ("first_cube_pixel_step",), 1),
+    ("Φ at birth → most", ("potential_birth", "potential_max"), 2),
+    ("Φ longest plateau, first rise, last rise (actions)",
+     ("potential_longest_plateau", "potential_first_rise", "potential_last_rise"), 1),
+    ("Φ drawdown", ("potential_drawdown",), 2),
+)
+
+
+def behaviour_table(evals: list[dict[str, Any]]) -> str:
+    """``behaviour.md``: per cell, a row per traced evaluation (``davs evaluate --trace``,
+    whose JSON holds ``behaviour``, :func:`davs.experiments.trace.summarize_behaviour`):
+    success and the means over its episodes of :data:`BEHAVIOUR_COLUMNS`. A figure the
+    trace lacks (an old trace, or no episode with a cube pixel) shows ``–``."""
+    cells: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
+    for e in evals:
+        if isinstance(e.get("behaviour"), dict):
+            cells[_cell_key(_key(e["meta"]))].append(e)
+    lines = ["# Behaviour of the traced evaluations", "",
+             "Means over each traced evaluation's episodes (`davs evaluate --trace`; "
+             "`davs.experiments.trace.summarize_behaviour` defines every figure). Φ is Eq. 6's "
+             "potential; its plateaus and rises are the probe's ladder measures (L2).", ""]
+    if not cells:
+        lines.append("No traced evaluations found.")
+    for cell in sorted(cells, key=lambda c: tuple(str(x) for x in c)):
+        lines += [_cell_title(cell), "",
+                  "| policy | seed | success | " + " | ".join(h for h, _, _ in
+                                                            BEHAVIOUR_COLUMNS) + " |",
+                  "| --- | --- | --- |" + " --- |" * len(BEHAVIOUR_COLUMNS)]
+        rows = sorted(cells[cell], key=lambda e: (_method_order((e["meta"]["method"],
+                                                                 e["meta"].get("omega"))),
+                                                  e["meta"].get("train_seed") or 0,
+                                                  e["_path"]))
+        for e in rows:
+            b, m, st = e["behaviour"], e["meta"], e["summary"]
+            cols = []
+            for head, keys, nd in BEHAVIOUR_COLUMNS:
+                vals = [b[k]["mean"] if isinstance(b.get(k), dict) else None for k in keys]
+                sep = " → " if "→" in head else ", "
+                cols.append(sep.join(_num(v, nd) for v in vals))
+            seed = m.get("train_seed")
+            lines.append(f"| {_method_name(m['method'], m.get('omega'))} | "
+                         f"{'–' if seed is None else seed} | "
+                         f"{int(st.get('successes', 0))}/{int(st.get('episodes', 0))} | "
+                         + " | ".join(cols) + " |")
+        lines.append("")
+    return "\n".join(lines).rstrip("\n")
+
+
 def build_report(runs_dir: str | Path, out_dir: str | Path,
                  smooth: int = SUCCESS_WINDOW_EPISODES) -> dict[str, str]:
     """Write ``tables.md``, ``summary.json``, ``runs.md``, ``learning.md``,
-    ``learning.json`` and learning-curve PNGs; returns their paths (keys ``tables``,
-    ``summary``, ``runs``, ``learning``, ``learning_json``, ``curves0`` ...).
+    ``learning.json``, ``behaviour.md`` and learning-curve PNGs; returns their paths (keys
+    ``tables``, ``summary``, ``runs``, ``learning``, ``learning_json``, ``behaviour``,
+    ``curves0`` ...).
 
     ``smooth`` is the curves' moving-average window only: the learning numbers use
     :data:`SUCCESS_WINDOW_EPISODES`, so that they do not change with a plotting choice.
@@ -863,6 +922,9 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
                           "success_window_episodes": SUCCESS_WINDOW_EPISODES,
                           "runs": learning}), fh, indent=1, allow_nan=False, default=str)
     files["learning_json"] = str(p)
+    p = out / "behaviour.md"
+    p.write_text(behaviour_table(evals) + "\n")
+    files["behaviour"] = str(p)
     for i, c in enumerate(learning_curves(runs, out, smooth)):
         files[f"curves{i}"] = str(c)
     return files

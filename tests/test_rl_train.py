@@ -256,8 +256,14 @@ def test_cli_train_and_record(davs_run, tmp_path, capsys):
     src, _ = davs_run
     assert main(["record", "--checkpoint", str(src), "--seed", "0", "--out", str(rec),
                  "--frames", "3", "--size", "64"]) == 0
-    assert (rec / "filmstrip_seed0.png").read_bytes()[:4] == b"\x89PNG"
-    assert any(rec.glob("episode_seed0.*")) and (rec / "episode_seed0.json").exists()
+    assert (rec / "davs_seed0_filmstrip_seed0.png").read_bytes()[:4] == b"\x89PNG"
+    assert any(rec.glob("davs_seed0_episode_seed0.*"))
+    assert json.loads((rec / "davs_seed0_episode_seed0.json").read_text())["method"] == "davs"
+    # a second policy into the same folder keeps the first one's files
+    assert main(["record", "--policy", "random", "--seed", "0", "--out", str(rec),
+                 "--frames", "3", "--size", "64"]) == 0
+    assert json.loads((rec / "random_episode_seed0.json").read_text())["method"] == "random"
+    assert json.loads((rec / "davs_seed0_episode_seed0.json").read_text())["method"] == "davs"
 
 
 def test_confidence_intervals():

@@ -3,16 +3,20 @@
 :func:`record_episode` runs the policy deterministically on scene ``seed`` and writes to
 ``out_dir``:
 
-* ``episode_seed<S>.mp4`` (GIF if no ffmpeg backend works): the camera's colour view above a
-  third-person view, one frame per step, with the step count, a success marker and the colour
-  legend (:func:`davs.viz.media.video_frame`);
-* ``filmstrip_seed<S>.png``: ``frames`` intermediate frames (camera view above a
+* ``<policy>_episode_seed<S>.mp4`` (GIF if no ffmpeg backend works): the camera's colour
+  view above a third-person view, one frame per step, with the step count, a success marker
+  and the colour legend (:func:`davs.viz.media.video_frame`);
+* ``<policy>_filmstrip_seed<S>.png``: ``frames`` intermediate frames (camera view above a
   third-person view) with an arrow under each showing how the camera moves next, drawn in the
   camera's own image frame (up = the sphere's local ``up`` tangent = image up, right = the
   ``side`` tangent = image right; length relative to one maximal camera step), like the arrows
   of the paper's Fig. 5; with ``davs_view`` a row of 3-D DAVS pictures
   (:func:`davs.viz.davs_plot.plot_davs`) of the same frames;
-* ``episode_seed<S>.json``: the episode's result and per-step camera pose.
+* ``<policy>_episode_seed<S>.json``: the episode's result and per-step camera pose.
+
+``<policy>`` (:func:`policy_label`) names what was recorded - ``davs_seed0`` for a checkpoint
+of method ``davs`` trained with seed 0, ``davs_w0.5_seed1`` at another omega, ``oracle`` for a
+scripted policy - so that several policies recorded into one folder keep their files.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import numpy as np
 from davs.experiments.evaluate import load_agent, run_episode
 from davs.viz.media import LEGEND, legend_handles, video_frame, write_video
 
-__all__ = ["record_episode"]
+__all__ = ["policy_label", "record_episode"]
 
 log = logging.getLogger(__name__)
 
@@ -108,6 +112,17 @@ def _filmstrip(cams, thirds, moves, idx, davs_list, soi_list, omega, path: Path,
     return path
 
 
+def policy_label(agent: Any) -> str:
+    """The file-name prefix of a recorded policy: ``<method>[_w<omega>][_seed<k>]``, omega
+    only when it is not 1 (the paper's DAVS) and the training seed only for a checkpoint."""
+    label = agent.name
+    if agent.omega is not None and float(agent.omega) != 1.0:
+        label += f"_w{float(agent.omega):g}"
+    if agent.checkpoint is not None:
+        label += f"_seed{agent.checkpoint.config.seed}"
+    return label
+
+
 def record_episode(
     checkpoint: str | Path | None = None,
     *,
@@ -158,10 +173,10 @@ def record_episode(
     finally:
         env.close()
     files: dict[str, str] = {}
-    stem = f"seed{seed}"
+    label, stem = policy_label(agent), f"seed{seed}"
     video = [video_frame(c, th, t, ok)  # the filmstrip's order: camera over third person
              for c, th, (t, ok) in zip(cams, thirds, stamps, strict=True)]
-    files["video"] = str(write_video(video, out / f"episode_{stem}.mp4", fps))
+    files["video"] = str(write_video(video, out / f"{label}_episode_{stem}.mp4", fps))
     pose_arr = np.array(poses)
     moves = _moves(pose_arr, max_step[0])
     idx = np.unique(np.linspace(0, len(cams) - 1, min(frames, len(cams))).round().astype(int))
@@ -182,8 +197,8 @@ def record_episode(
              f"{'success' if ep.success else 'no success'} in {ep.length} steps")
     files["filmstrip"] = str(_filmstrip(cams, thirds, moves, list(idx), davs_list, soi_list,
                                         agent.omega if agent.omega is not None else 1.0,
-                                        out / f"filmstrip_{stem}.png", title))
-    js = out / f"episode_{stem}.json"
+                                        out / f"{label}_filmstrip_{stem}.png", title))
+    js = out / f"{label}_episode_{stem}.json"
     with open(js, "w") as fh:
         json.dump({"episode": asdict(ep), "method": agent.name, "omega": agent.omega,
                    "env_id": agent.env_id, "env": agent.env_config.to_dict(),

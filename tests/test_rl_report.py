@@ -481,3 +481,30 @@ def test_behaviour_md_puts_each_figure_in_its_column(tmp_path):
     assert col["Φ drawdown"] == "–" and col["opening: mouth area at birth → most (units²)"] \
         == "– → –"
     assert col["camera path (°)"] == f"{full['camera_path_deg']:.1f}"
+
+
+def test_finished_only_leaves_out_runs_still_training_and_torn_finals(tmp_path, capsys):
+    import shutil
+    from pathlib import Path
+
+    v1 = Path(__file__).resolve().parents[1] / "results" / "v1" / "clean_fixcam_fixee"
+    runs = tmp_path / "runs"
+    for name, final in (("davs_seed0", "whole"), ("ppo_seed0", "none"),
+                        ("ppo_seed1", "torn")):
+        d = runs / name
+        d.mkdir(parents=True)
+        for f in ("config.json", "monitor.csv"):
+            shutil.copy(v1 / name / f, d / f)
+        if final != "none":
+            shutil.copytree(v1 / name / "final", d / "final")
+        if final == "torn":
+            model = d / "final" / "model.zip"
+            model.write_bytes(model.read_bytes()[:1000])
+
+    def learning_runs(out, *flag):
+        assert main(["report", "--runs", str(runs), "--out", str(out), *flag]) == 0
+        data = json.loads((out / "learning.json").read_text())
+        return sorted((r["method"], r["seed"]) for r in data["runs"])
+
+    assert learning_runs(tmp_path / "all") == [("davs", 0), ("ppo", 0), ("ppo", 1)]
+    assert learning_runs(tmp_path / "fin", "--finished-only") == [("davs", 0)]

@@ -172,7 +172,8 @@ def _report(args: argparse.Namespace) -> int:
     from davs.experiments.report import build_report
 
     try:
-        res = build_report(args.runs, args.out, smooth=args.smooth)
+        res = build_report(args.runs, args.out, smooth=args.smooth,
+                           finished_only=args.finished_only)
     except ValueError as exc:
         return fail(args, str(exc))
     for kind, path in res.items():
@@ -265,6 +266,8 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     r.add_argument("--out", type=out_dir, required=True, help="output folder")
     r.add_argument("--smooth", type=int_at_least(1), default=50,
                    help="episodes in the smoothing window")
+    r.add_argument("--finished-only", action="store_true",
+                   help="leave out the runs still training (a partial grid's curves)")
     add_verbose(r)
     r.set_defaults(func=_report)
 

@@ -153,8 +153,22 @@ def find_evals(root: str | Path) -> list[dict[str, Any]]:
     return out
 
 
-def find_runs(root: str | Path) -> list[tuple[dict[str, Any], Path]]:
-    """``(config dict, monitor.csv path)`` of every run directory under ``root``."""
+def run_finished(run_dir: str | Path, cfg: dict[str, Any]) -> bool:
+    """Whether ``run_dir/final`` is a whole checkpoint at the run's step budget (the grid's
+    rule for a finished run); a torn or short ``final/`` is not."""
+    from davs.experiments.checkpoint import CheckpointError, read_checkpoint
+
+    try:
+        final = read_checkpoint(Path(run_dir) / "final")
+    except CheckpointError:
+        return False
+    return final.num_timesteps >= int(cfg.get("total_steps", 0))
+
+
+def find_runs(root: str | Path, finished_only: bool = False
+              ) -> list[tuple[dict[str, Any], Path]]:
+    """``(config dict, monitor.csv path)`` of every run directory under ``root``; with
+    ``finished_only``, of the finished ones (:func:`run_finished`) only."""
     out = []
     for cfg_path in sorted(Path(root).rglob("config.json")):
         mon = cfg_path.parent / "monitor.csv"
@@ -165,6 +179,8 @@ def find_runs(root: str | Path) -> list[tuple[dict[str, Any], Path]]:
                 cfg = json.load(fh)
             cfg["env"]["camera_birth"]  # noqa: B018 - validates the layout
         except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if finished_only and not run_finished(cfg_path.parent, cfg):
             continue
         out.append((cfg, mon))
     return out
@@ -857,7 +873,8 @@ def behaviour_table(evals: list[dict[str, Any]]) -> str:
 
 
 def build_report(runs_dir: str | Path, out_dir: str | Path,
-                 smooth: int = SUCCESS_WINDOW_EPISODES) -> dict[str, str]:
+                 smooth: int = SUCCESS_WINDOW_EPISODES,
+                 finished_only: bool = False) -> dict[str, str]:
     """Write ``tables.md``, ``summary.json``, ``runs.md``, ``learning.md``,
     ``learning.json``, ``behaviour.md`` and learning-curve PNGs; returns their paths (keys
     ``tables``, ``summary``, ``runs``, ``learning``, ``learning_json``, ``behaviour``,
@@ -865,6 +882,9 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
 
     ``smooth`` is the curves' moving-average window only: the learning numbers use
     :data:`SUCCESS_WINDOW_EPISODES`, so that they do not change with a plotting choice.
+    ``finished_only`` leaves out the runs still training (their curves would cut every
+    seed's mean short at the youngest run's step); evaluations are written for finished
+    runs only, so it changes the curves and ``learning.*``.
 
     Raises:
         ValueError: ``runs_dir`` does not exist or holds neither evaluations nor runs.
@@ -877,7 +897,7 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     evals = find_evals(root)
-    runs = find_runs(root)
+    runs = find_runs(root, finished_only=finished_only)
     if not evals and not runs:
         raise ValueError(f"no evaluation JSONs or run directories (config.json + monitor.csv) "
                          f"under {root}")

@@ -26,12 +26,17 @@ def _eval(path, method, omega, seed, rate, length, reward, cam="fixed", ee="fixe
     path.write_text(json.dumps(d))
 
 
-def _run(dirpath, method, omega, seed, n=60):
+def _run_config(dirpath, method, omega, seed):
+    """A run directory with a CubeBagClean-v1 fixed/fixed ``config.json``."""
     dirpath.mkdir(parents=True, exist_ok=True)
     cfg = {"env_id": "CubeBagClean-v1", "method": method, "omega": omega, "seed": seed,
            "env": {"camera_birth": "fixed", "ee_birth": "fixed", "dynamics": "seen",
                    "shape": "train"}}
     (dirpath / "config.json").write_text(json.dumps(cfg))
+
+
+def _run(dirpath, method, omega, seed, n=60):
+    _run_config(dirpath, method, omega, seed)
     with open(dirpath / "monitor.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(MONITOR_COLUMNS)
@@ -190,11 +195,7 @@ Z95 = 1.959963984540054  # the normal 97.5 % quantile
 def _monitor(dirpath, rows, method="ppo", omega=None, seed=0):
     """A run directory whose monitor has ``rows`` of ``(timesteps, success, return)`` (an
     optional 4th item is the sim failure)."""
-    dirpath.mkdir(parents=True, exist_ok=True)
-    cfg = {"env_id": "CubeBagClean-v1", "method": method, "omega": omega, "seed": seed,
-           "env": {"camera_birth": "fixed", "ee_birth": "fixed", "dynamics": "seen",
-                   "shape": "train"}}
-    (dirpath / "config.json").write_text(json.dumps(cfg))
+    _run_config(dirpath, method, omega, seed)
     with open(dirpath / "monitor.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(MONITOR_COLUMNS)

@@ -176,3 +176,22 @@ def test_polyline_distance_golden():
     d = polyline_distance(np.array([[0.5, 0.5, 0], [0.5, 0, 0], [0.2, 1.0, 0.3],
                                     [-1.0, 0.5, 0]]), square)
     np.testing.assert_allclose(d, [0.5, 0.0, 0.3, 1.0])  # the closing edge counts too
+
+
+def test_the_next_reset_brings_the_camera_back_to_its_fixed_birth_from_the_pole():
+    """A reset's camera path scaled down near the pole (the rotation limit) used to end
+    short: the second episode started some 15 degrees from the fixed birth."""
+    lab, env = _env("CubeBagClean-v3")
+    try:
+        env.reset(seed=0)
+        up_and_round = np.array([0, 0, 0, 1, 1], dtype=np.float32)
+        for _ in range(45):  # to the top of the camera's range, turning
+            _, _, term, trunc, info = env.step(up_and_round)
+            if term or trunc:
+                break
+        assert info["camera_pitch_yaw"][0] < math.radians(-85)
+        _, info = env.reset(seed=1)
+        birth = np.radians(env.env_config.camera_fixed_deg)
+        np.testing.assert_allclose(info["camera_pitch_yaw"], birth, atol=math.radians(0.3))
+    finally:
+        env.close()

@@ -46,9 +46,15 @@ from davs.real.transforms import (
     ur_pose_from_matrix,
 )
 
-__all__ = ["Command", "Interrupted", "SafetyLayer", "SafetyStop", "segment_box_entry"]
+__all__ = ["CAMERA_ARRIVAL_TOL_DEG", "Command", "Interrupted", "SafetyLayer", "SafetyStop",
+           "segment_box_entry"]
 
 log = logging.getLogger(__name__)
+
+#: how close (degrees of arc on the sphere) :meth:`SafetyLayer.fly_camera` must bring the
+#: camera to its target: a quarter of the sim's 2-degree camera step, and some 3 mm at the
+#: shipped 0.6 m radius, well above a UR arm's repeatability
+CAMERA_ARRIVAL_TOL_DEG = 0.25
 
 
 class SafetyStop(RuntimeError):
@@ -291,10 +297,17 @@ class SafetyLayer:
     def fly_camera(self, target: tuple[float, float], what: str) -> None:
         """Fly the camera along the sphere's geodesic to ``target`` ``(pitch, yaw)`` (rad),
         in steps of 90 % of the largest step this layer accepts, each one clamped, checked
-        and executed like a policy's command.
+        and executed like a policy's command, until it is within
+        :data:`CAMERA_ARRIVAL_TOL_DEG` of the target.
+
+        Near the pole a small arc turns the TCP a lot, so the layer may scale a step down
+        (the rotation limit); the path then falls short of its waypoints, and further steps
+        from where the camera is make up the rest (a reset that ended short left the next
+        episode's camera 15 degrees from its fixed birth).
 
         Raises:
-            SafetyStop: a step was refused (``what`` names the caller in the message).
+            SafetyStop: a step was refused, or the camera did not arrive within a bounded
+                number of steps (``what`` names the caller in the message).
         """
         cfg = self.cfg
         x = sphere.unit_from_pitch_yaw(*self.camera_pitch_yaw())
@@ -302,14 +315,30 @@ class SafetyLayer:
         angle = float(sphere.distance(x, y))
         step = 0.9 * min(math.radians(cfg.perceiver.max_step_deg),
                          cfg.perceiver.max_step_m / cfg.radius_m)
-        for t in np.linspace(0, 1, max(1, math.ceil(angle / step)) + 1)[1:]:
-            wp = sphere.pitch_yaw_from_unit(sphere.geodesic(x, y, float(t)))
+        n = max(1, math.ceil(angle / step))
+
+        def go(wp: np.ndarray) -> None:
             cmd = self.perceiver_command(self.perceiver.tcp_pose(), self.camera_pitch_yaw(),
                                          (float(wp[0]), float(wp[1])))
             if cmd.pose is None:
                 raise SafetyStop(f"{what}: the camera's path was refused: "
                                  + "; ".join(cmd.events))
             self.execute(cmd, None)
+
+        for t in np.linspace(0, 1, n + 1)[1:]:
+            go(sphere.pitch_yaw_from_unit(sphere.geodesic(x, y, float(t))))
+        tol = math.radians(CAMERA_ARRIVAL_TOL_DEG)
+        for _ in range(10 * n + 10):
+            here = sphere.unit_from_pitch_yaw(*self.camera_pitch_yaw())
+            left = float(sphere.distance(here, y))
+            if left <= tol:
+                return
+            go(sphere.pitch_yaw_from_unit(sphere.geodesic(here, y, min(1.0, step / left))))
+        here = sphere.unit_from_pitch_yaw(*self.camera_pitch_yaw())
+        left = float(sphere.distance(here, y))
+        if left > tol:
+            raise SafetyStop(f"{what}: the camera stopped {math.degrees(left):.2f} deg from "
+                             f"its target after {11 * n + 10} steps")
 
     def execute(self, perceiver_cmd: Command | None, actor_cmd: Command | None) -> None:
         """Move both arms at once and wait for both; stop both on any error."""

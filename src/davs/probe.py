@@ -758,7 +758,7 @@ def stability_check(env_id: str, episodes: int = 20, seed: int = 0, actions: int
         raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
     kwargs = {k: v for k, v in (env_kwargs or {}).items()
               if k not in ("camera_birth", "ee_birth", "max_steps")}
-    CubeBagConfig.for_env(env_id, **kwargs)  # ValueError on bad ids/kwargs
+    cfg = CubeBagConfig.for_env(env_id, **kwargs)  # ValueError on bad ids/kwargs
     rng = np.random.default_rng(seed)
     fails: dict[str, int] = {}
     why: list[str] = []
@@ -794,7 +794,6 @@ def stability_check(env_id: str, episodes: int = 20, seed: int = 0, actions: int
             finally:
                 env.close()
             fails[f"{cam}_camera_{ee}_ee"] = n
-    cfg = CubeBagConfig.for_env(env_id, **kwargs)
     env = gym.make(env_id, camera_birth="fixed", ee_birth="fixed", **kwargs)
     successes = 0
     try:

@@ -146,13 +146,9 @@ def _last_valid(a: np.ndarray) -> np.ndarray:
 def _camera_path_deg(cam_deg: np.ndarray) -> np.ndarray:
     """(E, T+1, 2) pitch/yaw in degrees -> (E,) the geodesic length of each episode's camera
     path on the viewing sphere, degrees (NaN rows are past the episode's end)."""
-    out = np.zeros(len(cam_deg))
-    for i, rows in enumerate(cam_deg):
-        rows = rows[~np.isnan(rows[:, 0])]
-        u = [sphere.unit_from_pitch_yaw(*np.radians(r)) for r in rows]
-        out[i] = sum(np.degrees(sphere.distance(a, b)) for a, b in zip(u, u[1:],
-                                                                       strict=False))
-    return out
+    u = sphere.unit_from_pitch_yaw(*np.radians(np.moveaxis(cam_deg, -1, 0)))  # (E, T+1, 3)
+    steps = np.degrees(sphere.distance(u[:, :-1], u[:, 1:]))  # NaN where a row is padding
+    return np.nansum(steps, axis=1)
 
 
 def _first_step(x: np.ndarray) -> np.ndarray:

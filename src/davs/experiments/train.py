@@ -465,11 +465,10 @@ def write_run_config(run_dir: Path, cfg: TrainConfig, init_from: str | Path | No
     extra = dict(extra or {})
     if init_from is not None:
         extra["init_from"] = str(init_from)
-    if latest is not None and (run_dir / "config.json").exists():
-        with open(run_dir / "config.json") as fh:
-            old = json.load(fh)
-        if old.get("init_from"):
-            extra["init_from"] = old["init_from"]
+    if latest is not None:
+        saved = saved_init_from(run_dir)
+        if saved is not None:
+            extra["init_from"] = saved
     write_config(run_dir, cfg, extra or None)
 
 

@@ -374,9 +374,7 @@ class BagScene:
         Args:
             nodes_world: ``(V, 3)`` cloth node positions, world frame, OBJ vertex order.
         """
-        e = self._edges
-        lengths = np.linalg.norm(nodes_world[e[:, 0]] - nodes_world[e[:, 1]], axis=1)
-        return float(np.max(lengths / self._rest_len))
+        return float(np.max(self._stretch(nodes_world, slice(None))))
 
     def handle_stretch(self, nodes_world: np.ndarray) -> float:
         """Largest stretch ratio (current over rest length) of the edges with an end at the
@@ -385,9 +383,13 @@ class BagScene:
         Args:
             nodes_world: ``(V, 3)`` cloth node positions, world frame, OBJ vertex order.
         """
-        e = self._edges[self._handle_edges]
+        return float(np.max(self._stretch(nodes_world, self._handle_edges)))
+
+    def _stretch(self, nodes_world: np.ndarray, which: slice | np.ndarray) -> np.ndarray:
+        """Current over rest length of the edges ``which`` (indices into the edge list)."""
+        e = self._edges[which]
         lengths = np.linalg.norm(nodes_world[e[:, 0]] - nodes_world[e[:, 1]], axis=1)
-        return float(np.max(lengths / self._rest_len[self._handle_edges]))
+        return lengths / self._rest_len[which]
 
     def check(self, nodes_world: np.ndarray, max_stretch: float, bag_box_margin: float) -> None:
         """Raise :class:`SimFailure` if the cloth blew up or the cube left the bag.

@@ -145,6 +145,22 @@ def test_tiny_sim_deploy_reports_truth_and_soi_error(tmp_path):
     assert 0 < s["soi_error_mean"] <= s["soi_error_max"] < 0.2
     assert 0 <= row["davs_centroid_error_deg"] < 15 and row["davs_direction_error_deg"] >= 0
     assert row["length"] <= 200 and isinstance(row["success"], bool)
+    # The events by kind add up to the count, per episode and in the summary.
+    assert sum(row["safety_event_counts"].values()) == row["safety_events"]
+    assert s["safety_event_counts"] == row["safety_event_counts"]
+
+
+def test_event_counts_golden():
+    from davs.real.deploy import event_counts
+
+    assert event_counts(["actor: step 21.3 mm cut to 15.0 mm", "perceiver: step scaled to "
+                         "0.42 (max_step_m 0.07 m)", "actor: step 17.9 mm cut to 15.0 mm",
+                         "actor: target clamped to the rig's box"]) == {
+        "actor: step # mm cut to # mm": 2,
+        "actor: target clamped to the rig's box": 1,
+        "perceiver: step scaled to # (max_step_m # m)": 1,
+    }
+    assert event_counts([]) == {}
 
 
 def test_rim_paint_sits_on_the_rim_and_leaves_the_physics_alone():

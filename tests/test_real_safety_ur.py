@@ -160,17 +160,59 @@ def test_actor_box_and_step_clamps(rig):
     np.testing.assert_allclose(w, rest + [CFG.actor.max_step_m, 0, 0], atol=1e-12)
     cmd = layer.actor_command(a.tcp_pose(), rest + [0.0, 0.0, 10.0], limit_step=False)
     w = (CFG.actor.T_world_base.matrix() @ cmd.pose)[:3, 3]
-    assert "clamped to the workspace box" in cmd.events[0]
+    assert cmd.events == ["actor: target clamped to the rig's box"]
     assert w[2] == pytest.approx(CFG.actor.box_high_world_m[2])
-    # The sim's EE box narrows the config's.
+    # The sim's EE box narrows the config's: the clamp is the sim's, as in training.
     layer.set_sim_box((rest - 0.01, rest + 0.01))
+    assert layer.box_cut_m == {}
     cmd = layer.actor_command(a.tcp_pose(), rest + [0.0, 0.0, 10.0], limit_step=False)
     w = (CFG.actor.T_world_base.matrix() @ cmd.pose)[:3, 3]
     assert w[2] == pytest.approx(rest[2] + 0.01)
+    assert cmd.events == ["actor: target clamped to the sim's EE box"]
     # Speed: moveL runs at the config's speed and acceleration.
     layer.execute(None, cmd)
     mv = [c for c in ac.calls if c[0] == "moveL"][-1][1]
     assert mv[1:] == (CFG.actor.speed_mps, CFG.actor.acceleration_mps2, True)
+
+
+def test_a_rig_box_that_cuts_the_sim_box_is_named_and_its_clamps_told_apart(rig, caplog):
+    _, _, _, a, layer = rig
+    rest = np.asarray(CFG.actor.rest_world_m)
+    hi = np.asarray(CFG.actor.box_high_world_m)
+    # The sim's box reaches 40 mm above the rig's box and 25 mm past its +x side.
+    sim_hi = hi + [0.025, 0.0, 0.04]
+    with caplog.at_level("WARNING", logger="davs.real.safety"):
+        layer.set_sim_box((rest - 0.05, sim_hi))
+        layer.set_sim_box((rest - 0.05, sim_hi))  # the same cut again: one warning
+    assert layer.box_cut_m == pytest.approx({"x high": 0.025, "z high": 0.04})
+    warned = [r.getMessage() for r in caplog.records if "cuts the sim's EE box" in r.getMessage()]
+    assert warned == ["the config's actor box cuts the sim's EE box (x high by 25 mm, z high "
+                      "by 40 mm); the policy's targets beyond it are clamped. Widen "
+                      "actor.box_*_world_m if the rig allows it"]
+    # A target inside the sim's box but above the rig's: the rig's box clamps it.
+    cmd = layer.actor_command(a.tcp_pose(), rest * [1, 1, 0] + [0, 0, hi[2] + 0.02],
+                              limit_step=False)
+    assert cmd.events == ["actor: target clamped to the rig's box"]
+    # A target beyond both boxes in z is the rig's too (the rig's box is the tighter there).
+    cmd = layer.actor_command(a.tcp_pose(), rest + [0.0, 0.0, 10.0], limit_step=False)
+    assert cmd.events == ["actor: target clamped to the rig's box"]
+    # Below the sim's box (which lies inside the rig's there) the clamp is the sim's.
+    cmd = layer.actor_command(a.tcp_pose(), rest - [0.0, 0.0, 0.2], limit_step=False)
+    assert cmd.events == ["actor: target clamped to the sim's EE box"]
+
+
+def test_the_shipped_config_box_holds_the_v3_sim_box():
+    """The example rig's actor box holds CubeBagClean-v3's EE box around its rest pose, so
+    that a v3 policy is never clamped by the example config (it was, by 46 mm in z)."""
+    from davs.envs.config import VERSION_SETTINGS
+
+    v3 = VERSION_SETTINGS[3]
+    rest = np.asarray(CFG.actor.rest_world_m)
+    sim_box = (rest + np.asarray(v3["ee_box_low"]) * CFG.scale_m_per_unit,
+               rest + np.asarray(v3["ee_box_high"]) * CFG.scale_m_per_unit)
+    layer = SafetyLayer(CFG, None, None, sim_box_world_m=sim_box)
+    assert layer.box_cut_m == {}
+    np.testing.assert_allclose(layer.box_high_world_m, sim_box[1])
 
 
 def test_exception_during_a_move_stops_both_arms(rig):

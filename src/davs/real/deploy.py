@@ -24,7 +24,8 @@ the DAVS is built twice, from the perceived SOI and from the true rim, at the sa
 pose; ``davs_centroid_error_deg`` is the angle between their centroids O0 (seen from V0)
 and ``davs_direction_error_deg`` the angle between their ``v0`` directions at the camera
 (steps where either build fails are left out). The scorer reads the truth from the lab;
-the policy's path never sees it.
+the policy's path never sees it. ``safety_event_counts`` counts the safety layer's events by
+kind (:func:`event_counts`), per episode and in the summary.
 """
 
 from __future__ import annotations
@@ -33,7 +34,9 @@ import json
 import logging
 import math
 import os
+import re
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
@@ -44,12 +47,14 @@ import numpy as np
 from davs import __version__
 from davs.real.config import BACKENDS, SOI_SOURCES, RealConfig, load_config
 
-__all__ = ["COVERAGE_UNITS", "deploy", "open_rig", "polyline_distance"]
+__all__ = ["COVERAGE_UNITS", "deploy", "event_counts", "open_rig", "polyline_distance"]
 
 log = logging.getLogger(__name__)
 
 #: a true rim vertex counts as covered when a perceived SOI point is this close (units)
 COVERAGE_UNITS = 0.15
+#: a number inside a safety event's text (replaced by ``#`` to give the event's kind)
+_NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?")
 
 
 def polyline_distance(points: np.ndarray, loop: np.ndarray) -> np.ndarray:
@@ -63,6 +68,13 @@ def polyline_distance(points: np.ndarray, loop: np.ndarray) -> np.ndarray:
                 0.0, 1.0)
     closest = a + t[..., None] * ab
     return np.sqrt(np.min(np.sum((closest - p) ** 2, axis=2), axis=1))
+
+
+def event_counts(events: list[str]) -> dict[str, int]:
+    """How often each kind of safety event occurred: an event's kind is its text with the
+    numbers in it replaced by ``#`` (so that ``"actor: step 21.3 mm cut to 15.0 mm"`` and
+    ``"actor: step 17.9 mm cut to 15.0 mm"`` count as one kind)."""
+    return dict(sorted(Counter(_NUMBER.sub("#", ev) for ev in events).items()))
 
 
 class _Scorer:
@@ -128,8 +140,7 @@ class _Scorer:
                                          if self.direction_deg else None),
             "steps_without_soi": int(sum(k == 0 for k in self.points)),
             "safety_events": len(self.events),
-            "safety_event_kinds": sorted({ev.split(" ", 2)[0] + " " + ev.split(" ", 2)[1]
-                                          for ev in self.events if " " in ev}),
+            "safety_event_counts": event_counts(self.events),
         }
 
 
@@ -320,6 +331,8 @@ def deploy(
         "gt_success_reached_rate": (float(np.mean([r["gt_first_success_step"] is not None
                                                    for r in rows])) if gts else None),
         "safety_events": int(sum(r["safety_events"] for r in rows)),
+        "safety_event_counts": dict(sorted(sum((Counter(r["safety_event_counts"])
+                                                for r in rows), Counter()).items())),
         "soi_error_units": "sim units (the bag is 2 units wide); per episode the mean over "
                            "its steps' SOI points, then the mean over episodes",
     })

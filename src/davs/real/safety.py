@@ -9,7 +9,8 @@ Every command passes :class:`SafetyLayer` before it reaches an arm:
   an IK solution (:meth:`~davs.real.interfaces.Arm.reachable`), is refused (the camera
   stays);
 * **actor**: the target is clamped to the actor's box (the config's, intersected with the
-  sim's EE box) and its step to ``actor.max_step_m``, cut where its path would enter the
+  sim's EE box; a warning says where the config's box cuts the sim's, and each clamp says
+  which box did it) and its step to ``actor.max_step_m``, cut where its path would enter the
   keep-out zone, and refused without an IK solution;
 * **speed**: moves run at most at the arm's ``speed_mps`` / ``acceleration_mps2``;
 * **stops**: before and during every move both arms' safety status bits are read; any
@@ -55,6 +56,8 @@ log = logging.getLogger(__name__)
 #: camera to its target: a quarter of the sim's 2-degree camera step, and some 3 mm at the
 #: shipped 0.6 m radius, well above a UR arm's repeatability
 CAMERA_ARRIVAL_TOL_DEG = 0.25
+#: a cut of the sim's EE box by the config's actor box smaller than this (m) is not reported
+_BOX_CUT_TOL_M = 1e-3
 
 
 class SafetyStop(RuntimeError):
@@ -132,6 +135,7 @@ class SafetyLayer:
         if plim[0] >= plim[1] or ylim[0] >= ylim[1]:
             raise ValueError("the config's camera limits do not overlap the checkpoint's")
         self.pitch_limits_rad, self.yaw_limits_rad = plim, ylim
+        self._warned_cut: dict[str, float] = {}
         self.set_sim_box(sim_box_world_m)
         self.keep_out = (np.asarray(cfg.keep_out_low_world_m),
                          np.asarray(cfg.keep_out_high_world_m))
@@ -144,14 +148,31 @@ class SafetyLayer:
         """The actor's box: the config's, intersected with the sim's EE box ``(low, high)``
         (world frame, metres; it moves with the episode's rest pose)."""
         a = self.cfg.actor
-        lo, hi = np.asarray(a.box_low_world_m), np.asarray(a.box_high_world_m)
+        rig_lo, rig_hi = np.asarray(a.box_low_world_m), np.asarray(a.box_high_world_m)
+        lo, hi = rig_lo, rig_hi
+        #: where the config's box cuts the sim's EE box: ``{"z high": metres, ...}``
+        self.box_cut_m: dict[str, float] = {}
+        self._sim_box = None
         if sim_box_world_m is not None:
-            lo = np.maximum(lo, np.asarray(sim_box_world_m[0]))
-            hi = np.minimum(hi, np.asarray(sim_box_world_m[1]))
+            s_lo, s_hi = (np.asarray(b, dtype=float) for b in sim_box_world_m)
+            self._sim_box = (s_lo, s_hi)
+            lo, hi = np.maximum(rig_lo, s_lo), np.minimum(rig_hi, s_hi)
+            for i, axis in enumerate("xyz"):
+                for side, cut in (("low", rig_lo[i] - s_lo[i]), ("high", s_hi[i] - rig_hi[i])):
+                    if cut > _BOX_CUT_TOL_M:
+                        self.box_cut_m[f"{axis} {side}"] = float(cut)
         if np.any(lo >= hi):
             raise SafetyStop(f"the actor's box and the sim's EE box do not overlap "
                              f"({lo.round(3).tolist()} .. {hi.round(3).tolist()})")
         self.box_low_world_m, self.box_high_world_m = lo, hi
+        if self.box_cut_m and self.box_cut_m != self._warned_cut:
+            # The policy was trained to use the whole sim box: a rig box that cuts it clamps
+            # the policy's targets (an event every step) and may hide the solution.
+            log.warning("the config's actor box cuts the sim's EE box (%s); the policy's "
+                        "targets beyond it are clamped. Widen actor.box_*_world_m if the rig "
+                        "allows it", ", ".join(f"{k} by {v * 1e3:.0f} mm"
+                                               for k, v in self.box_cut_m.items()))
+            self._warned_cut = dict(self.box_cut_m)
 
     # ------------------------------------------------------------------ camera
     def clamp_pitch_yaw(self, pitch_rad: float, yaw_rad: float) -> tuple[float, float,
@@ -239,7 +260,12 @@ class SafetyLayer:
         cur_w = (self.t_world_abase @ current_pose)[:3, 3]
         clipped = np.clip(tgt, self.box_low_world_m, self.box_high_world_m)
         if np.any(np.abs(clipped - tgt) > 1e-12):
-            events.append("actor: target clamped to the workspace box")
+            # Two kinds: the sim clamps its EE to its own box too (as in training); a clamp
+            # by the rig's box alone means the config takes space the policy was given.
+            by_sim = self._sim_box is not None and np.allclose(
+                np.clip(tgt, *self._sim_box), clipped, rtol=0.0, atol=1e-12)
+            events.append("actor: target clamped to the sim's EE box" if by_sim
+                          else "actor: target clamped to the rig's box")
         step = clipped - cur_w
         n = float(np.linalg.norm(step))
         m = self.cfg.actor.max_step_m

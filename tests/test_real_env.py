@@ -211,3 +211,16 @@ def test_the_next_reset_brings_the_camera_back_to_its_fixed_birth_from_the_pole(
         np.testing.assert_allclose(info["camera_pitch_yaw"], birth, atol=math.radians(0.3))
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("env_id,focus", [("CubeBagClean-v3", (-0.6, 0.0, -0.3)),
+                                          ("CubeBagClean-v0", (0.0, 0.0, 0.0))])
+def test_the_rim_is_binned_about_v0_less_the_tasks_focus_offset(env_id, focus):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        lab, env = _env(env_id)
+    try:
+        np.testing.assert_allclose(env.perception.axis_world_units,
+                                   CFG.centre_world_units - np.asarray(focus))
+    finally:
+        env.close()

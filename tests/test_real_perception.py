@@ -156,3 +156,24 @@ def test_perceiver_cube_fraction_and_heat_from_a_synthetic_frame():
     # No blue, no cube.
     frame2 = ring_frame(D435, t, CENTRE, 0.12, 0.01)
     assert per.perceive(frame2, t).cube_pixels == 0
+
+
+def test_the_rim_is_binned_about_the_bags_axis_not_about_an_off_axis_v0():
+    """v3's V0 lies 0.6 units off the bag's axis, outside the mouth. Binned about V0, a full
+    ring filled only a few of the 36 bins, each taking points of both lips; binned about the
+    axis, every bin holds one point on the ring."""
+    from davs.real.config import load_config
+
+    cfg = load_config().replace(scale_m_per_unit=1.0, centre_world_m=tuple(CENTRE))
+    axis = CENTRE + np.array([0.2, 0.0, 0.0])  # the ring's centre, 0.2 m off V0 (radius 0.12)
+    t = camera_pose_world(axis, 0.6, math.radians(-89.0), math.radians(90.0))
+    frame = ring_frame(D435, t, axis, 0.12, 0.01)
+
+    def off_ring(soi):
+        return np.abs(np.hypot(soi[:, 0] - axis[0], soi[:, 1] - axis[1]) - 0.12)
+
+    good = P.Perceiver(cfg, 64, 45.0, (0.1, 2.0), D435, axis_world_units=axis).perceive(frame, t)
+    assert len(good.soi_world) == 36 and off_ring(good.soi_world).max() < 0.01
+    bad = P.Perceiver(cfg, 64, 45.0, (0.1, 2.0), D435).perceive(frame, t)  # about V0
+    assert len(bad.soi_world) == 8  # the ring spans 2 asin(0.12 / 0.2) = 74 deg about V0
+

@@ -142,8 +142,12 @@ class RealCubeBagEnv(gym.Env):
         self.sim_yaw_limits = tuple(math.radians(v) for v in ec.yaw_limits_deg)
         self.safety = SafetyLayer(config, rig.perceiver, rig.actor, self.sim_pitch_limits,
                                   self.sim_yaw_limits, None)
+        # The rim is binned about the bag's axis: V0 less the task's focus offset (the rig's
+        # world frame is the sim's, V0 at the sphere centre).
         self.perception = Perceiver(config, n, ec.fov_deg, ec.depth_range,
-                                    config.camera.intrinsics())
+                                    config.camera.intrinsics(),
+                                    axis_world_units=(config.centre_world_units
+                                                      - np.asarray(ec.focus_offset)))
         self.t_world_pbase = config.perceiver.T_world_base.matrix()
         self.t_world_abase = config.actor.T_world_base.matrix()
         self.t_world_overhead = config.overhead.T_world_camera.matrix()

@@ -9,8 +9,13 @@ The pipeline of one step (:class:`Perceiver`):
    ``T_world_camera`` (:func:`to_world`). The camera is the overhead one or the perceiver's
    own (``soi_source``). The thousands of rim points are reduced to at most ``soi_points``
    SOI points (:func:`soi_from_points`): the median point of each azimuth bin around the
-   vertical line through the sphere centre, in angular order. A partial ring (the
-   perceiver's own view) fills only some bins; the DAVS is built from what is there.
+   bag's vertical axis, in angular order. The axis is the vertical line through the
+   settled bag's bottom centre, V0 less the task's ``focus_offset`` (the rig's world frame
+   is the sim's, with V0 at its origin). It must run through the mouth: about a line
+   outside it (v3's V0 is 0.6 units off the axis) a full ring spans only part of the
+   azimuths, so it fills only some bins (v3's opened rim: 12-14 of 36), each mixing points
+   of the near and the far lip. A partial ring (the perceiver's own view) fills only some
+   bins; the DAVS is built from what is there.
 2. **The policy's image** matches the sim camera: a square, ``fov_deg`` (45 deg) wide,
    ``image_size`` (64) pixels, looking along the D435's optical axis. :class:`FovMap`
    samples the D435 frame at the sim pixels' rays (nearest pixel, as the sim's renderer
@@ -122,7 +127,8 @@ def soi_from_points(points_world: np.ndarray, centre_world: np.ndarray, bins: in
 
     Args:
         points_world: ``(N, 3)`` rim points.
-        centre_world: ``(3,)`` the sphere centre V0 (same frame and unit).
+        centre_world: ``(3,)`` a point on the bag's vertical axis (same frame and unit);
+            the line must run through the mouth (module docstring).
         bins: the number of azimuth bins (the sim's 36 rim vertices).
 
     Returns:
@@ -215,12 +221,20 @@ class Perceiver:
         image_size, fov_deg, depth_range: the sim env's (``CubeBagConfig``).
         perceiver_intrinsics: of the perceiver's camera.
         near, far: the policy view's clip planes (units; the sim camera's).
+        axis_world_units: ``(3,)`` a point on the bag's vertical axis (world frame, units),
+            about which the rim points are binned (module docstring; only its ``x, y``
+            count). None: the sphere centre V0, right for a task whose ``focus_offset``
+            has no ``x, y`` (v0).
     """
 
     def __init__(self, cfg: RealConfig, image_size: int, fov_deg: float,
                  depth_range: tuple[float, float], perceiver_intrinsics: Intrinsics,
-                 near: float = 0.1, far: float = 12.0) -> None:
+                 near: float = 0.1, far: float = 12.0,
+                 axis_world_units: np.ndarray | None = None) -> None:
         self.cfg = cfg
+        self.axis_world_units = (np.asarray(cfg.centre_world_units, dtype=float).copy()
+                                 if axis_world_units is None
+                                 else np.asarray(axis_world_units, dtype=float).reshape(3))
         self.n = int(image_size)
         self.depth_range = (float(depth_range[0]), float(depth_range[1]))
         self.fov_map = FovMap(perceiver_intrinsics, fov_deg, image_size)
@@ -242,7 +256,7 @@ class Perceiver:
         pts = rim_points_world(mask, frame, t_world_camera_m, depth_range_m,
                                cfg.perception.max_rim_points)
         s = cfg.scale_m_per_unit
-        soi = soi_from_points(pts / s, cfg.centre_world_units, cfg.perception.soi_points)
+        soi = soi_from_points(pts / s, self.axis_world_units, cfg.perception.soi_points)
         return soi, count
 
     def perceive(self, frame: RGBDFrame, t_world_camera_m: np.ndarray,

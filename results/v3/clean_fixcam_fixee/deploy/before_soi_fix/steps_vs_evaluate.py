@@ -2,11 +2,13 @@
 SOI) against ``davs evaluate``'s trace on the same scenes: camera pose, EE offset from rest,
 cube fraction and ring fraction every 4 actions, and the safety events.
 
-    python results/v3/clean_fixcam_fixee/deploy/steps_vs_evaluate.py \\
-        > results/v3/clean_fixcam_fixee/deploy/steps_vs_evaluate.txt
+    python results/v3/clean_fixcam_fixee/deploy/before_soi_fix/steps_vs_evaluate.py \\
+        > results/v3/clean_fixcam_fixee/deploy/before_soi_fix/steps_vs_evaluate.txt
 
-The deploy's ring fraction is the perceived one (rim points the SOI perception finds and
-the camera sees); the trace's is the sim's (rim vertices the camera sees).
+The .txt was made before commits 2711964 and c4a1e9d (the example's actor box was v2's, the
+SOI binned about V0); run now, the script shows the loop after them. The deploy's ring
+fraction is the perceived one (rim points the SOI perception finds and the camera sees);
+the trace's is the sim's (rim vertices the camera sees).
 """
 
 import numpy as np

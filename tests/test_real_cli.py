@@ -126,3 +126,22 @@ def test_dry_run_prints_the_commands_for_each_real_arm(capsys, tmp_path):
     res = json.loads(out.read_text())
     assert res["meta"]["dry_run"] is True and res["meta"]["backend"] == "ur"
     assert len(steps) == res["episodes"][0]["length"]
+
+
+def test_a_run_that_never_perceived_the_rim_prints_its_summary_and_exits_0(tmp_path,
+                                                                          monkeypatch, capsys):
+    """HSV thresholds that match nothing leave the SOI error None while the sim's truth is
+    known: the summary line used to format None and crash the CLI after the whole run."""
+    import davs.real.deploy as dep
+
+    summary = {"episodes": 1, "success_rate": 0.0, "mean_length": 200.0,
+               "gt_success_rate": 1.0, "soi_error_mean": None, "soi_error_max": None}
+    meta = {"method": "ppo", "env_id": "CubeBagClean-v3", "backend": "sim", "dry_run": False,
+            "soi_source": "overhead", "halted": None}
+    monkeypatch.setattr(dep, "deploy", lambda *a, **k: {"meta": meta, "summary": summary,
+                                                        "episodes": []})
+    out = tmp_path / "d.json"
+    assert _run(["deploy", "--checkpoint", CK, "--backend", "sim", "--out", str(out)]) == 0
+    assert ("ppo (CubeBagClean-v3) on backend sim, SOI from overhead: success 0.0 % over 1 "
+            "episodes, mean length 200.0; true success 100.0 %, SOI never perceived"
+            in capsys.readouterr().out)

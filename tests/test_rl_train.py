@@ -233,6 +233,49 @@ def test_cli_errors_on_bad_checkpoints(davs_run, tmp_path, capsys):
     assert main(["evaluate", "--episodes", "1"]) == 2
 
 
+def test_a_wrong_pickle_or_an_overflowing_number_is_a_checkpoint_error(davs_run, tmp_path,
+                                                                          capsys, caplog):
+    import pickle
+    import shutil
+
+    from davs.experiments.checkpoint import CheckpointError
+
+    out, _ = davs_run
+    # A whole pickle of another object passes check_files, and used to crash every consumer
+    # with an AttributeError.
+    wrong = tmp_path / "wrong"
+    shutil.copytree(out / "final", wrong)
+    (wrong / "vecnormalize.pkl").write_bytes(pickle.dumps({"obs_rms": None}))
+    assert main(["evaluate", "--checkpoint", str(wrong), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "holds a builtins.dict, not SB3's VecNormalize" in err and len(err.splitlines()) == 1
+    # --init-from refuses it before config.json names it.
+    with pytest.raises(CheckpointError, match="not SB3's VecNormalize"):
+        train(tiny_cfg("davs", steps=64), tmp_path / "init", init_from=wrong)
+    assert not (tmp_path / "init" / "config.json").exists()
+    # JSON's 1e999 reads as inf: int(inf) overflowed out of read_checkpoint.
+    inf = tmp_path / "inf"
+    shutil.copytree(out / "final", inf)
+    meta = json.loads((inf / "meta.json").read_text())
+    meta["num_timesteps"] = 1e999
+    (inf / "meta.json").write_text(json.dumps(meta))
+    assert main(["evaluate", "--checkpoint", str(inf), "--episodes", "1"]) == 2
+    assert "corrupt checkpoint metadata" in capsys.readouterr().err
+    # --resume passes over a newest checkpoint with the wrong pickle to the intact one.
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    newest = run / "checkpoints" / "step_000000999"
+    shutil.copytree(wrong, newest)
+    meta = json.loads((newest / "meta.json").read_text())
+    meta["num_timesteps"], meta["kind"] = 999, "periodic"
+    (newest / "meta.json").write_text(json.dumps(meta))
+    with caplog.at_level("WARNING", logger="davs.experiments.train"):
+        res = train(tiny_cfg("davs", steps=256), run, resume=True)
+    assert res.num_timesteps == 256 and res.session_steps == 64  # from final/'s 192
+    assert any("cannot resume from" in r.getMessage() and "step_000000999" in r.getMessage()
+               for r in caplog.records)
+
+
 def test_cli_evaluate_scripted_policy(tmp_path, capsys):
     out = tmp_path / "oracle.json"
     assert main(["evaluate", "--policy", "oracle", "--episodes", "1", "--seed-start", "0",

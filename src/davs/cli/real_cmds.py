@@ -102,8 +102,12 @@ def _deploy(args: argparse.Namespace) -> int:
                 f"{100 * s['success_rate']:.1f} % over {s['episodes']} episodes, mean length "
                 f"{s['mean_length']:.1f}")
         if s["gt_success_rate"] is not None:
-            line += (f"; true success {100 * s['gt_success_rate']:.1f} %, SOI error mean "
-                     f"{s['soi_error_mean']:.4f} max {s['soi_error_max']:.4f} units")
+            line += f"; true success {100 * s['gt_success_rate']:.1f} %, "
+            # No SOI error when no step perceived the rim (e.g. HSV thresholds that match
+            # nothing): the run itself went well, so this is not an error.
+            line += ("SOI never perceived" if s["soi_error_mean"] is None else
+                     f"SOI error mean {s['soi_error_mean']:.4f} max {s['soi_error_max']:.4f} "
+                     f"units")
         print(line)
     print(f"wrote {args.out}")
     print(json.dumps({k: v for k, v in s.items() if not isinstance(v, str)}))

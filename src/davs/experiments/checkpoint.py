@@ -224,7 +224,8 @@ def read_checkpoint(directory: str | Path) -> CheckpointInfo:
             wall_seconds=float(meta.get("wall_seconds", 0.0)),
             config=cfg,
         )
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, OverflowError) as exc:
+        # OverflowError: a JSON number such as 1e999 reads as inf, and int(inf) overflows.
         raise CheckpointError(f"corrupt checkpoint metadata {meta_path}: {exc}") from exc
     check_files(d)
     return info
@@ -350,14 +351,30 @@ def load_ppo(path: str | Path, env=None):
 
 
 def load_vecnormalize(path: str | Path, venv=None):
-    """Unpickle ``VecNormalize`` statistics (optionally attached to ``venv``)."""
+    """Unpickle ``VecNormalize`` statistics (optionally attached to ``venv``).
+
+    Raises:
+        CheckpointError: the file cannot be unpickled, holds something other than SB3's
+            ``VecNormalize`` (a whole pickle of another object passes :func:`check_files`),
+            or its statistics do not fit ``venv``'s observations.
+    """
     import pickle
+
+    from stable_baselines3.common.vec_env import VecNormalize
 
     try:
         with open(path, "rb") as fh:
             vn = pickle.load(fh)
     except Exception as exc:  # noqa: BLE001
         raise CheckpointError(f"cannot load the normalisation statistics {path}: {exc}") from exc
+    if not isinstance(vn, VecNormalize):
+        raise CheckpointError(f"cannot load the normalisation statistics {path}: it holds a "
+                              f"{type(vn).__module__}.{type(vn).__qualname__}, not SB3's "
+                              f"VecNormalize")
     if venv is not None:
-        vn.set_venv(venv)
+        try:
+            vn.set_venv(venv)
+        except Exception as exc:  # noqa: BLE001 - SB3 raises ValueError/KeyError/AssertionError
+            raise CheckpointError(f"the normalisation statistics {path} do not fit this env's "
+                                  f"observations ({type(exc).__name__}: {exc})") from exc
     return vn

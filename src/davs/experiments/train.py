@@ -326,6 +326,12 @@ def train(
             log.warning("no checkpoint in %s: restarting from its --init-from %s", run_dir,
                         init_from)
             resolve_checkpoint(init_from)  # CheckpointError before any worker starts
+    if init_from is not None and latest is None:
+        # Its statistics unpickled and type-checked before config.json names it: a run
+        # whose saved init_from cannot load could never be resumed either.
+        src = resolve_checkpoint(init_from)
+        if src.vecnormalize_path.exists():
+            load_vecnormalize(src.vecnormalize_path)
     torch.set_num_threads(1)
     set_random_seed(cfg.seed)
     write_run_config(run_dir, cfg, init_from, latest)

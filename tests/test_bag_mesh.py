@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from davs.sim.bag_mesh import (
+    EXTENT_RANGE,
+    BagMesh,
     BagShape,
     find_rim_and_handles,
     generate_bag,
@@ -77,6 +79,43 @@ def test_malformed_objs(tmp_path):
     binary.write_bytes(b"\xff\xfe\x00\x81" * 10)
     with pytest.raises(ValueError, match="unreadable"):
         load_bag_obj(binary)
+
+
+def _scaled_tote(tmp_path, factor: float):
+    m = generate_bag(training_shape())
+    path = tmp_path / f"tote_x{factor:g}.obj"
+    write_obj(BagMesh(m.vertices * factor, m.faces, m.rim, m.left_handle, m.right_handle),
+              path)
+    return path
+
+
+@pytest.mark.parametrize("factor,extent", [(1e10, "2e+10"), (1e6, "2e+06"), (100, "200"),
+                                           (0.001, "0.002")])
+def test_a_tote_far_from_the_scenes_scale_is_refused_at_load(tmp_path, factor, extent):
+    # x1e10 passed every check and then killed the process in PyBullet's loadSoftBody.
+    path = _scaled_tote(tmp_path, factor)
+    with pytest.raises(ValueError) as info:
+        load_bag_obj(path)
+    assert str(info.value) == (f"bag mesh {str(path)!r}: extent {extent} units (the largest "
+                               f"side of its bounding box) is outside [0.2, 20]; the totes "
+                               f"are about 2 units wide: scale it")
+
+
+def test_the_scale_range_keeps_the_totes_that_work(tmp_path):
+    # scaled copies of the 2-unit training tote reset and step from 0.8 to 12 units (v3)
+    assert EXTENT_RANGE == (0.2, 20.0)
+    for factor in (0.4, 1.0, 6.0):
+        m = load_bag_obj(_scaled_tote(tmp_path, factor))
+        assert np.max(np.ptp(m.vertices, axis=0)) == pytest.approx(2.0 * factor)
+
+
+def test_a_huge_tote_fails_at_make_before_any_scene(tmp_path):
+    import gymnasium as gym
+
+    import davs  # noqa: F401 - registers the envs
+
+    with pytest.raises(ValueError, match=r"extent 2e\+10 units .* outside \[0.2, 20\]"):
+        gym.make("CubeBagClean-v3", bag_mesh=str(_scaled_tote(tmp_path, 1e10)))
 
 
 def test_too_many_nodes(tmp_path):

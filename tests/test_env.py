@@ -183,9 +183,49 @@ def test_bad_actions_raise_and_lose_nothing():
             env.step(np.array(bad))
     with pytest.raises(ValueError, match="shape"):
         env.step(np.zeros(4))
+    for bad in ({"a": 1}, {1, 2, 3, 4, 5}, [10**400, 0, 0, 0, 0], ["1", "0", "0", "0", "0"],
+                np.array([0.5j, 0, 0, 1 + 1j, 0])):
+        with pytest.raises(ValueError, match=r"action must be 5 real numbers \(ints or floats"):
+            env.step(bad)
     # the episode goes on after a rejected action; out-of-range values are clipped
     obs, r, term, trunc, info = env.step(np.array([5.0, -5.0, 0, 0, 0]))
     assert info["t"] == 1 and np.all(np.isfinite(obs["ee"]))
+
+
+@pytest.mark.parametrize("action,got", [
+    ({"a": 1}, "got dict"),  # was TypeError
+    ({1, 2, 3, 4, 5}, "got set"),  # was TypeError
+    ([10**400, 0, 0, 0, 0], "got Python objects (e.g. ints too large for a float64)"),
+    (np.array([0.5j, 0, 0, 1 + 1j, 0]), "got complex numbers"),  # the imaginary part dropped
+    (["1", "0", "0", "0", "0"], "got strings"),  # parsed as numbers
+    (np.zeros(5, dtype=object), "got Python objects"),
+    ([True, False, True, False, True], "got booleans"),
+    ([[1, 2], [3]], "got list: setting an array element with a sequence"),
+    (None, "got NoneType"),
+])
+def test_check_action_refuses_what_is_not_real_numbers(action, got):
+    from davs.envs.action import check_action
+
+    with pytest.raises(ValueError) as info:
+        check_action(action, 5)
+    msg = str(info.value)
+    assert msg.startswith("action must be 5 real numbers (ints or floats), ") and got in msg
+    assert "\n" not in msg
+
+
+def test_check_action_keeps_its_checks_and_its_numbers():
+    from davs.envs.action import check_action
+
+    with pytest.raises(ValueError, match=r"action must have shape \(5,\), got \(4,\)"):
+        check_action(np.zeros(4), 5)
+    with pytest.raises(ValueError, match="action must be finite"):
+        check_action(np.array([np.inf, 0, 0, 0, 0], dtype=np.float16), 5)
+    a = np.array([0.1, 2, -3, 0, 0], dtype=np.float32)
+    out = check_action(a, 5)
+    assert out.dtype == np.float64 and out.tolist() == [float(np.float32(0.1)), 1, -1, 0, 0]
+    assert check_action(np.arange(5, dtype=np.uint8), 5).tolist() == [0, 1, 1, 1, 1]
+    out[0] = 9
+    assert a[0] == np.float32(0.1)  # a copy
 
 
 def test_invalid_kwargs_list_allowed_values():
@@ -195,6 +235,52 @@ def test_invalid_kwargs_list_allowed_values():
         gym.make("CubeBagClean-v3", image_size=16)
     with pytest.raises(ValueError, match="unknown options"):
         gym.make("CubeBagClean-v3", colour="red")
+
+
+@pytest.mark.parametrize("kw,needle", [
+    # reset hung in the renderer
+    ({"fov_deg": 1e-7}, "fov_deg must be a number in [1, 170) deg, got 1e-07"),
+    ({"fov_deg": 0.5}, "fov_deg must be a number in [1, 170) deg"),
+    ({"fov_deg": 170}, "fov_deg must be a number in [1, 170) deg"),
+    # reset raised from the view matrix (look_at, OverflowError)
+    ({"sphere_radius": 1e300}, "sphere_radius must be a number in (0.1, 12) units (the "
+                               "camera's distance from the focus V0"),
+    ({"sphere_radius": 1e-300}, "sphere_radius must be a number in (0.1, 12) units"),
+    ({"sphere_radius": 12.0}, "sphere_radius must be a number in (0.1, 12) units"),
+    ({"sphere_radius": 10**400}, "sphere_radius must be a number in (0.1, 12)"),
+    # reset failed three full scene builds
+    ({"max_stretch": 1e-9}, "max_stretch must be a number > 1 (edge length over rest length"),
+    ({"max_stretch": 1.0}, "max_stretch must be a number > 1"),
+    # TypeError, or a string read character by character
+    ({"camera_fixed_deg": 5}, "camera_fixed_deg must be a pair of finite numbers (pitch, yaw) "
+                              "in deg, got 5"),
+    ({"camera_fixed_deg": "ab"}, "camera_fixed_deg must be a pair of finite numbers"),
+    ({"pitch_limits_deg": "12"}, "pitch_limits_deg must be a pair of finite numbers (low, "
+                                 "high), got '12'"),
+    ({"yaw_limits_deg": {45: 0, 135: 1}}, "yaw_limits_deg must be a pair of finite numbers"),
+    ({"ee_box_low": 0.5}, "ee_box_low must be 3 finite numbers, got 0.5"),
+    ({"focus_offset": [0, True, 0]}, "focus_offset must be 3 finite numbers"),
+    # a bool taken as a number
+    ({"max_steps": True}, "max_steps must be an int in [1, 2**53], got True"),
+    ({"max_steps": 10**400}, "max_steps must be an int in [1, 2**53]"),
+    ({"shaping_rigid": True}, "shaping_rigid must be a non-negative finite number, got True"),
+    ({"max_step_seconds": True}, "max_step_seconds must be a positive finite number, got True"),
+    ({"ee_max_speed": 10**400}, "ee_max_speed must be a positive finite number"),
+])
+def test_out_of_range_or_mistyped_kwargs_fail_at_make(kw, needle):
+    """One ValueError line at gym.make, naming the key and its range, before any scene."""
+    with pytest.raises(ValueError) as info:
+        gym.make("CubeBagClean-v3", **kw)
+    assert needle in str(info.value) and "\n" not in str(info.value)
+
+
+def test_the_bounds_keep_what_worked():
+    from davs.envs.config import CubeBagConfig
+
+    cfg = CubeBagConfig(fov_deg=1, sphere_radius=11.9, max_stretch=1.0001,
+                        camera_fixed_deg=[-35, 60], max_steps=2**53)
+    assert cfg.camera_fixed_deg == (-35.0, 60.0) and cfg.sphere_radius == 11.9
+    assert CubeBagConfig(fov_deg=169.9, sphere_radius=0.11).fov_deg == 169.9
 
 
 def test_blowup_guard_ends_episode_cleanly():

@@ -146,12 +146,77 @@ def _set(d: dict, path: str, value) -> dict:
     ("cell.0.name", "a/b", "name must be a folder name"),
     ("cell.0.methods", [], "methods must be a non-empty list"),
     ("cell.0.methods.1", {"method": "ppo"}, "two runs write to c/ppo_seed0"),
+    # values the configs read wrongly or that failed only inside every trial
+    ("defaults.ppo", {"net_arch": "64"}, "net_arch must be a list of ints in [1, 65_536] "
+                                         "(the hidden layers' widths), got '64'"),
+    ("defaults.ppo", {"net_arch": [float("inf")]}, "net_arch must be a list of ints"),
+    ("defaults.ppo", {"net_arch": [10**40]}, "net_arch must be a list of ints"),
+    ("defaults.ppo", {"norm_obs": "yes"}, "norm_obs must be true or false, got 'yes'"),
+    ("defaults.ppo", {"norm_reward": 1}, "norm_reward must be true or false, got 1"),
+    ("defaults.ppo", {"log_std_init": float("nan")}, "log_std_init must be a number in "
+                                                     "[-40, 40]"),
+    ("defaults.ppo", {"learning_rate": True}, "learning_rate must be a positive finite "
+                                              "number, got True"),
+    ("cell.0.methods.1.omega", "0.5", "method 'davs': omega must be a number in [0, 1], "
+                                      "got '0.5'"),
+    ("defaults.env_options", {"bag_mesh": "/nonexistent/tote.obj"},
+     "cell 'c', method 'ppo': env_options bag_mesh '/nonexistent/tote.obj' does not exist"),
+    ("evaluations.seen.bag_mesh", "/nonexistent/tote.obj",
+     "[evaluations.seen] bag_mesh '/nonexistent/tote.obj' does not exist"),
+    ("evaluations.seen.bag_mesh", "", "[evaluations.seen] bag_mesh must be a path"),
+    ("defaults.env_options", {"fov_deg": 1e-7}, "fov_deg must be a number in [1, 170) deg"),
+    ("defaults.env_options", {"max_steps": True}, "max_steps must be an int in [1, 2**53]"),
 ])
 def test_bad_plans_are_one_line_errors(path, value, needle):
     with pytest.raises(PlanError) as info:
         parse_plan(_set(base_plan(), path, value), "p.toml")
     msg = str(info.value)
     assert needle in msg and msg.startswith("plan p.toml: ") and "\n" not in msg
+
+
+def test_a_run_setting_table_that_is_not_a_table_is_one_line():
+    # An earlier table's ppo that is not a table left nothing to merge a later one into.
+    for path, value, later, needle in (
+        ("defaults.ppo", 5, ("cell", 0, "ppo", {"n_steps": 64}),
+         "[defaults]: ppo must be a table, got int 5"),
+        ("cell.0.env_options", "x", ("method", 1, "env_options", {"image_size": 36}),
+         "cell 'c': env_options must be a table, got str 'x'"),
+        ("cell.0.methods.1.ppo", [64], None, "method 'davs_w0.5': ppo must be a table, got list"),
+    ):
+        d = _set(base_plan(), path, value)
+        if later is not None:
+            kind, i, key, table = later
+            node = d["cell"][i] if kind == "cell" else d["cell"][0]["methods"][i]
+            node[key] = table
+        with pytest.raises(PlanError) as info:
+            parse_plan(d, "p.toml")
+        msg = str(info.value)
+        assert needle in msg and msg.startswith("plan p.toml: ") and "\n" not in msg
+
+
+def test_an_existing_bag_mesh_passes_the_plan_check(tmp_path):
+    mesh = tmp_path / "tote.obj"
+    mesh.write_text("v 0 0 0\n")  # only its existence is checked here; the env loads it
+    d = _set(base_plan(), "defaults.env_options", {"image_size": 36, "bag_mesh": str(mesh)})
+    d["evaluations"]["seen"]["bag_mesh"] = str(mesh)
+    plan = parse_plan(d)
+    assert {r.config.env.bag_mesh for r in plan.runs} == {str(mesh)}
+    assert dict(plan.runs[0].evaluations[0].overrides) == {"bag_mesh": str(mesh)}
+    with pytest.raises(PlanError, match=f"bag_mesh '{tmp_path}' is a folder, not a mesh file"):
+        parse_plan(_set(base_plan(), "evaluations.seen.bag_mesh", str(tmp_path)))
+
+
+def test_any_error_building_a_config_is_one_plan_error_line(monkeypatch):
+    from davs.experiments import plan as plan_module
+
+    def overflow(d):
+        raise OverflowError("cannot convert float infinity to integer")
+
+    monkeypatch.setattr(plan_module.PPOConfig, "from_dict", overflow)
+    with pytest.raises(PlanError) as info:
+        parse_plan(base_plan(), "p.toml")
+    assert str(info.value) == ("plan p.toml: cell 'c', method 'ppo': cannot convert float "
+                               "infinity to integer")
 
 
 def test_a_step_budget_is_bounded_at_a_billion(tmp_path):

@@ -217,3 +217,37 @@ def test_config_validation():
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ValueError, match="unknown"):
         TrainConfig.from_dict({**cfg.to_dict(), "bogus": 1})
+
+
+@pytest.mark.parametrize("bad,needle", [
+    # a string iterated as the layers: "64" was net_arch (6, 4)
+    ({"net_arch": "64"}, "net_arch must be a list of ints in [1, 65_536] (the hidden layers' "
+                         "widths), got '64'"),
+    ({"net_arch": [float("inf")]}, "net_arch must be a list of ints"),  # was OverflowError
+    ({"net_arch": [10**40]}, "net_arch must be a list of ints"),
+    ({"net_arch": [64.5]}, "net_arch must be a list of ints"),  # was silently 64
+    ({"net_arch": [True]}, "net_arch must be a list of ints"),
+    ({"features_dim": 10**12}, "features_dim must be an int in [1, 65_536]"),
+    ({"norm_obs": "yes"}, "norm_obs must be true or false, got 'yes'"),
+    ({"norm_reward": 0}, "norm_reward must be true or false, got 0"),
+    ({"log_std_init": float("nan")}, "log_std_init must be a number in [-40, 40]"),
+    ({"log_std_init": 1e300}, "log_std_init must be a number in [-40, 40]"),
+    ({"log_std_init": True}, "log_std_init must be a number"),
+    ({"learning_rate": True}, "learning_rate must be a positive finite number, got True"),
+    ({"learning_rate": 10**400}, "learning_rate must be a positive finite number"),
+    ({"gamma": True}, "gamma must be in (0, 1], got True"),
+    ({"ent_coef": float("nan")}, "ent_coef must be a non-negative finite number"),
+])
+def test_ppo_config_refuses_mistyped_values_naming_the_field(bad, needle):
+    with pytest.raises(ValueError) as info:
+        PPOConfig(**bad)
+    assert needle in str(info.value) and "\n" not in str(info.value)
+
+
+def test_ppo_config_keeps_what_it_accepted():
+    assert PPOConfig(net_arch=[32, 16]).net_arch == (32, 16)
+    assert PPOConfig(net_arch=[]).net_arch == ()  # linear heads
+    assert PPOConfig(log_std_init=-1).log_std_init == -1
+    assert PPOConfig.from_dict(PPOConfig().to_dict()) == PPOConfig()
+    with pytest.raises(ValueError, match="checkpoint_minutes must be positive, got True"):
+        TrainConfig(checkpoint_minutes=True)

@@ -174,7 +174,9 @@ def _report(args: argparse.Namespace) -> int:
     try:
         res = build_report(args.runs, args.out, smooth=args.smooth,
                            finished_only=args.finished_only)
-    except ValueError as exc:
+    except (ValueError, OSError) as exc:
+        # ValueError: a malformed input file, named in the message; OSError: one that cannot
+        # be read, or --out that cannot be written (the old report is then left whole).
         return fail(args, str(exc))
     for kind, path in res.items():
         print(f"wrote {kind}: {path}")

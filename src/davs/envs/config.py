@@ -10,11 +10,15 @@ import dataclasses
 import hashlib
 import json
 import math
+import numbers
 import os
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["ALLOWED", "CubeBagConfig", "OPTION_DEFAULTS", "VERSION_DEFAULTS", "VERSION_SETTINGS"]
+from davs.envs.camera import SphereCamera
+
+__all__ = ["ALLOWED", "CubeBagConfig", "OPTION_DEFAULTS", "VERSION_DEFAULTS", "VERSION_SETTINGS",
+           "finite_number"]
 
 #: allowed values of the string options
 ALLOWED: dict[str, tuple[str, ...]] = {
@@ -27,14 +31,89 @@ ALLOWED: dict[str, tuple[str, ...]] = {
 }
 
 
-def _pair(name: str, v: Any) -> tuple[float, float]:
+#: smallest vertical field of view (deg). PyBullet's TinyRenderer does not return (over 90 s)
+#: at 1e-6 deg with 64 px images and at 3e-6 deg with 512 px, while 3e-6 and 1e-5 still
+#: render in 3 ms and 150 ms (measured; the threshold grows with the image size, as screen
+#: coordinates growing as size / tan(fov / 2) until they overflow would). 1 deg keeps five
+#: orders of magnitude from that, admits any real lens (the narrowest telephoto lenses see
+#: 1-2 deg), and already shows only 0.05 units at r = 3, a fifth of the cube's side.
+MIN_FOV_DEG = 1.0
+#: the largest field of view (deg; the existing bound): at 180 the projection's
+#: 1 / tan(fov / 2) is zero
+MAX_FOV_DEG = 170.0
+
+
+def finite_number(v: Any) -> bool:
+    """Whether ``v`` is an int or a float, not a bool, with a finite float value.
+
+    The one test of a numeric setting (these configs, :mod:`davs.experiments.config` and
+    the plans): a bool is an int to Python but never a meant number (``max_steps=True``
+    would be 1-step episodes), and an int beyond float64's range would make
+    ``math.isfinite`` raise ``OverflowError``. numpy scalars other than ``np.float64`` are
+    not ints or floats: they would not survive the JSON of ``to_dict``.
+    """
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return False
     try:
-        a, b = (float(x) for x in v)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a pair of numbers (low, high), got {v!r}") from exc
-    if not (math.isfinite(a) and math.isfinite(b) and a < b):
+        return math.isfinite(v)
+    except OverflowError:  # an int too large for a float
+        return False
+
+
+def _numbers(name: str, v: Any, n: int, what: str) -> tuple[float, ...]:
+    """``v`` as ``n`` finite floats, or a ``ValueError`` naming ``name`` and ``what`` it must be.
+
+    A string iterates as its characters (``"12"`` would read as ``(1.0, 2.0)``) and a dict
+    or a set has no order of its own, so neither is a sequence of numbers here; nor is a
+    bool or a string element.
+    """
+    items = None
+    if not isinstance(v, str | bytes | dict | set | frozenset):
+        try:
+            items = list(v)
+        except TypeError:  # a scalar
+            items = None
+    out = []
+    for x in items if items is not None and len(items) == n else ():
+        if isinstance(x, bool) or not isinstance(x, numbers.Real):
+            break
+        try:
+            f = float(x)
+        except (OverflowError, TypeError, ValueError):
+            break
+        if not math.isfinite(f):
+            break
+        out.append(f)
+    if len(out) != n:
+        raise ValueError(f"{name} must be {what}, got {v!r}")
+    return tuple(out)
+
+
+def _pair(name: str, v: Any) -> tuple[float, float]:
+    a, b = _numbers(name, v, 2, "a pair of finite numbers (low, high)")
+    if not a < b:
         raise ValueError(f"{name} must be finite with low < high, got {v!r}")
     return a, b
+
+
+def _number(name: str, v: Any, low: float, high: float = math.inf, *, open_low: bool = False,
+            open_high: bool = False, unit: str = "", why: str = "") -> None:
+    """Refuse ``v`` unless it is a finite number (:func:`finite_number`) within the range.
+
+    Raises:
+        ValueError: one line naming the key and the range, e.g. ``fov_deg must be a number
+            in [1, 170) deg, got 1e-07``.
+    """
+    ok = finite_number(v) and (low < v if open_low else low <= v) and (
+        v < high if open_high else v <= high)
+    if not ok:
+        if math.isinf(high):
+            rng = f"{'>' if open_low else '>='} {low:g}"
+        else:
+            rng = f"in {'(' if open_low else '['}{low:g}, {high:g}{')' if open_high else ']'}"
+        rng += f" {unit}" if unit else ""
+        rng += f" ({why})" if why else ""
+        raise ValueError(f"{name} must be a number {rng}, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -87,8 +166,9 @@ class CubeBagConfig:
         bag_mesh: path to an OBJ tote used instead of the generated one.
         image_size: side of the square depth/heatmap images (>= 36 for the Nature CNN).
         max_steps: ``T_max``; reaching it truncates the episode.
-        sphere_radius: camera sphere radius r.
-        fov_deg: vertical field of view.
+        sphere_radius: camera sphere radius r, between the camera's clip planes: in
+            (0.1, 12) units.
+        fov_deg: vertical field of view, in [1, 170) deg (:data:`MIN_FOV_DEG`).
         pitch_limits_deg, yaw_limits_deg: camera limits (the paper's robot: [-89, -30] and
             [45, 135]).
         camera_fixed_deg: fixed birth ``(pitch, yaw)``.
@@ -104,7 +184,9 @@ class CubeBagConfig:
         shaping_rigid, shaping_ring: size of the two potential-based terms at the success
             thresholds (their sums over an episode telescope to about these values).
         final_scale: ``lambda_f = final_scale * (T_max - t)``.
-        max_stretch: cloth edge stretch above which the step counts as a blow-up.
+        max_stretch: cloth edge stretch (length over rest length) above which the step
+            counts as a blow-up; above 1. Below the cloth's stretch at rest (1.16-1.59 in
+            the released tasks) every reset fails.
         max_step_seconds: CPU time (of this process) of one action's physics above which it
             counts as runaway; CPU rather than wall time, so that the verdict does not depend
             on what else the machine runs.
@@ -163,13 +245,11 @@ class CubeBagConfig:
             v = getattr(self, key)
             if v not in allowed:
                 raise ValueError(f"{key}={v!r} is not allowed; choose one of {list(allowed)}")
-        ts, sub, sp = self.physics_time_step, self.physics_substeps, self.cloth_spacing
-        if not (isinstance(ts, int | float) and math.isfinite(ts) and 1e-4 <= ts <= 0.01):
-            raise ValueError(f"physics_time_step must be a number in [1e-4, 0.01] s, got {ts!r}")
+        _number("physics_time_step", self.physics_time_step, 1e-4, 0.01, unit="s")
+        sub = self.physics_substeps
         if isinstance(sub, bool) or not isinstance(sub, int) or not 1 <= sub <= 64:
             raise ValueError(f"physics_substeps must be an int in [1, 64], got {sub!r}")
-        if not (isinstance(sp, int | float) and math.isfinite(sp) and 0.08 <= sp <= 0.25):
-            raise ValueError(f"cloth_spacing must be a number in [0.08, 0.25] units, got {sp!r}")
+        _number("cloth_spacing", self.cloth_spacing, 0.08, 0.25, unit="units")
         if self.task_version not in VERSION_DEFAULTS or isinstance(self.task_version, bool):
             raise ValueError(
                 f"task_version={self.task_version!r}; choose one of {sorted(VERSION_DEFAULTS)}"
@@ -178,8 +258,7 @@ class CubeBagConfig:
             raise ValueError(f"ee_hold_position must be True or False, got "
                              f"{self.ee_hold_position!r}")
         fl = self.flap_length
-        if not (isinstance(fl, int | float) and math.isfinite(fl) and 0 <= fl <= 2.0):
-            raise ValueError(f"flap_length must be a number in [0, 2] units, got {fl!r}")
+        _number("flap_length", fl, 0.0, 2.0, unit="units")
         if self.tote == "lid" and fl != 0:
             raise ValueError(f"flap_length must be 0 with tote='lid' (a tote has a flap or a "
                              f"lid), got {fl!r}")
@@ -190,10 +269,14 @@ class CubeBagConfig:
                 raise ValueError(f"bag_mesh must be a path (str or os.PathLike), got "
                                  f"{self.bag_mesh!r}")
             object.__setattr__(self, "bag_mesh", os.fspath(self.bag_mesh))
-        if not isinstance(self.image_size, int) or not (36 <= self.image_size <= 512):
-            raise ValueError(f"image_size must be an int in [36, 512], got {self.image_size!r}")
-        if not isinstance(self.max_steps, int) or self.max_steps < 1:
-            raise ValueError(f"max_steps must be a positive int, got {self.max_steps!r}")
+        # Not a bool: max_steps=True would be 1-step episodes. max_steps at most 2**53: the
+        # reward's lambda_f = final_scale * (T_max - t) is a float, exact up to 2**53 (and an
+        # int beyond 1.8e308 would raise OverflowError at the first success).
+        for name, low, high, shown in (("image_size", 36, 512, "512"),
+                                       ("max_steps", 1, 2**53, "2**53")):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not low <= v <= high:
+                raise ValueError(f"{name} must be an int in [{low}, {shown}], got {v!r}")
         pairs = ("pitch_limits_deg", "yaw_limits_deg", "depth_range", "new_elastic_range",
                  "new_damping_range")
         for name in pairs:
@@ -210,8 +293,9 @@ class CubeBagConfig:
             raise ValueError(
                 f"pitch_limits_deg must lie in [-89.999, -1] (above the focus), got {(lo, hi)}"
             )
-        cam = tuple(float(x) for x in self.camera_fixed_deg)
-        if len(cam) != 2 or not (lo <= cam[0] <= hi) or not (
+        cam = _numbers("camera_fixed_deg", self.camera_fixed_deg, 2,
+                       "a pair of finite numbers (pitch, yaw) in deg")
+        if not (lo <= cam[0] <= hi) or not (
             self.yaw_limits_deg[0] <= cam[1] <= self.yaw_limits_deg[1]
         ):
             raise ValueError(
@@ -221,13 +305,8 @@ class CubeBagConfig:
         object.__setattr__(self, "camera_fixed_deg", cam)
         for name in ("ee_box_low", "ee_box_high", "ee_fixed_offset", "ee_random_low",
                      "ee_random_high", "focus_offset", "obstacle_offset"):
-            try:
-                v = tuple(float(x) for x in getattr(self, name))
-            except (TypeError, ValueError):
-                v = ()
-            if len(v) != 3 or not all(math.isfinite(x) for x in v):
-                raise ValueError(f"{name} must be 3 finite numbers, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, v)
+            object.__setattr__(self, name, _numbers(name, getattr(self, name), 3,
+                                                    "3 finite numbers"))
         ox, oy, oz = self.obstacle_offset
         if not (max(abs(ox), abs(oy)) <= 2.0 and 0.0 < oz <= 3.0):
             raise ValueError("obstacle_offset must be (x, y, z) with |x|, |y| <= 2 and "
@@ -247,20 +326,31 @@ class CubeBagConfig:
                     f"{name} {v} must lie inside the EE box {self.ee_box_low} .. "
                     f"{self.ee_box_high}"
                 )
-        positive = ("sphere_radius", "fov_deg", "camera_max_step_deg", "ee_max_speed",
-                    "success_cube_fraction", "success_ring_fraction", "final_scale",
-                    "max_stretch", "max_step_seconds")
+        positive = ("camera_max_step_deg", "ee_max_speed", "success_cube_fraction",
+                    "success_ring_fraction", "final_scale", "max_step_seconds")
         for name in positive:
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            if not (finite_number(v) and v > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {v!r}")
         if self.success_cube_fraction >= 1 or self.success_ring_fraction > 1:
             raise ValueError("success fractions must be below 1")
-        if self.fov_deg >= 170:
-            raise ValueError("fov_deg must be below 170")
+        _number("fov_deg", self.fov_deg, MIN_FOV_DEG, MAX_FOV_DEG, open_high=True, unit="deg")
+        # The camera looks at V0 from this distance; outside the clip planes it renders none
+        # of what it looks at (and at 1e300 or 1e-300 the view matrix breaks down).
+        _number("sphere_radius", self.sphere_radius, SphereCamera.near, SphereCamera.far,
+                open_low=True, open_high=True, unit="units",
+                why="the camera's distance from the focus V0, which must lie between its "
+                    "near and far clip planes")
+        # An edge's length over its rest length: a hanging cloth stretches its edges under
+        # its own weight, so a bound <= 1 fails every reset. No bound above 1 would do: the
+        # stretch at rest depends on the cloth (1.16 in v3 to 1.59 in v1 with new dynamics;
+        # 1.06 at stiffness 400, 1.015 at 1000 with a 0.5 ms time step).
+        _number("max_stretch", self.max_stretch, 1.0, open_low=True,
+                why="edge length over rest length; a hanging cloth is stretched beyond 1 "
+                    "already at rest")
         for name in ("shaping_rigid", "shaping_ring"):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+            if not (finite_number(v) and v >= 0):
                 raise ValueError(f"{name} must be a non-negative finite number, got {v!r}")
 
     # ------------------------------------------------------------------ (de)serialisation

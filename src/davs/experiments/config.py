@@ -10,13 +10,12 @@ the package version. ``TrainConfig.from_dict(json.load(f))`` rebuilds what
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
 from davs import __version__
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS, env_spec
-from davs.envs.config import CubeBagConfig
+from davs.envs.config import CubeBagConfig, finite_number
 from davs.methods.rules import METHODS, check_method, check_omega
 
 __all__ = [
@@ -31,6 +30,21 @@ __all__ = [
 
 #: scripted policies of :mod:`davs.methods.scripted`, evaluated through the same command
 SCRIPTED_POLICIES: tuple[str, ...] = ("oracle", "random")
+
+#: the widest layer a config may ask for (``net_arch``, ``features_dim``): two hidden layers
+#: of 65_536 units are 4.3e9 weights (17 GB of float32) per head, beyond any machine that
+#: trains these 64 px policies, so a wider one is a typo (an exponent), not a network
+MAX_LAYER_WIDTH = 65_536
+#: the largest ``|log_std_init|``: the Gaussian policy's float32 variance exp(2 x) is a
+#: normal float32 (1.2e-38 .. 3.4e38) only for |x| < 43.6. Measured with SB3's PPO on a small
+#: task: 45, 60 and 90 and -45, -60 and -110 raise in the first updates. Values inside can
+#: still make training diverge (-25 and -40 did there, -30 and 38 did not): that is a poor
+#: hyperparameter, which depends on the data, not an input that cannot work.
+MAX_ABS_LOG_STD = 40.0
+
+
+def _layer_width(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_LAYER_WIDTH
 
 
 def method_label(method: str, omega: float | None) -> str:
@@ -62,9 +76,12 @@ class PPOConfig:
         ent_coef: entropy bonus.
         vf_coef: value-loss weight.
         max_grad_norm: gradient clipping.
-        features_dim: output size of the Nature CNN on the image (Mnih et al. 2015).
-        net_arch: hidden layers of the policy and value heads after the features.
-        log_std_init: initial log standard deviation of the Gaussian policy.
+        features_dim: output size of the Nature CNN on the image (Mnih et al. 2015), at most
+            :data:`MAX_LAYER_WIDTH`.
+        net_arch: widths of the hidden layers of the policy and value heads after the
+            features (a list or tuple of ints in [1, :data:`MAX_LAYER_WIDTH`]).
+        log_std_init: initial log standard deviation of the Gaussian policy, in
+            [-:data:`MAX_ABS_LOG_STD`, :data:`MAX_ABS_LOG_STD`].
         norm_obs: normalise the vector observation keys with ``VecNormalize`` (never the
             image: the CNN divides the uint8 image by 255 itself).
         norm_reward: normalise rewards by the running std of the discounted return (rewards
@@ -91,26 +108,40 @@ class PPOConfig:
     clip_reward: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in ("n_steps", "batch_size", "n_epochs", "features_dim"):
+        for name in ("n_steps", "batch_size", "n_epochs"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{name} must be a positive int, got {v!r}")
-        arch = tuple(int(x) for x in self.net_arch)
-        if any(x < 1 for x in arch):
-            raise ValueError(f"net_arch must hold positive ints, got {self.net_arch!r}")
-        object.__setattr__(self, "net_arch", arch)
+        if not _layer_width(self.features_dim):
+            raise ValueError(f"features_dim must be an int in [1, {MAX_LAYER_WIDTH:_}], got "
+                             f"{self.features_dim!r}")
+        arch = self.net_arch
+        # A list or tuple only: a string such as "64" would iterate as the layers (6, 4).
+        if not isinstance(arch, list | tuple) or not all(_layer_width(x) for x in arch):
+            raise ValueError(f"net_arch must be a list of ints in [1, {MAX_LAYER_WIDTH:_}] (the "
+                             f"hidden layers' widths), got {arch!r}")
+        object.__setattr__(self, "net_arch", tuple(arch))
         for name in ("learning_rate", "clip_range", "max_grad_norm", "clip_obs", "clip_reward"):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            if not (finite_number(v) and v > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {v!r}")
         for name in ("gamma", "gae_lambda"):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and 0.0 < v <= 1.0):
+            if not (finite_number(v) and 0.0 < v <= 1.0):
                 raise ValueError(f"{name} must be in (0, 1], got {v!r}")
         for name in ("ent_coef", "vf_coef"):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+            if not (finite_number(v) and v >= 0):
                 raise ValueError(f"{name} must be a non-negative finite number, got {v!r}")
+        v = self.log_std_init
+        if not (finite_number(v) and abs(v) <= MAX_ABS_LOG_STD):
+            raise ValueError(f"log_std_init must be a number in [-{MAX_ABS_LOG_STD:g}, "
+                             f"{MAX_ABS_LOG_STD:g}] (the policy's float32 variance exp(2 x) "
+                             f"must stay a finite, non-zero number), got {v!r}")
+        for name in ("norm_obs", "norm_reward"):
+            v = getattr(self, name)
+            if not isinstance(v, bool):
+                raise ValueError(f"{name} must be true or false, got {v!r}")
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -186,7 +217,7 @@ class TrainConfig:
         if self.total_steps < 1 or self.n_envs < 1 or self.keep_checkpoints < 1:
             raise ValueError("total_steps, n_envs and keep_checkpoints must be >= 1")
         m = self.checkpoint_minutes
-        if not (isinstance(m, int | float) and math.isfinite(m) and m > 0):
+        if not (finite_number(m) and m > 0):
             raise ValueError(f"checkpoint_minutes must be positive, got {m!r}")
 
     @property

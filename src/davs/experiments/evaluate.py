@@ -360,8 +360,44 @@ def evaluate(
             arrays, delta=ladder_delta(cfg.shaping_rigid, cfg.shaping_ring))
         meta["trace"] = str(trace)
     if out is not None:
-        p = Path(out)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        with open(p, "w") as fh:
-            json.dump(result, fh, indent=1)
+        _write_result(out, result)
     return result
+
+
+def _episodes_in(p: Path) -> int | None:
+    """Episodes of the evaluation JSON ``p`` (None if it is not a readable one)."""
+    try:
+        with open(p) as fh:
+            n = json.load(fh)["summary"]["episodes"]
+    except (OSError, ValueError, RecursionError, KeyError, TypeError):
+        return None
+    return n if isinstance(n, int) and not isinstance(n, bool) else None
+
+
+def _write_result(out: str | Path, result: dict[str, Any]) -> None:
+    """Write ``result`` to ``out`` as JSON through a temporary file beside it and a rename:
+    a stop or a full disk leaves the old file or the new one, never a torn one.
+
+    An existing ``out`` is replaced (``davs evaluate --out`` documents it); the replacement
+    is logged, as a warning when the old file held more episodes than the new one (a quick
+    re-check over a full evaluation).
+    """
+    p = Path(out)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    existed = p.exists()
+    old = _episodes_in(p) if existed else None
+    new = result["summary"]["episodes"]
+    tmp = p.with_name(p.name + ".tmp")
+    try:
+        with open(tmp, "w") as fh:
+            json.dump(result, fh, indent=1)
+        os.replace(tmp, p)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    if old is not None:
+        log.log(logging.WARNING if old > new else logging.INFO,
+                "replaced %s, which held %d episode(s), by this evaluation of %d", p, old,
+                new)
+    elif existed:
+        log.warning("replaced %s, which was not an evaluation JSON", p)

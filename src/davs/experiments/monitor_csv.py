@@ -7,8 +7,8 @@ Stable-Baselines3 is importable. The columns are documented in :mod:`davs.experi
 from __future__ import annotations
 
 import csv
+import io
 import logging
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -31,26 +31,98 @@ MONITOR_COLUMNS = (
 )
 
 
+#: columns every monitor has; the later ones were added since and default when absent
+_REQUIRED_COLUMNS = MONITOR_COLUMNS[:7]
+
+
+def _parse_row(r: dict[str, str]) -> dict[str, Any]:
+    """One monitor row as numbers; ValueError naming the column that does not parse."""
+    def num(col: str, kind: type, value: str | None) -> Any:
+        if value is None:
+            raise ValueError(f"no {col!r} field (the row is short)")
+        try:
+            return kind(value)
+        except ValueError:
+            raise ValueError(f"{col} {value[:40]!r} is not "
+                             f"{'an integer' if kind is int else 'a number'}") from None
+
+    return {
+        "timesteps": num("timesteps", int, r.get("timesteps")),
+        "episode": num("episode", int, r.get("episode")),
+        "env": num("env", int, r.get("env")),
+        "return": num("return", float, r.get("return")),
+        "discounted_return": num("discounted_return", float, r.get("discounted_return")),
+        "length": num("length", int, r.get("length")),
+        "success": bool(num("success", int, r.get("success"))),
+        "sim_failure": r.get("sim_failure") or None,
+        "davs_fallback": num("davs_fallback", int, r.get("davs_fallback") or "0"),
+        "wall_seconds": num("wall_seconds", float, r.get("wall_seconds") or "nan"),
+    }
+
+
 def read_monitor(path: str | Path) -> list[dict[str, Any]]:
-    """Rows of a monitor CSV as dicts (numbers parsed; ``sim_failure`` as str or None)."""
+    """Rows of a monitor CSV as dicts (numbers parsed; ``sim_failure`` as str or None).
+
+    The last line is skipped when it is torn: unterminated (no line break) and unparseable,
+    as after a hard kill mid-write or while training still appends. An empty file has no
+    rows.
+
+    Raises:
+        ValueError: the file is not text, its header lacks a column, or a record
+            other than a torn last line does not parse (a stray quote, a field over the
+            csv module's size limit, a non-numeric number); the message names the file
+            and line.
+        OSError: the file cannot be read.
+    """
+    p = Path(path)
+    try:
+        with open(p, newline="") as fh:
+            text = fh.read()
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"monitor CSV {p}: not text ({exc.reason} at byte {exc.start})") \
+            from None
+    # Lines as the csv reader counts them (it splits on \r, \n and \r\n), to tell a torn
+    # last line from damage further up.
+    lines = io.StringIO(text, newline="").readlines()
+    torn_tail = bool(lines) and not lines[-1].endswith(("\n", "\r"))
+    # strict: an unbalanced quote is an error, not a field that silently swallows the rows
+    # after it.
+    reader = csv.reader(io.StringIO(text, newline=""), strict=True)
+    header: list[str] | None = None
     rows = []
-    with open(path, newline="") as fh:
-        for r in csv.DictReader(fh):
-            try:
-                rows.append({
-                    "timesteps": int(r["timesteps"]),
-                    "episode": int(r["episode"]),
-                    "env": int(r["env"]),
-                    "return": float(r["return"]),
-                    "discounted_return": float(r["discounted_return"]),
-                    "length": int(r["length"]),
-                    "success": bool(int(r["success"])),
-                    "sim_failure": r.get("sim_failure") or None,
-                    "davs_fallback": int(r.get("davs_fallback") or 0),
-                    "wall_seconds": float(r.get("wall_seconds") or math.nan),
-                })
-            except (KeyError, TypeError, ValueError):
-                continue  # a torn last line after a hard kill
+    while True:
+        start = reader.line_num + 1
+        try:
+            fields = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as exc:
+            if torn_tail and start == len(lines):
+                log.info("monitor CSV %s: skipped the torn last line %d", p, start)
+                break
+            # In strict mode the csv module fails on quoting (or a field over its size limit,
+            # which a stray quote makes of the rest of the file).
+            raise ValueError(f"monitor CSV {p}, line {start}: {exc} (an unbalanced "
+                             f"quote?)") from None
+        if not fields:
+            continue  # a blank line
+        last = torn_tail and reader.line_num == len(lines)
+        if header is None:
+            missing = [c for c in _REQUIRED_COLUMNS if c not in fields]
+            if missing and last:
+                break  # the header itself torn: nothing recorded yet
+            if missing:
+                raise ValueError(f"monitor CSV {p}, line {start}: the header lacks "
+                                 f"{', '.join(missing)}")
+            header = fields
+            continue
+        try:
+            rows.append(_parse_row(dict(zip(header, fields, strict=False))))
+        except ValueError as exc:
+            if last:
+                log.info("monitor CSV %s: skipped the torn last line %d", p, start)
+                break
+            raise ValueError(f"monitor CSV {p}, line {start}: {exc}") from None
     return rows
 
 

@@ -44,7 +44,6 @@ work (see :mod:`davs.experiments.grid`): cell by cell, method by method, seed by
 from __future__ import annotations
 
 import dataclasses
-import math
 import re
 import tomllib
 from dataclasses import dataclass
@@ -52,7 +51,7 @@ from pathlib import Path
 from typing import Any
 
 from davs.env_specs import env_spec
-from davs.envs.config import ALLOWED, CubeBagConfig
+from davs.envs.config import ALLOWED, CubeBagConfig, finite_number
 from davs.experiments.config import PPOConfig, TrainConfig, check_method, check_omega
 
 __all__ = ["EvalSpec", "Plan", "PlanError", "RunSpec", "load_plan", "parse_plan"]
@@ -278,8 +277,7 @@ def _parse_evaluations(table: Any) -> dict[str, EvalSpec]:
                 continue
             v = t[key]
             if key == "bag_mesh":
-                if not isinstance(v, str):
-                    raise PlanError(f"{where} bag_mesh must be a path, got {_show(v)}")
+                _check_mesh_file(v, where)
             elif v not in ALLOWED[key]:
                 raise PlanError(f"{where} {key}={v!r} is not allowed; choose one of "
                                 f"{list(ALLOWED[key])}")
@@ -293,13 +291,40 @@ def _parse_evaluations(table: Any) -> dict[str, EvalSpec]:
     return out
 
 
-def _merge(*tables: dict[str, Any]) -> dict[str, Any]:
+def _check_mesh_file(v: Any, where: str) -> None:
+    """Refuse a ``bag_mesh`` that is not the path of a file, before any trial starts.
+
+    Only that the file exists: loading it is the env's check (at ``gym.make``), which would
+    otherwise fail in every trial of the run, each retried, after Ray has started. A relative
+    path is taken from the folder the grid runs in, as the env takes it.
+    """
+    if not isinstance(v, str) or not v:  # Path("") would be the current folder
+        raise PlanError(f"{where} bag_mesh must be a path, got {_show(v)}")
+    f = Path(v)
+    if not f.is_file():
+        why = ("is a folder, not a mesh file" if f.is_dir() else
+               "does not exist" if not f.exists() else "is not a regular file")
+        raise PlanError(f"{where} bag_mesh {v!r} {why}")
+
+
+def _merge(*tables: tuple[str, dict[str, Any]]) -> dict[str, Any]:
     """Run settings of later tables override earlier ones; ``ppo`` and ``env_options``
-    merge key by key."""
+    merge key by key.
+
+    Args:
+        tables: ``(where, table)`` pairs, the earliest first; ``where`` names the table in
+            an error.
+
+    Raises:
+        PlanError: a ``ppo`` or ``env_options`` that is not a table (there is nothing to
+            merge a later table's keys into).
+    """
     out: dict[str, Any] = {}
-    for t in tables:
+    for where, t in tables:
         for k, v in t.items():
-            if k in ("ppo", "env_options") and isinstance(v, dict):
+            if k in ("ppo", "env_options"):
+                if not isinstance(v, dict):
+                    raise PlanError(f"{where}: {k} must be a table, got {_show(v)}")
                 out[k] = {**out.get(k, {}), **v}
             else:
                 out[k] = v
@@ -325,8 +350,8 @@ def _parse_cell(cell: dict[str, Any], name: str, where: str, defaults: dict[str,
     methods = cell.get("methods")
     if not isinstance(methods, list) or not methods:
         raise PlanError(f"{where}: methods must be a non-empty list of methods")
-    base = _merge({k: v for k, v in defaults.items() if k in RUN_KEYS},
-                  {k: v for k, v in cell.items() if k in RUN_KEYS})
+    base = _merge(("[defaults]", {k: v for k, v in defaults.items() if k in RUN_KEYS}),
+                  (where, {k: v for k, v in cell.items() if k in RUN_KEYS}))
     cell_evals = cell.get("evaluations", defaults.get("evaluations", []))
     runs: list[RunSpec] = []
     for entry in methods:
@@ -344,8 +369,9 @@ def _parse_cell(cell: dict[str, Any], name: str, where: str, defaults: dict[str,
         if omega is not None:
             if m != "davs":
                 raise PlanError(f"{where}, method {m!r}: omega is for davs only")
-            if isinstance(omega, bool):
-                raise PlanError(f"{where}, method 'davs': omega must be a number in [0, 1]")
+            if not finite_number(omega):  # not a bool, and not a string such as "0.5"
+                raise PlanError(f"{where}, method 'davs': omega must be a number in [0, 1], "
+                                f"got {omega!r}")
             try:
                 omega = check_omega(omega)
             except ValueError as exc:
@@ -355,7 +381,8 @@ def _parse_cell(cell: dict[str, Any], name: str, where: str, defaults: dict[str,
         run_name = entry.get("name", m if m != "davs" or omega == 1.0 else f"davs_w{omega:g}")
         mwhere = f"{where}, method {run_name!r}"
         _name(run_name, f"{mwhere} name")
-        settings = _merge(base, {k: v for k, v in entry.items() if k in RUN_KEYS})
+        settings = _merge((where, base), (mwhere, {k: v for k, v in entry.items()
+                                                  if k in RUN_KEYS}))
         names = entry.get("evaluations", cell_evals)
         if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
             raise PlanError(f"{mwhere}: evaluations must be a list of evaluation names")
@@ -383,19 +410,15 @@ def _train_config(settings: dict[str, Any], env_id: str, births: dict[str, str],
                   omega: float | None, seed: int, where: str) -> TrainConfig:
     steps = _int(settings.get("steps", TrainConfig().total_steps), 1, f"{where}: steps",
                  MAX_STEPS)
-    env_options = settings.get("env_options", {})
+    env_options = settings.get("env_options", {})  # tables: _merge checked them
     ppo = settings.get("ppo", {})
-    for key, v in (("env_options", env_options), ("ppo", ppo)):
-        if not isinstance(v, dict):
-            raise PlanError(f"{where}: {key} must be a table, got {_show(v)}")
     reserved = sorted(set(env_options) & set(_ENV_RESERVED))
     if reserved:
         raise PlanError(f"{where}: env_options may not set {reserved[0]!r} (the env id or the "
                         "cell sets it)")
     for key in ("checkpoint_minutes",):
         v = settings.get(key)
-        if v is not None and not (isinstance(v, int | float) and not isinstance(v, bool)
-                                  and math.isfinite(v) and v > 0):
+        if v is not None and not (finite_number(v) and v > 0):
             raise PlanError(f"{where}: {key} must be a positive number, got {v!r}")
     given = {}
     for key in ("n_envs", "keep_checkpoints"):
@@ -406,7 +429,12 @@ def _train_config(settings: dict[str, Any], env_id: str, births: dict[str, str],
     try:
         env = CubeBagConfig.for_env(env_id, **births, **env_options)
         ppo_cfg = PPOConfig.from_dict(ppo)
-        return TrainConfig(env_id=env_id, env=env, method=method, omega=omega, seed=seed,
-                           total_steps=steps, ppo=ppo_cfg, **given)
-    except (ValueError, TypeError) as exc:
+        cfg = TrainConfig(env_id=env_id, env=env, method=method, omega=omega, seed=seed,
+                          total_steps=steps, ppo=ppo_cfg, **given)
+    except (ValueError, TypeError, OverflowError) as exc:
+        # OverflowError: the configs check their numbers, but a plan's promise is one line
+        # whatever a value does (TOML reads inf, nan and integers of any size).
         raise PlanError(f"{where}: {exc}") from None
+    if cfg.env.bag_mesh is not None:
+        _check_mesh_file(cfg.env.bag_mesh, f"{where}: env_options")
+    return cfg

@@ -22,7 +22,14 @@ Outputs in ``out``: ``tables.md`` (Table 1 layout: rows dynamics x method, colum
 modes, CubeBagClean; Table 2 layout: methods x envs; and a list of every evaluation group),
 ``summary.json`` (the aggregated numbers), ``runs.md``, ``learning.md`` with
 ``learning.json``, ``behaviour.md`` (:func:`behaviour_table`: what the traced evaluations'
-policies did) and ``curves_*.png``.
+policies did) and ``curves_*.png``. They are computed in full before any is written, then
+replace the old ones together (:func:`build_report`): ``out`` never mixes two reports.
+
+Inputs are checked where they are read: an evaluation JSON (:func:`find_evals`), a run's
+``config.json`` (:func:`find_runs`) or a ``monitor.csv``
+(:func:`davs.experiments.monitor_csv.read_monitor`) with a missing or mistyped field is a
+``ValueError`` naming the file and the field (or line). A ``*.json`` that does not parse is
+skipped with a warning.
 
 ``runs.md`` (:func:`runs_table`) has one table per cell (env, births, dynamics, shape,
 variant): a row per method and training seed (the evaluation :func:`_one_per_seed` keeps),
@@ -62,6 +69,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 from collections import defaultdict
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -130,14 +138,144 @@ PAPER_TABLE2: dict[str, tuple[tuple[float, float, float], tuple[float, float, fl
 _KNOWN_IDS = frozenset(ALL_ENV_IDS)
 
 
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_ci(v: Any) -> bool:
+    return v is None or (isinstance(v, list) and len(v) == 2
+                         and all(x is None or _is_number(x) for x in v))
+
+
+def _is_figure(v: Any) -> bool:
+    return v is None or (isinstance(v, dict) and "mean" in v
+                         and (v["mean"] is None or _is_number(v["mean"])))
+
+
+_STR = (lambda v: isinstance(v, str), "a string")
+_OPT_STR = (lambda v: v is None or isinstance(v, str), "a string or null")
+_NUM = (_is_number, "a number")
+_OPT_NUM = (lambda v: v is None or _is_number(v), "a number or null")
+_INT = (_is_int, "an integer")
+_OPT_INT = (lambda v: v is None or _is_int(v), "an integer or null")
+_COUNT = (lambda v: _is_int(v) and v >= 0, "an integer >= 0")
+_OPT_COUNT = (lambda v: v is None or (_is_int(v) and v >= 0), "an integer >= 0 or null")
+_RATE = (lambda v: _is_number(v) and 0 <= v <= 1, "a number in [0, 1]")
+_BOOL = (lambda v: isinstance(v, bool), "true or false")
+_OPT_OBJ = (lambda v: v is None or isinstance(v, dict), "an object or null")
+_CI = (_is_ci, "a [low, high] pair of numbers or null")
+_FIGURE = (_is_figure, 'an object with a "mean" number, or null')
+
+# What the report reads of each file, as field -> (required, (check, description)). An
+# optional field may be absent; when present it must pass. Each file is checked once, where
+# it is read (find_evals, find_runs), so that the tables never meet a mistyped value.
+#: an evaluation JSON's ``meta`` (:func:`davs.experiments.evaluate.evaluate`)
+_EVAL_META = {
+    "env_id": (True, _STR), "method": (True, _STR), "omega": (False, _OPT_NUM),
+    "train_seed": (False, _OPT_INT), "camera_birth": (False, _OPT_STR),
+    "ee_birth": (False, _OPT_STR), "dynamics": (False, _OPT_STR), "shape": (False, _OPT_STR),
+    "train_env_id": (False, _OPT_STR), "env": (False, _OPT_OBJ), "train_env": (False, _OPT_OBJ),
+}
+#: its ``summary`` (:func:`davs.experiments.evaluate.summarize`)
+_EVAL_SUMMARY = {
+    "success_rate": (True, _RATE), "mean_length": (True, _NUM), "mean_reward": (True, _NUM),
+    "successes": (False, _COUNT), "sim_failures": (False, _OPT_COUNT),
+    "success_rate_ci95": (False, _CI), "mean_length_ci95": (False, _CI),
+    "mean_reward_ci95": (False, _CI),
+}
+#: each row of its ``episodes`` (:class:`EvalEpisode`); a row lacking a field is not pooled
+_EVAL_EPISODE = {
+    "seed": (False, _INT), "success": (False, _BOOL), "length": (False, _COUNT),
+    "reward": (False, _NUM), "discounted_return": (False, _NUM),
+    "sim_failure": (False, _OPT_STR), "davs_fallback": (False, _INT),
+}
+#: a run's ``config.json`` (:meth:`davs.experiments.config.TrainConfig.to_dict`) and its
+#: ``env``
+_RUN_CONFIG = {
+    "env_id": (True, _STR), "method": (True, _STR), "omega": (False, _OPT_NUM),
+    "seed": (False, _OPT_INT), "total_steps": (False, _COUNT),
+}
+_RUN_ENV = {
+    "camera_birth": (True, _STR), "ee_birth": (True, _STR), "dynamics": (False, _STR),
+    "shape": (False, _STR),
+}
+
+
+def _show(v: Any) -> str:
+    """``v`` as the JSON file spells it, cut short for a one-line message."""
+    t = json.dumps(v, default=str)
+    return t if len(t) <= 40 else t[:37] + "..."
+
+
+def _check(obj: dict[str, Any], spec: dict[str, tuple[bool, tuple[Any, str]]], where: str,
+           path: Path) -> None:
+    """ValueError ``"<path>: <where>.<field> must be ..., got ..."`` for the first field of
+    ``obj`` that ``spec`` refuses."""
+    for k, (required, (ok, what)) in spec.items():
+        if k not in obj:
+            if required:
+                raise ValueError(f"{path}: {where} lacks {k!r}")
+        elif not ok(obj[k]):
+            raise ValueError(f"{path}: {where}.{k} must be {what}, got {_show(obj[k])}")
+
+
 def _is_eval(d: Any) -> bool:
-    return (isinstance(d, dict) and isinstance(d.get("meta"), dict)
-            and isinstance(d.get("summary"), dict) and "env_id" in d["meta"]
-            and "method" in d["meta"])
+    """Whether a JSON is an evaluation of ``davs evaluate``: a ``meta`` object naming
+    ``env_id`` and ``method``. Its fields are :func:`_check_eval`'s. A ``davs deploy``
+    summary (its ``meta`` names the ``backend``) is not: its success is the real loop's
+    perceived one, which must not be pooled with the sim's (it read as a cell of its own,
+    "None camera, None EE", and went into the pooled rows)."""
+    return (isinstance(d, dict) and isinstance(d.get("meta"), dict) and "env_id" in d["meta"]
+            and "method" in d["meta"] and "backend" not in d["meta"])
+
+
+def _check_eval(d: dict[str, Any], path: Path) -> bool:
+    """Check what the report reads of evaluation ``d`` (of file ``path``); False for one
+    without episodes, which holds nothing to report.
+
+    Raises:
+        ValueError: a missing or mistyped field, naming the file and the field.
+    """
+    _check(d["meta"], _EVAL_META, "meta", path)
+    st = d.get("summary")
+    if not isinstance(st, dict):
+        raise ValueError(f"{path}: summary must be an object, got {_show(st)}")
+    if "episodes" in st and not _COUNT[0](st["episodes"]):
+        raise ValueError(f"{path}: summary.episodes must be {_COUNT[1]}, got "
+                         f"{_show(st['episodes'])}")
+    if st.get("episodes") == 0:
+        return False
+    _check(st, _EVAL_SUMMARY, "summary", path)
+    rows = d.get("episodes")
+    if rows is not None and not isinstance(rows, list):
+        raise ValueError(f"{path}: episodes must be a list, got {_show(rows)}")
+    for i, r in enumerate(rows or ()):
+        if not isinstance(r, dict):
+            raise ValueError(f"{path}: episodes[{i}] must be an object, got {_show(r)}")
+        _check(r, _EVAL_EPISODE, f"episodes[{i}]", path)
+    b = d.get("behaviour")
+    if b is not None:
+        if not isinstance(b, dict):
+            raise ValueError(f"{path}: behaviour must be an object, got {_show(b)}")
+        _check(b, {k: (False, _FIGURE) for _, ks, _ in BEHAVIOUR_COLUMNS for k in ks},
+               "behaviour", path)
+    return True
 
 
 def find_evals(root: str | Path) -> list[dict[str, Any]]:
-    """Every evaluation JSON under ``root`` (others are skipped), with ``_path`` added."""
+    """Every evaluation JSON under ``root`` (:func:`_is_eval`), with ``_path`` added.
+
+    Other JSONs (records, grid files, the report's own) are skipped, and so is an
+    evaluation without episodes. A file that cannot be read or parsed as JSON is skipped
+    with a warning: it may be a torn evaluation, but its contents cannot tell.
+
+    Raises:
+        ValueError: an evaluation with a missing or mistyped field (:func:`_check_eval`).
+    """
     out = []
     for p in sorted(Path(root).rglob("*.json")):
         if p.name in ("config.json", "meta.json", "summary.json"):
@@ -145,11 +283,17 @@ def find_evals(root: str | Path) -> list[dict[str, Any]]:
         try:
             with open(p) as fh:
                 d = json.load(fh)
-        except (OSError, ValueError):
+        except (OSError, ValueError, RecursionError) as exc:
+            log.warning("report: skipped %s: not readable JSON (%s)", p, exc)
             continue
-        if _is_eval(d):
-            d["_path"] = str(p)
-            out.append(d)
+        if not _is_eval(d):
+            log.debug("report: %s is not an evaluation", p)
+            continue
+        if not _check_eval(d, p):
+            log.warning("report: skipped %s: it holds no episodes", p)
+            continue
+        d["_path"] = str(p)
+        out.append(d)
     return out
 
 
@@ -168,7 +312,14 @@ def run_finished(run_dir: str | Path, cfg: dict[str, Any]) -> bool:
 def find_runs(root: str | Path, finished_only: bool = False
               ) -> list[tuple[dict[str, Any], Path]]:
     """``(config dict, monitor.csv path)`` of every run directory under ``root``; with
-    ``finished_only``, of the finished ones (:func:`run_finished`) only."""
+    ``finished_only``, of the finished ones (:func:`run_finished`) only.
+
+    A folder's ``config.json`` beside a ``monitor.csv`` that cannot be parsed, or that is
+    not a training run's (no ``env.camera_birth``), is skipped with a warning.
+
+    Raises:
+        ValueError: a run's ``config.json`` with a missing or mistyped field, naming it.
+    """
     out = []
     for cfg_path in sorted(Path(root).rglob("config.json")):
         mon = cfg_path.parent / "monitor.csv"
@@ -177,9 +328,16 @@ def find_runs(root: str | Path, finished_only: bool = False
         try:
             with open(cfg_path) as fh:
                 cfg = json.load(fh)
-            cfg["env"]["camera_birth"]  # noqa: B018 - validates the layout
-        except (OSError, ValueError, KeyError, TypeError):
+        except (OSError, ValueError, RecursionError) as exc:
+            log.warning("report: skipped the run %s: not readable JSON (%s)", cfg_path, exc)
             continue
+        if not (isinstance(cfg, dict) and isinstance(cfg.get("env"), dict)
+                and "camera_birth" in cfg["env"]):
+            log.warning("report: skipped %s: not a training run's config (no "
+                        "env.camera_birth)", cfg_path)
+            continue
+        _check(cfg, _RUN_CONFIG, "config", cfg_path)
+        _check(cfg["env"], _RUN_ENV, "env", cfg_path)
         if finished_only and not run_finished(cfg_path.parent, cfg):
             continue
         out.append((cfg, mon))
@@ -409,7 +567,18 @@ def _smooth(x: np.ndarray, window: int) -> np.ndarray:
 
 def learning_curves(runs: list[tuple[dict, Path]], out_dir: Path, smooth: int) -> list[Path]:
     """One PNG per (env, births, dynamics, shape, variant): success rate, episode length and
-    total discounted reward against env steps."""
+    total discounted reward against env steps (:func:`_curve_pngs`), written in
+    ``out_dir``."""
+    pngs = _curve_pngs(runs, smooth)
+    _write_files(Path(out_dir), dict(pngs))
+    return [Path(out_dir) / name for name, _ in pngs]
+
+
+def _curve_pngs(runs: list[tuple[dict, Path]], smooth: int) -> list[tuple[str, bytes]]:
+    """``(file name, PNG bytes)`` of :func:`learning_curves`, rendered in memory so that
+    nothing is written before the whole report is computed."""
+    import io
+
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -424,7 +593,7 @@ def learning_curves(runs: list[tuple[dict, Path]], out_dir: Path, smooth: int) -
         gk = (cfg["env_id"], e["camera_birth"], e["ee_birth"], e.get("dynamics", "seen"),
               e.get("shape", "train"), variant(cfg["env_id"], e))
         groups[gk][(cfg["method"], cfg.get("omega"))].append(rows)
-    paths = []
+    pngs = []
     for gk, methods in sorted(groups.items(), key=lambda kv: str(kv[0])):
         fig = Figure(figsize=(14, 3.8))
         FigureCanvasAgg(fig)
@@ -464,10 +633,10 @@ def learning_curves(runs: list[tuple[dict, Path]], out_dir: Path, smooth: int) -
             name += f"_{dyn}_{shape}"
         if var:
             name += "_" + _slug(var)
-        p = out_dir / f"{name}.png"
-        fig.savefig(p, dpi=110)
-        paths.append(p)
-    return paths
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=110)
+        pngs.append((f"{name}.png", buf.getvalue()))
+    return pngs
 
 
 # ---------------------------------------------------------------------------- per-seed rows
@@ -872,6 +1041,41 @@ def behaviour_table(evals: list[dict[str, Any]]) -> str:
     return "\n".join(lines).rstrip("\n")
 
 
+def _clean(x: Any) -> Any:
+    """``x`` with every non-finite float as None: NaN (e.g. a CI of one seed) is not JSON."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_clean(v) for v in x]
+    return x
+
+
+def _json_bytes(x: Any) -> bytes:
+    return json.dumps(_clean(x), indent=1, allow_nan=False, default=str).encode()
+
+
+def _write_files(out: Path, files: dict[str, bytes]) -> None:
+    """Write ``files`` (name -> contents) in folder ``out``, each through a temporary file
+    beside it renamed over it (``os.replace``), the renames only once every temporary file
+    is whole: a failed write leaves the old files as they were (and no temporary file)."""
+    out.mkdir(parents=True, exist_ok=True)
+    staged: list[tuple[Path, Path]] = []
+    try:
+        for name, data in files.items():
+            dst = out / name
+            tmp = dst.with_name(dst.name + ".tmp")
+            staged.append((tmp, dst))
+            tmp.write_bytes(data)
+    except BaseException:
+        for tmp, _ in staged:
+            tmp.unlink(missing_ok=True)
+        raise
+    for tmp, dst in staged:
+        os.replace(tmp, dst)
+
+
 def build_report(runs_dir: str | Path, out_dir: str | Path,
                  smooth: int = SUCCESS_WINDOW_EPISODES,
                  finished_only: bool = False) -> dict[str, str]:
@@ -886,8 +1090,16 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
     seed's mean short at the youngest run's step); evaluations are written for finished
     runs only, so it changes the curves and ``learning.*``.
 
+    ``out_dir`` holds the whole old report or the whole new one: every file is computed
+    before the first is written, each is written to a temporary file, and the temporary
+    files replace the old ones only once all are written (only a kill during those renames,
+    a few microseconds, could mix the two). Curves of an old report that the new one does
+    not draw (a group no longer found) are then deleted.
+
     Raises:
-        ValueError: ``runs_dir`` does not exist or holds neither evaluations nor runs.
+        ValueError: ``runs_dir`` does not exist or holds neither evaluations nor runs; an
+            evaluation JSON, a run's ``config.json`` or a ``monitor.csv`` is malformed (the
+            message names the file). ``out_dir`` is then unchanged.
     """
     root = Path(runs_dir)
     if not root.is_dir():
@@ -895,14 +1107,12 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
     if smooth < 1:
         raise ValueError(f"smooth must be >= 1, got {smooth}")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     evals = find_evals(root)
     runs = find_runs(root, finished_only=finished_only)
     if not evals and not runs:
         raise ValueError(f"no evaluation JSONs or run directories (config.json + monitor.csv) "
                          f"under {root}")
     agg = aggregate(evals)
-    files: dict[str, str] = {}
     # One pair of tables per task version found (newest first; the latest if none).
     versions = sorted({env_spec(a["env_id"]).version for a in agg.values()
                        if a["env_id"] in _KNOWN_IDS} or {LATEST_VERSION}, reverse=True)
@@ -912,39 +1122,24 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
     for v in versions:
         md += [table1(agg, v), "", table2(agg, v), ""]
     md += [all_groups_table(agg), ""]
-    p = out / "tables.md"
-    p.write_text("\n".join(md))
-    files["tables"] = str(p)
-    s = out / "summary.json"
-    def _clean(x):  # NaN (e.g. a CI of one seed) is not JSON: write null
-        if isinstance(x, float) and not math.isfinite(x):
-            return None
-        if isinstance(x, dict):
-            return {k: _clean(v) for k, v in x.items()}
-        if isinstance(x, list | tuple):
-            return [_clean(v) for v in x]
-        return x
-
-    with open(s, "w") as fh:
-        json.dump([_clean(dict(a)) for a in agg.values()], fh, indent=1, allow_nan=False,
-                  default=str)
-    files["summary"] = str(s)
-    p = out / "runs.md"
-    p.write_text(runs_table(evals) + "\n")
-    files["runs"] = str(p)
     learning_md, learning = learning_table(runs)
-    p = out / "learning.md"
-    p.write_text(learning_md + "\n")
-    files["learning"] = str(p)
-    p = out / "learning.json"
-    with open(p, "w") as fh:
-        json.dump(_clean({"improvement_window_steps": IMPROVEMENT_WINDOW_STEPS,
-                          "success_window_episodes": SUCCESS_WINDOW_EPISODES,
-                          "runs": learning}), fh, indent=1, allow_nan=False, default=str)
-    files["learning_json"] = str(p)
-    p = out / "behaviour.md"
-    p.write_text(behaviour_table(evals) + "\n")
-    files["behaviour"] = str(p)
-    for i, c in enumerate(learning_curves(runs, out, smooth)):
-        files[f"curves{i}"] = str(c)
-    return files
+    # key -> (file name, contents); all computed before anything is written
+    contents: dict[str, tuple[str, bytes]] = {
+        "tables": ("tables.md", "\n".join(md).encode()),
+        "summary": ("summary.json", _json_bytes([dict(a) for a in agg.values()])),
+        "runs": ("runs.md", (runs_table(evals) + "\n").encode()),
+        "learning": ("learning.md", (learning_md + "\n").encode()),
+        "learning_json": ("learning.json", _json_bytes({
+            "improvement_window_steps": IMPROVEMENT_WINDOW_STEPS,
+            "success_window_episodes": SUCCESS_WINDOW_EPISODES, "runs": learning})),
+        "behaviour": ("behaviour.md", (behaviour_table(evals) + "\n").encode()),
+    }
+    for i, (name, png) in enumerate(_curve_pngs(runs, smooth)):
+        contents[f"curves{i}"] = (name, png)
+    _write_files(out, dict(contents.values()))
+    names = {name for name, _ in contents.values()}
+    for old in sorted(out.glob("curves_*.png")):
+        if old.name not in names:
+            log.info("report: removed %s, a curve of the old report", old)
+            old.unlink(missing_ok=True)
+    return {k: str(out / name) for k, (name, _) in contents.items()}

@@ -43,6 +43,7 @@ import numpy as np
 __all__ = [
     "BagMesh",
     "BagShape",
+    "EXTENT_RANGE",
     "MAX_NODES",
     "check_cloth_mesh",
     "UNSEEN_SCALES",
@@ -61,6 +62,16 @@ log = logging.getLogger(__name__)
 #: Node budget of an external mesh; a larger one is simplified to it: at 500 Hz x 8
 #: substeps a 1300-node bag costs ~50 ms per action, far from the env's speed target.
 MAX_NODES = 1200
+
+#: Allowed largest side (units) of an external tote's bounding box: a factor of 10 either way
+#: of the DEDO totes' 2 units, the size the scene is laid out for (camera sphere r = 3, EE
+#: box, cube of side 0.28). Inside, the env's reset is the judge: scaled copies of the 2-unit
+#: training tote reset and step from 0.8 to 12 units in v3 (1 to 8 in v1, whose cube is
+#: dropped in) and fail its checks ("cannot be simulated") at 0.6 and below and at 16 and
+#: above (v1: 0.5 and 20). Outside the range they would fail too, but not always cleanly: a
+#: tote of 2e9 units or more kills the process in PyBullet's loadSoftBody (SIGSEGV) before
+#: any check of the built scene can run, hence this check at load.
+EXTENT_RANGE = (0.2, 20.0)
 
 
 @dataclass(frozen=True)
@@ -717,7 +728,8 @@ def load_bag_obj(path: str | os.PathLike, max_nodes: int = MAX_NODES) -> BagMesh
     """Load an OBJ tote and find its rim and handles (see :func:`find_rim_and_handles`).
 
     The mesh is first put into the bag frame by :func:`normalize_pose` (z must be up; the
-    scale is kept, so a tote should be about 2 units wide like the DEDO totes). A mesh with
+    scale is kept, so a tote should be about 2 units wide like the DEDO totes: the largest
+    side of its bounding box must lie in :data:`EXTENT_RANGE`). A mesh with
     more than ``max_nodes`` nodes is simplified to at most ``max_nodes`` (quadric edge
     collapse, boundary loops kept vertex for vertex; see the module header), logged at INFO
     level; the checks then run again on the result, and the rim and handles found on it must
@@ -733,8 +745,9 @@ def load_bag_obj(path: str | os.PathLike, max_nodes: int = MAX_NODES) -> BagMesh
         simplified.
 
     Raises:
-        ValueError: naming the file and the reason: unreadable or malformed file, a defect
-            the cloth cannot simulate (:func:`check_cloth_mesh`), no usable opening or
+        ValueError: naming the file and the reason: unreadable or malformed file, a size
+            outside :data:`EXTENT_RANGE`, a defect the cloth cannot simulate
+            (:func:`check_cloth_mesh`), no usable opening or
             handles, or a mesh that cannot be brought within the budget.
     """
     if isinstance(max_nodes, bool) or not isinstance(max_nodes, int) or max_nodes < 8:
@@ -742,6 +755,14 @@ def load_bag_obj(path: str | os.PathLike, max_nodes: int = MAX_NODES) -> BagMesh
     where = f"bag mesh {str(path)!r}"
     v, f = _read_obj(path)
     v = normalize_pose(v)
+    # The cloth checks below are scale-free (tolerances relative to the mesh's size), so the
+    # scale is checked here; see EXTENT_RANGE.
+    extent = float(np.max(np.ptp(v, axis=0)))
+    lo, hi = EXTENT_RANGE
+    if not lo <= extent <= hi:
+        raise ValueError(f"{where}: extent {extent:.3g} units (the largest side of its "
+                         f"bounding box) is outside [{lo:g}, {hi:g}]; the totes are about 2 "
+                         f"units wide: scale it")
     try:
         check_cloth_mesh(v, f)
         rim, left, right = find_rim_and_handles(v, f)

@@ -51,8 +51,10 @@ def test_an_older_monitor_without_the_later_columns_still_reads(tmp_path):
     assert r[0]["wall_seconds"] != r[0]["wall_seconds"]  # NaN: not recorded
 
 
-@pytest.mark.parametrize("tail", ["400,1,0,1.", '400,1,0,1.5,1.0,200,0,"nan_st', "\x00" * 50],
-                         ids=["cut-in-a-number", "cut-in-a-quoted-field", "nul-filled"])
+@pytest.mark.parametrize("tail", ["400,1,0,1.", '400,1,0,1.5,1.0,200,0,"nan_st', "\x00" * 50,
+                                  "400,1,0,1.5,0.5,200,1,,0,1"],
+                         ids=["cut-in-a-number", "cut-in-a-quoted-field", "nul-filled",
+                              "cut-but-parseable"])
 def test_a_torn_last_line_is_skipped(tmp_path, caplog, tail):
     p = _write(tmp_path / "monitor.csv", _rows(3) + [tail], end="")
     with caplog.at_level(logging.INFO, logger="davs.experiments.monitor_csv"):

@@ -59,7 +59,7 @@ def _edit(old: str, new: str) -> dict:
     ("connect_timeout_s = 3.0", "connect_timeout_s = 30.0", "connect_timeout_s: must lie"),
     ("soi_points = 36", "soi_points = 2", "soi_points: must be an integer in [3, 720]"),
     ("max_rim_points = 4000", "max_rim_points = 100",
-     "[perception]: max_rim_points: max_rim_points 100 must be at least 3 x soi_points = 108"),
+     "[perception]: max_rim_points: must be at least 3 x soi_points = 108"),
     ("[overhead]", "[overhead2]", "top level: overhead: missing"),
 ])
 def test_bad_values_name_table_and_key(old, new, message):

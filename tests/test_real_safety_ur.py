@@ -184,7 +184,9 @@ def test_a_rig_box_that_cuts_the_sim_box_is_named_and_its_clamps_told_apart(rig,
     with caplog.at_level("WARNING", logger="davs.real.safety"):
         layer.set_sim_box((rest - 0.05, sim_hi))
         layer.set_sim_box((rest - 0.05, sim_hi))  # the same cut again: one warning
-    assert layer.box_cut_m == pytest.approx({"x high": 0.025, "z high": 0.04})
+        # the next scene's rest moves the amounts a little (sim backend): the same sides
+        layer.set_sim_box((rest - 0.05, sim_hi + [0.002, 0.0, 0.002]))
+    assert layer.box_cut_m == pytest.approx({"x high": 0.027, "z high": 0.042})
     warned = [r.getMessage() for r in caplog.records if "cuts the sim's EE box" in r.getMessage()]
     assert warned == ["the config's actor box cuts the sim's EE box (x high by 25 mm, z high "
                       "by 40 mm); the policy's targets beyond it are clamped. Widen "
@@ -199,6 +201,8 @@ def test_a_rig_box_that_cuts_the_sim_box_is_named_and_its_clamps_told_apart(rig,
     # Below the sim's box (which lies inside the rig's there) the clamp is the sim's.
     cmd = layer.actor_command(a.tcp_pose(), rest - [0.0, 0.0, 0.2], limit_step=False)
     assert cmd.events == ["actor: target clamped to the sim's EE box"]
+    layer.set_sim_box((rest - 0.05, hi))  # the sim's box inside the rig's: no cut
+    assert layer.box_cut_m == {}
 
 
 def test_the_shipped_config_box_holds_the_v3_sim_box():

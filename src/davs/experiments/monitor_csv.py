@@ -63,9 +63,9 @@ def _parse_row(r: dict[str, str]) -> dict[str, Any]:
 def read_monitor(path: str | Path) -> list[dict[str, Any]]:
     """Rows of a monitor CSV as dicts (numbers parsed; ``sim_failure`` as str or None).
 
-    The last line is skipped when it is torn: unterminated (no line break) and unparseable,
-    as after a hard kill mid-write or while training still appends. An empty file has no
-    rows.
+    The last line is skipped when it is torn: unterminated (no line break; the writer ends
+    every row with one), as after a hard kill mid-write or while training still appends. An
+    empty file has no rows.
 
     Raises:
         ValueError: the file is not text, its header lacks a column, or a record
@@ -116,12 +116,15 @@ def read_monitor(path: str | Path) -> list[dict[str, Any]]:
                                  f"{', '.join(missing)}")
             header = fields
             continue
+        if last:
+            # The writer ends every row with a line break, so an unterminated last row is
+            # torn even when it parses: cut inside its last fields (wall_seconds "14.52" cut
+            # to "1"), it would read as wrong numbers, and a resume would write them back.
+            log.info("monitor CSV %s: skipped the torn last line %d", p, start)
+            break
         try:
             rows.append(_parse_row(dict(zip(header, fields, strict=False))))
         except ValueError as exc:
-            if last:
-                log.info("monitor CSV %s: skipped the torn last line %d", p, start)
-                break
             raise ValueError(f"monitor CSV {p}, line {start}: {exc}") from None
     return rows
 

@@ -365,9 +365,9 @@ def parse_config(data: dict[str, Any], source: str = "<dict>") -> RealConfig:
     # Each SOI point is the median of a bin of at least 3 rim points
     # (davs.real.perception.soi_from_points): fewer points than that can never fill the ring.
     if perception.max_rim_points < 3 * perception.soi_points:
-        per.fail(f"max_rim_points {perception.max_rim_points} must be at least 3 x soi_points "
-                 f"= {3 * perception.soi_points} (each SOI point is the median of at least 3 "
-                 f"rim points)", "max_rim_points")
+        per.fail(f"must be at least 3 x soi_points = {3 * perception.soi_points} (each SOI "
+                 f"point is the median of at least 3 rim points), got "
+                 f"{perception.max_rim_points}", "max_rim_points")
     per.done()
     rt = top.table("rtde")
     rtde = RtdeConfig(

@@ -135,7 +135,7 @@ class SafetyLayer:
         if plim[0] >= plim[1] or ylim[0] >= ylim[1]:
             raise ValueError("the config's camera limits do not overlap the checkpoint's")
         self.pitch_limits_rad, self.yaw_limits_rad = plim, ylim
-        self._warned_cut: dict[str, float] = {}
+        self._warned_cut: set[str] = set()
         self.set_sim_box(sim_box_world_m)
         self.keep_out = (np.asarray(cfg.keep_out_low_world_m),
                          np.asarray(cfg.keep_out_high_world_m))
@@ -165,14 +165,16 @@ class SafetyLayer:
             raise SafetyStop(f"the actor's box and the sim's EE box do not overlap "
                              f"({lo.round(3).tolist()} .. {hi.round(3).tolist()})")
         self.box_low_world_m, self.box_high_world_m = lo, hi
-        if self.box_cut_m and self.box_cut_m != self._warned_cut:
+        # Once per set of cut sides: on the sim backend the rest pose, and so the amounts,
+        # change a little with every scene.
+        if self.box_cut_m and set(self.box_cut_m) != self._warned_cut:
             # The policy was trained to use the whole sim box: a rig box that cuts it clamps
             # the policy's targets (an event every step) and may hide the solution.
             log.warning("the config's actor box cuts the sim's EE box (%s); the policy's "
                         "targets beyond it are clamped. Widen actor.box_*_world_m if the rig "
                         "allows it", ", ".join(f"{k} by {v * 1e3:.0f} mm"
                                                for k, v in self.box_cut_m.items()))
-            self._warned_cut = dict(self.box_cut_m)
+            self._warned_cut = set(self.box_cut_m)
 
     # ------------------------------------------------------------------ camera
     def clamp_pitch_yaw(self, pitch_rad: float, yaw_rad: float) -> tuple[float, float,
@@ -263,7 +265,7 @@ class SafetyLayer:
             # Two kinds: the sim clamps its EE to its own box too (as in training); a clamp
             # by the rig's box alone means the config takes space the policy was given.
             by_sim = self._sim_box is not None and np.allclose(
-                np.clip(tgt, *self._sim_box), clipped, rtol=0.0, atol=1e-12)
+                np.clip(tgt, *self._sim_box), clipped, rtol=0.0, atol=_BOX_CUT_TOL_M)
             events.append("actor: target clamped to the sim's EE box" if by_sim
                           else "actor: target clamped to the rig's box")
         step = clipped - cur_w

@@ -205,15 +205,17 @@ def test_a_rig_box_that_cuts_the_sim_box_is_named_and_its_clamps_told_apart(rig,
     assert layer.box_cut_m == {}
 
 
-def test_the_shipped_config_box_holds_the_v3_sim_box():
-    """The example rig's actor box holds CubeBagClean-v3's EE box around its rest pose, so
-    that a v3 policy is never clamped by the example config (it was, by 46 mm in z)."""
+@pytest.mark.parametrize("version", [3, 4])
+def test_the_shipped_config_box_holds_the_lid_tote_sim_box(version):
+    """The example rig's actor box holds CubeBagClean-v3's and -v4's EE box around its rest
+    pose, so that their policies are never clamped by the example config (v3's was, by 46
+    mm in z, before the fix)."""
     from davs.envs.config import VERSION_SETTINGS
 
-    v3 = VERSION_SETTINGS[3]
+    settings = VERSION_SETTINGS[version]
     rest = np.asarray(CFG.actor.rest_world_m)
-    sim_box = (rest + np.asarray(v3["ee_box_low"]) * CFG.scale_m_per_unit,
-               rest + np.asarray(v3["ee_box_high"]) * CFG.scale_m_per_unit)
+    sim_box = (rest + np.asarray(settings["ee_box_low"]) * CFG.scale_m_per_unit,
+               rest + np.asarray(settings["ee_box_high"]) * CFG.scale_m_per_unit)
     layer = SafetyLayer(CFG, None, None, sim_box_world_m=sim_box)
     assert layer.box_cut_m == {}
     np.testing.assert_allclose(layer.box_high_world_m, sim_box[1])

@@ -20,7 +20,7 @@ FIELDS = {f.name for f in dataclasses.fields(CubeBagConfig)} - {"obstacle", "tas
 
 #: sha256 (first 32 hex digits) of the observations and rewards of 12 seeded random actions
 #: (``_fingerprint``): v0-v2 recorded at f3329ad, before the versions were written out and
-#: the physics became config fields; v3 when it was frozen.
+#: the physics became config fields; v3 and v4 when they were frozen.
 GOLDEN = {
     ("CubeBagClean-v2", (), 0): "705476e5c84778f7db78dcf935edb112",
     ("CubeBagClean-v2", (("camera_birth", "random"), ("ee_birth", "random")), 3):
@@ -32,6 +32,10 @@ GOLDEN = {
     ("CubeBagClean-v3", (), 0): "ba5c1763a8fadc556b1f3ff14258b8ff",
     ("CubeBagObst-v3", (("camera_birth", "random"), ("ee_birth", "random")), 2):
         "bc0cc1fb63624a3046e1fd81e3e7e800",
+    # v4: Clean is v3's task unchanged, so its fingerprints are v3's; Obst's disc moved
+    ("CubeBagClean-v4", (), 0): "ba5c1763a8fadc556b1f3ff14258b8ff",
+    ("CubeBagObst-v4", (("camera_birth", "random"), ("ee_birth", "random")), 2):
+        "0d94e07011c7dc81932499dcc9874d1e",
 }
 
 
@@ -93,6 +97,26 @@ def test_versions_differ_where_their_history_says():
     assert (v0.camera_max_step_deg, v1.camera_max_step_deg) == (5.0, 2.0)
     diff = {k for k in FIELDS if getattr(v1, k) != getattr(v2, k)}
     assert diff == {"cube_placement"}
+
+
+def test_v4_moves_only_the_disc_from_v3():
+    v3, v4 = (CubeBagConfig.from_dict({"task_version": v}) for v in (3, 4))
+    assert {k for k in FIELDS if getattr(v3, k) != getattr(v4, k)} == {"obstacle_offset"}
+    assert (v3.obstacle_offset, v4.obstacle_offset) == ((-0.4, 0.0, 0.9), (-0.5, 0.0, 0.9))
+
+
+@pytest.mark.parametrize("kwargs,seed", [({}, 1),
+                                         ({"camera_birth": "random", "ee_birth": "random"}, 3)])
+def test_clean_v4_is_clean_v3_bit_for_bit(kwargs, seed):
+    """CubeBagClean has no disc, so the disc's move leaves its episodes as they were."""
+    assert _fingerprint("CubeBagClean-v4", kwargs, seed) == _fingerprint(
+        "CubeBagClean-v3", kwargs, seed)
+
+
+def test_obst_v4_differs_from_obst_v3():
+    """The disc moved: the same seed and actions give other observations."""
+    kwargs = {"camera_birth": "random", "ee_birth": "random"}
+    assert _fingerprint("CubeBagObst-v4", kwargs, 2) != _fingerprint("CubeBagObst-v3", kwargs, 2)
 
 
 @pytest.mark.parametrize("case", sorted(GOLDEN, key=str), ids=lambda c: f"{c[0]}-seed{c[2]}")

@@ -12,7 +12,7 @@ __all__ = ["ALL_ENV_IDS", "DEPRECATION_REASONS", "ENV_IDS", "LATEST_VERSION", "E
            "SPECS", "env_id_for", "env_spec"]
 
 #: the newest task version; older versions stay registered, deprecated
-LATEST_VERSION = 3
+LATEST_VERSION = 4
 
 #: why each older task version is deprecated (``gym.make`` warns with it)
 DEPRECATION_REASONS: dict[int, str] = {
@@ -22,6 +22,10 @@ DEPRECATION_REASONS: dict[int, str] = {
     2: ("its reward pays nothing for the some 40 actions that open the bag: the rim is "
         "visible before anything moves and opening hides it (the ring term punishes "
         "opening); v3's lid tote pays for every step of the solution"),
+    3: ("CubeBagObst-v3's disc lets the fixed camera birth reach a succeeding view in 14 "
+        "camera actions in one scene (property T4 asks at least 15); v4 moves the disc "
+        "0.1 units further towards the far wall. CubeBagClean-v4 is CubeBagClean-v3 "
+        "unchanged: the same scenes, observations and rewards"),
 }
 
 
@@ -55,6 +59,8 @@ def _spec(name: str, obstacle: bool, version: int) -> EnvSpec:
 SPECS: dict[str, EnvSpec] = {
     s.env_id: s
     for s in (
+        _spec("CubeBagClean", False, 4),
+        _spec("CubeBagObst", True, 4),
         _spec("CubeBagClean", False, 3),
         _spec("CubeBagObst", True, 3),
         _spec("CubeBagClean", False, 2),

@@ -1,4 +1,4 @@
-"""Gymnasium environments of the bag task: CubeBagClean-v3, CubeBagObst-v3 (v0-v2 deprecated)."""
+"""Gymnasium environments of the bag task: CubeBagClean-v4, CubeBagObst-v4 (v0-v3 deprecated)."""
 
 from davs.envs.config import ALLOWED, CubeBagConfig
 

@@ -86,7 +86,7 @@ class CubeBagEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     #: the registered id this class implements (:mod:`davs.env_specs`)
-    ENV_ID = "CubeBagClean-v3"
+    ENV_ID = "CubeBagClean-v4"
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode not in (None, "rgb_array"):
@@ -619,7 +619,7 @@ class CubeBagEnv(gym.Env):
 
 
 class CubeBagCleanEnv(CubeBagEnv):
-    """CubeBagClean-v3: fold a tote's lid back and pull its mouth open with one arm, find the
+    """CubeBagClean-v4: fold a tote's lid back and pull its mouth open with one arm, find the
     cube inside with a camera on the other.
 
     **Scene.** A mass-spring tote (2 x 1 x 1 units at the bottom; its mouth a slit, the rim
@@ -702,6 +702,10 @@ class CubeBagCleanEnv(CubeBagEnv):
 
     **Version history.**
 
+    * v4: no change to this env: CubeBagClean-v4 is CubeBagClean-v3, the same scenes,
+      observations and rewards for the same seed and actions (a test pins both to one
+      fingerprint). The version moved because CubeBagObst's disc moved
+      (:class:`CubeBagObstEnv`), and the two ids share one task version.
     * v3: the lid tote (``tote="lid"``) instead of the flap tote; V0 moved from (-0.35, 0,
       0) to (-0.6, 0, -0.3) units from the bottom's centre; the EE box turned towards the
       far wall ((-1.8, -0.4, -0.6) .. (0.3, 0.4, 0.9)) and the random EE birth box shrunk to
@@ -733,29 +737,46 @@ class CubeBagCleanEnv(CubeBagEnv):
       open-loop solution under random births (the blind replay of the oracle's actions,
       property T6), which ended at the top of the sphere where a mouth that faces up is
       always seen.
-    * v0: initial release (deprecated; ``gym.make`` warns, as for v1).
+    * v0: initial release (deprecated; ``gym.make`` warns, as for v1-v3).
     """
 
-    ENV_ID = "CubeBagClean-v3"
+    ENV_ID = "CubeBagClean-v4"
 
 
 class CubeBagObstEnv(CubeBagEnv):
-    """CubeBagObst-v3: CubeBagClean-v3 plus a circular obstacle above the bag.
+    """CubeBagObst-v4: CubeBagClean-v4 plus a circular obstacle above the bag.
 
     A static grey disc of radius ``SceneParams.obstacle_radius`` (0.45 units) and thickness
-    0.04, centred ``obstacle_offset`` = (-0.4, 0, 0.9) units from the rim's centre at rest
-    (0.4 towards the far wall, over V0, and 0.9 above the rim), hides the cube from the
+    0.04, centred ``obstacle_offset`` = (-0.5, 0, 0.9) units from the rim's centre at rest
+    (0.5 towards the far wall, beside V0's vertical, and 0.9 above the rim), hides the cube from the
     top-down views, so the camera must find an oblique view beside it (the oracle's:
     pitch -72 deg, yaw 122 deg). Everything else (actions, observations, births, reward,
     success) is as in :class:`CubeBagCleanEnv`, whose task sheet applies.
 
-    **Version history.** v3: as CubeBagClean-v3 (the lid tote); the disc moves over V0
+    **Version history.** v4: the disc moves 0.1 units further towards the far wall, from
+    (-0.4, 0, 0.9) to (-0.5, 0, 0.9): with v3's disc the fixed camera birth reached a
+    succeeding pose in 14 camera actions in one scene (scene 4; property T4 asks >= 15).
+    v3: as CubeBagClean-v3 (the lid tote); the disc moves over V0
     and up, to (-0.4, 0, 0.9): where v2 had it, the oracle's actions replayed blind under
     random births succeeded in 80 % of scenes (T6), all ending in the top-down views.
     v2: as CubeBagClean-v2 (the cube laid in at reset). v1: as CubeBagClean-v1, and the
     disc moves off the axis (on the flap tote a centred disc hid every grid pose from the
-    cube). v0: initial release, disc centred. v2, v1 and v0 are deprecated.
+    cube). v0: initial release, disc centred. v3, v2, v1 and v0 are deprecated.
     """
+
+    ENV_ID = "CubeBagObst-v4"
+
+
+class CubeBagCleanV3Env(CubeBagCleanEnv):
+    """CubeBagClean-v3 (deprecated): the same task as CubeBagClean-v4; see
+    :class:`CubeBagCleanEnv`'s version history."""
+
+    ENV_ID = "CubeBagClean-v3"
+
+
+class CubeBagObstV3Env(CubeBagObstEnv):
+    """CubeBagObst-v3 (deprecated): the disc over V0, 14 camera actions from the birth to a
+    succeeding view in one scene; see :class:`CubeBagObstEnv`."""
 
     ENV_ID = "CubeBagObst-v3"
 

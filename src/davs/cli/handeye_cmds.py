@@ -11,10 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import tomllib
 
 from davs.cli.args import add_verbose, fail, int_at_least, out_file, setup_logging
+from davs.files import write_text_atomic
 
 
 def _calibrate(args: argparse.Namespace) -> int:
@@ -87,12 +87,9 @@ def _calibrate(args: argparse.Namespace) -> int:
     if not np.allclose(check.perceiver.tcp_offset.matrix(), res.best.T_flange_camera,
                        atol=1e-5):
         return fail(args, "internal error: the written T_flange_camera does not read back", 1)
-    tmp = out.with_name(out.name + ".tmp")
     try:  # a file already at --out is replaced whole or not at all
-        tmp.write_text(new)
-        os.replace(tmp, out)
+        write_text_atomic(out, new)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         return fail(args, f"cannot write {args.out}: {exc.strerror or exc}")
     print(f"wrote {args.out} (T_flange_camera from {res.best.method})")
     line = {"method": res.best.method, "poses_used": res.poses_used,

@@ -38,6 +38,7 @@ from davs.envs.config import CubeBagConfig
 from davs.experiments.checkpoint import CheckpointError, CheckpointInfo, resolve_checkpoint
 from davs.experiments.config import SCRIPTED_POLICIES, TrainConfig
 from davs.experiments.trace import TraceRecorder, summarize_behaviour, write_trace
+from davs.files import write_json_atomic
 from davs.ladder import ladder_delta
 
 __all__ = [
@@ -387,14 +388,7 @@ def _write_result(out: str | Path, result: dict[str, Any]) -> None:
     existed = p.exists()
     old = _episodes_in(p) if existed else None
     new = result["summary"]["episodes"]
-    tmp = p.with_name(p.name + ".tmp")
-    try:
-        with open(tmp, "w") as fh:
-            json.dump(result, fh, indent=1)
-        os.replace(tmp, p)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    write_json_atomic(p, result)
     if old is not None:
         log.log(logging.WARNING if old > new else logging.INFO,
                 "replaced %s, which held %d episode(s), by this evaluation of %d", p, old,

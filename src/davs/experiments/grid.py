@@ -84,6 +84,7 @@ from typing import Any
 from davs.experiments.checkpoint import CheckpointError, find_latest, read_checkpoint
 from davs.experiments.config import TrainConfig
 from davs.experiments.plan import EvalSpec, Plan, RunSpec
+from davs.files import write_json_atomic
 
 __all__ = [
     "EvalStatus",
@@ -470,11 +471,7 @@ def eval_trial(run_dir: str, spec: dict[str, Any], cpus: int) -> dict[str, Any]:
     t0 = time.perf_counter()
     res = evaluate(run_dir, episodes=s.episodes, seed_start=s.seed_start,
                    overrides=dict(s.overrides))
-    p = Path(run_dir) / s.file
-    tmp = p.with_name(p.name + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(res, fh, indent=1)
-    os.replace(tmp, p)
+    write_json_atomic(Path(run_dir) / s.file, res)
     return {"summary": res["summary"], "num_timesteps": res["meta"]["num_timesteps"],
             "wall_seconds": time.perf_counter() - t0, "node": _node(), "pid": os.getpid()}
 

@@ -9,9 +9,10 @@ from __future__ import annotations
 import csv
 import io
 import logging
-import os
 from pathlib import Path
 from typing import Any
+
+from davs.files import write_text_atomic
 
 __all__ = ["MONITOR_COLUMNS", "read_monitor", "truncate_monitor"]
 
@@ -137,15 +138,14 @@ def truncate_monitor(path: str | Path, max_timesteps: int) -> int:
         return 0
     rows = read_monitor(p)
     keep = [r for r in rows if r["timesteps"] <= max_timesteps]
-    tmp = p.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(MONITOR_COLUMNS)
-        for r in keep:
-            w.writerow([r["timesteps"], r["episode"], r["env"], f"{r['return']:.6g}",
-                        f"{r['discounted_return']:.6g}", r["length"], int(r["success"]),
-                        r["sim_failure"] or "", r["davs_fallback"], f"{r['wall_seconds']:.2f}"])
-    os.replace(tmp, p)
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(MONITOR_COLUMNS)
+    for r in keep:
+        w.writerow([r["timesteps"], r["episode"], r["env"], f"{r['return']:.6g}",
+                    f"{r['discounted_return']:.6g}", r["length"], int(r["success"]),
+                    r["sim_failure"] or "", r["davs_fallback"], f"{r['wall_seconds']:.2f}"])
+    write_text_atomic(p, buf.getvalue(), newline="")
     if len(keep) < len(rows):
         log.info("monitor: dropped %d episodes recorded after step %d", len(rows) - len(keep),
                  max_timesteps)

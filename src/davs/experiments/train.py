@@ -69,6 +69,7 @@ from davs.experiments.monitor import (
     read_monitor,
     truncate_monitor,
 )
+from davs.files import write_json_atomic
 
 __all__ = ["SessionHooks", "TrainResult", "build_model", "make_vec_env", "prepare_run_dir",
            "read_config", "run_session", "train", "write_run_config"]
@@ -268,11 +269,7 @@ def write_config(run_dir: Path, cfg: TrainConfig, extra: dict[str, Any] | None =
     d = cfg.to_dict()
     if extra:
         d = {**d, **extra}
-    p = run_dir / "config.json"
-    tmp = p.with_name(p.name + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(d, fh, indent=1)
-    os.replace(tmp, p)
+    write_json_atomic(run_dir / "config.json", d)
 
 
 def read_config(run_dir: str | Path) -> TrainConfig:

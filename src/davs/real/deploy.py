@@ -30,10 +30,8 @@ kind (:func:`event_counts`), per episode and in the summary.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
-import os
 import re
 import time
 from collections import Counter
@@ -45,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from davs import __version__
+from davs.files import write_json_atomic
 from davs.real.config import BACKENDS, SOI_SOURCES, RealConfig, load_config
 
 __all__ = ["COVERAGE_UNITS", "deploy", "event_counts", "open_rig", "polyline_distance"]
@@ -150,12 +149,7 @@ def _mean_of(rows: list[dict[str, Any]], key: str) -> float | None:
 
 
 def _write(out: str | Path, result: dict[str, Any]) -> None:
-    p = Path(out)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(result, fh, indent=1)
-    os.replace(tmp, p)
+    write_json_atomic(out, result)
 
 
 def open_rig(cfg: RealConfig, backend: str, env_id: str, env_config: Any, *,

@@ -148,10 +148,6 @@ def _mean_of(rows: list[dict[str, Any]], key: str) -> float | None:
     return float(np.mean(v)) if v else None
 
 
-def _write(out: str | Path, result: dict[str, Any]) -> None:
-    write_json_atomic(out, result)
-
-
 def open_rig(cfg: RealConfig, backend: str, env_id: str, env_config: Any, *,
              dry_run: bool = False, confirm: Callable[[float], bool] | None = None,
              ur_modules: Any = None, operator_check: Callable[[], None] | None = None,
@@ -356,5 +352,5 @@ def deploy(
                            "rest_world_m": "measured per scene (the handle's rest)"}
     result = {"meta": meta, "summary": summary, "episodes": rows}
     if out is not None:
-        _write(out, result)
+        write_json_atomic(out, result)
     return result

@@ -1,4 +1,5 @@
-"""Measures of a reward ladder on a trace of the potential Phi (task v3's L2-L4, issue 19).
+"""Measures of a reward ladder on a trace of the potential Phi (task v3's L2-L4, issue 19; L5,
+issue 29).
 
 Pure functions on numbers (numpy only), no simulation. A *trace* is a 1-D sequence of Phi:
 ``phi[0]`` after the reset (or wherever the measured stretch starts), ``phi[t]`` after
@@ -35,21 +36,37 @@ the issue is silent:
   flicker up and back is no drawdown); 0 when Phi never falls below its best.
 
 L4's direction rule is :func:`direction_verdict`.
+
+L5's walks from the EE box's corners (:func:`corner_walks`) take Phi from a callable, so
+that the arithmetic (the path's points, the drop below the corner, the worst corner) is
+tested on a synthetic field:
+
+* **Path.** From the start (the EE's rest pose) to a corner in :data:`L5_LEGS` equal legs,
+  then from the corner towards the target (the oracle's opening target, clipped to the
+  box) in as many: ``2 * legs`` points, the corner the ``legs``-th, the target the last
+  (:func:`corner_path`). The start itself is not a point.
+* **Drop.** Phi at the corner minus the lowest Phi on the way from the corner to the
+  target (the ``legs`` points after it), or 0 when it never falls below the corner's
+  (:func:`corner_drop`). Phi on the way out to the corner does not count.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["L4_CONE_DEG", "DirectionVerdict", "Ladder", "angle_deg", "direction_verdict",
+__all__ = ["L4_CONE_DEG", "L5_LEGS", "CornerWalks", "DirectionVerdict", "Ladder", "angle_deg",
+           "box_corners", "corner_drop", "corner_path", "corner_walks", "direction_verdict",
            "ladder", "ladder_delta", "plateaus", "rises"]
 
 #: L4: the half-angle (degrees) of the cone around the opening direction
 L4_CONE_DEG = 60.0
+#: L5: equal legs from the rest pose to a corner, and as many from the corner to the target
+L5_LEGS = 5
 
 
 def ladder_delta(shaping_rigid: float, shaping_ring: float) -> float:
@@ -243,3 +260,123 @@ def direction_verdict(best_phi: Sequence[float] | np.ndarray, rest_phi: float,
     margin = float(phi[inside].max() - max(rivals))
     ok = margin > 0 and margin >= 2.0 * d
     return DirectionVerdict(bool(ok), margin, best, float(angles[best]))
+
+
+def box_corners(low: Sequence[float] | np.ndarray, high: Sequence[float] | np.ndarray
+                ) -> np.ndarray:
+    """``(8, 3)`` the corners of the box ``low .. high``; corner ``i`` takes ``high`` on axis
+    ``k`` where bit ``2 - k`` of ``i`` is set (x-major: ``0`` is ``low``, ``7`` is ``high``).
+
+    Raises:
+        ValueError: ``low`` or ``high`` not ``(3,)`` finite, or ``low > high`` on an axis.
+    """
+    lo, hi = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+    if lo.shape != (3,) or hi.shape != (3,) or not np.all(np.isfinite(np.r_[lo, hi])):
+        raise ValueError(f"low and high must be finite (3,), got {lo.shape} and {hi.shape}")
+    if np.any(lo > hi):
+        raise ValueError(f"low {lo.tolist()} must not exceed high {hi.tolist()}")
+    return np.array([[hi[k] if b else lo[k] for k, b in enumerate(bits)]
+                     for bits in itertools.product((0, 1), repeat=3)])
+
+
+def corner_path(start: Sequence[float] | np.ndarray, corner: Sequence[float] | np.ndarray,
+                target: Sequence[float] | np.ndarray, legs: int = L5_LEGS) -> np.ndarray:
+    """``(2 * legs, 3)`` L5's points: ``start + k / legs * (corner - start)`` for
+    ``k = 1 .. legs`` (the last is the corner), then ``corner + k / legs * (target -
+    corner)`` (the last is the target).
+
+    Raises:
+        ValueError: ``legs < 1`` or a point not ``(3,)``.
+    """
+    if not isinstance(legs, int) or legs < 1:
+        raise ValueError(f"legs must be an int >= 1, got {legs!r}")
+    a, c, t = (np.asarray(x, dtype=float) for x in (start, corner, target))
+    if a.shape != (3,) or c.shape != (3,) or t.shape != (3,):
+        raise ValueError("start, corner and target must be (3,)")
+    f = np.arange(1, legs + 1, dtype=float)[:, None] / legs
+    return np.vstack([a + f * (c - a), c + f * (t - c)])
+
+
+def corner_drop(values: Sequence[float] | np.ndarray, legs: int = L5_LEGS) -> float:
+    """L5's drop on one walk: Phi at the corner (``values[legs - 1]``) minus the lowest of the
+    ``legs`` values after it, or 0 when none is below the corner's.
+
+    Raises:
+        ValueError: not ``2 * legs`` finite values.
+    """
+    x = np.asarray(values, dtype=float)
+    if x.shape != (2 * legs,) or not np.all(np.isfinite(x)):
+        raise ValueError(f"values must be {2 * legs} finite numbers, got shape {x.shape}")
+    return float(max(0.0, x[legs - 1] - float(x[legs:].min())))
+
+
+@dataclass(frozen=True)
+class CornerWalks:
+    """L5 on one scene (:func:`corner_walks`).
+
+    Attributes:
+        corners: ``(8, 3)`` the box's corners (:func:`box_corners`' order).
+        target: ``(3,)`` the target, clipped to the box.
+        values: per corner (8), Phi at each of the ``2 * legs`` points (None where the walk
+            was not asked for or left out: ``best_phi_at`` gave None or a non-finite value).
+        drops: per corner, :func:`corner_drop` (None where ``values`` is).
+        max_drop: the largest drop (None when every walk was left out).
+        worst: the corner with that drop (the first of a tie; None when ``max_drop`` is 0 or
+            None: no corner traps).
+    """
+
+    corners: np.ndarray
+    target: np.ndarray
+    values: tuple[tuple[float, ...] | None, ...]
+    drops: tuple[float | None, ...]
+    max_drop: float | None
+    worst: int | None
+
+
+def corner_walks(start: Sequence[float] | np.ndarray, low: Sequence[float] | np.ndarray,
+                 high: Sequence[float] | np.ndarray, target: Sequence[float] | np.ndarray,
+                 best_phi_at: Callable[[np.ndarray], float | None], legs: int = L5_LEGS,
+                 on_corner: Callable[[int, np.ndarray], None] | None = None,
+                 corners: Sequence[int] | None = None) -> CornerWalks:
+    """L5 on one scene: each corner's walk (:func:`corner_path`, the target clipped to the
+    box) and its drop (:func:`corner_drop`).
+
+    ``best_phi_at(point)`` is called on each walk's points in path order, corner by corner,
+    so that a simulation can drive the EE on from the last point; ``on_corner(i, corner)``
+    is called before corner ``i``'s first point (a simulation resets there). A walk whose
+    ``best_phi_at`` returns None or a non-finite value is left out at that point (its
+    remaining points are not asked for).
+
+    Args:
+        start: ``(3,)`` where each walk starts (the EE's rest pose).
+        low, high: ``(3,)`` the box.
+        target: ``(3,)`` the opening target (clipped to the box here).
+        best_phi_at: Phi at a point (the best over the camera grid, in the probe).
+        legs: legs each way.
+        on_corner: called before each corner's walk.
+        corners: indices of the corners to walk (default all 8; for quick tests).
+
+    Raises:
+        ValueError: as :func:`box_corners` and :func:`corner_path`.
+    """
+    box = box_corners(low, high)
+    goal = np.clip(np.asarray(target, dtype=float), box[0], box[-1])
+    values: list[tuple[float, ...] | None] = [None] * len(box)
+    drops: list[float | None] = [None] * len(box)
+    for i in (range(len(box)) if corners is None else corners):
+        if on_corner is not None:
+            on_corner(int(i), box[i])
+        vals: list[float] | None = []
+        for p in corner_path(start, box[i], goal, legs):
+            v = best_phi_at(p)
+            if v is None or not math.isfinite(float(v)):
+                vals = None
+                break
+            vals.append(float(v))
+        if vals is not None:
+            values[i] = tuple(vals)
+            drops[i] = corner_drop(vals, legs)
+    max_drop = max((d for d in drops if d is not None), default=None)
+    # 0 or None: no corner traps, so no corner is named
+    worst = drops.index(max_drop) if max_drop else None
+    return CornerWalks(box, goal, tuple(values), tuple(drops), max_drop, worst)

@@ -1,4 +1,5 @@
-"""L5 (issue 29): the walks from the EE box's corners on synthetic Phi fields of known answer."""
+"""L5 (issue 29): the walks from the EE box's corners on synthetic Phi fields of known answer,
+and the probe's walk on the env with small settings."""
 
 import math
 
@@ -107,3 +108,32 @@ def test_the_target_is_clipped_and_a_failed_walk_is_left_out():
     only = corner_walks(START, LOW, HIGH, TARGET, lambda p: 0.0, corners=[TRAP])
     assert [v is not None for v in only.values] == [i == TRAP for i in range(8)]
 
+
+def test_probe_l5_on_one_corner_of_one_scene():
+    """On the env with a 2 x 2 grid and a hold of 1: the walk's 10 points are measured, the
+    corner offsets are the config's EE box, and the values are Phi from the grid."""
+    import gymnasium as gym
+
+    from davs.probe import _views_phi, camera_grid, probe_l5
+
+    env = gym.make("CubeBagClean-v4", max_steps=2000)
+    try:
+        cfg = env.unwrapped.config
+        grid = camera_grid(cfg, 2, 2)
+        r = probe_l5(env, [0], grid, hold=1, corners=[TRAP])
+        per = r.per_scene
+        assert per["l5_end"] == [["done" if i == TRAP else None for i in range(8)]]
+        np.testing.assert_allclose(per["l5_corner_offsets"][0][TRAP],
+                                   [cfg.ee_box_high[0], cfg.ee_box_high[1], cfg.ee_box_low[2]],
+                                   atol=1e-9)
+        vals = per["l5_phi"][0][TRAP]
+        assert len(vals) == 10 and all(math.isfinite(v) for v in vals)
+        # the last point is the opening target: Phi there is the grid's best, as measured now
+        assert max(_views_phi(env, [env.unwrapped.view_from(p, y) for p, y in grid])) == \
+            pytest.approx(vals[-1], abs=1e-4)
+        assert r.l5_max_corner_drop == pytest.approx(corner_drop(vals), abs=1e-4)
+        assert r.sim_failures == 0
+        assert (r.l5_worst_corner is None) == (r.l5_max_corner_drop == 0.0)
+        assert r.message().startswith("L5: ")
+    finally:
+        env.close()

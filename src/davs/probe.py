@@ -1,4 +1,4 @@
-"""Measure a bag task's structure: T1-T6 of task v1 and L1-L4 of task v3 (``davs probe-task``).
+"""Measure a bag task's structure: T1-T6 of task v1, L1-L4 of task v3 and L5 (``davs probe-task``).
 
 Each property is measured on scenes seeded ``seed .. seed + episodes - 1`` with the env's
 fixed births unless stated. The camera *grid* is 12 pitches x 7 yaws spanning the camera
@@ -24,12 +24,14 @@ env's camera. ``threshold`` is the success threshold in pixels
   EE never moves; the camera flies a serpentine through the whole grid), an actor-only
   policy (the oracle's EE; the camera stays at its birth), the oracle, and random actions.
 * **T6, perception pays under random births:** the oracle's actions recorded on scene
-  ``seed`` (fixed births) are replayed blind on the scenes with random camera and random EE
-  births (zero actions once the recording ends); its success rate
-  (``t6_blind_replay_success``). With random EE birth, the oracle's EE opens each bag and
-  the grid pose with the most cube pixels is that scene's best pose;
-  ``t6_best_pose_spread_deg`` is the RMS geodesic distance of those poses from their mean
-  direction.
+  ``seed`` (fixed births) are replayed blind on the scenes (zero actions once the recording
+  ends) in each of the four birth cells of :data:`T6_CELLS` (``fixcam_fixee``,
+  ``randcam_fixee``, ``fixcam_randee``, ``randcam_randee``, the experiment grid's names);
+  the success rate per cell (``t6_blind_replay_success_by_cell``, issue 29) and, as task v1
+  defined T6, the random camera / random EE cell's (``t6_blind_replay_success``). With
+  random EE birth, the oracle's EE opens each bag and the grid pose with the most cube
+  pixels is that scene's best pose; ``t6_best_pose_spread_deg`` is the RMS geodesic
+  distance of those poses from their mean direction.
 
 The properties L1-L4 of task v3 (issue 19) measure whether Eq. 6's shaping is a ladder.
 ``Phi`` is the potential whose differences the shaping pays
@@ -73,9 +75,29 @@ the end event's state only confirms a rise on the action before it (:mod:`davs.l
   inside the cone minus the highest of the rest pose's and those outside
   (``l4_median_margin``, over the scenes without a simulation failure).
 
+* **L5, no trap at the EE box's edge** (issue 29; reported, no bound): per scene, for each of
+  the 8 corners of the EE box (``scene.ee_low .. ee_high``), one reset; the EE is driven from
+  its rest pose to the corner in 5 equal legs, then from the corner towards the oracle's
+  opening target (``ee_rest_world + open_offset``, clipped to the box) in 5 equal legs, and
+  held :data:`L5_HOLD_ACTIONS` actions at each of these 10 points, where the highest Phi
+  over the grid is taken (:func:`davs.ladder.corner_walks`). ``l5_max_corner_drop`` is the
+  largest fall of that Phi below its value at the corner on the 5 points after it, over
+  corners and scenes (0 if it never falls); ``l5_worst_corner`` where it happens
+  (``{"scene", "offset"}``, the corner minus ``ee_rest_world``; None with no fall). A walk
+  with a simulation failure or an ended episode is left out (``l5_end``).
+
+Each property is its own function with its own result (summary numbers, per-scene lists,
+simulation failures), runnable alone on an env with fixed births: :func:`probe_t1_l1`,
+:func:`probe_t2`, :func:`probe_l4_moves`, :func:`probe_t3_t4`, :func:`probe_l3`,
+:func:`probe_t5_l2`, :func:`l4_verdicts` (no simulation: T1's rest Phi, L4's moves and T5's
+oracle episodes), :func:`probe_t6` and :func:`probe_l5`. :func:`probe_task` composes them;
+its ``properties`` picks some (:func:`resolve_properties`: L4 brings T1, L1, T5 and L2; L1
+comes with T1 and L2 with T5, which the same runs measure), the others' keys None.
+
 ``per_scene`` holds each property's values per scene (None where a scene is left out),
 the traces and rises of L2 and L3, L4's per-direction Phi, opening directions and margins,
-and ``phase_seconds``, the wall time of each part.
+T6's per-cell successes, L5's 10 values per corner, and ``phase_seconds``, the wall time of
+each part.
 
 Where a property has no scene to measure (no successful oracle episode, every L3 scene
 left out) its numbers are None (JSON null).
@@ -89,9 +111,9 @@ import dataclasses
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -101,12 +123,24 @@ from davs.envs.config import CubeBagConfig
 from davs.envs.reward import Visibility, potential
 from davs.experiments.evaluate import Agent, run_episode
 from davs.geometry import sphere
-from davs.ladder import Ladder, direction_verdict, ladder, ladder_delta
+from davs.ladder import (
+    L5_LEGS,
+    CornerWalks,
+    Ladder,
+    corner_walks,
+    direction_verdict,
+    ladder,
+    ladder_delta,
+)
 from davs.methods.scripted import OraclePolicy, RandomPolicy, make_scripted
 
-__all__ = ["HOLD_ACTIONS", "L4_DISTANCE", "ProbeResult", "StabilityResult", "T2_DISTANCE",
-           "camera_grid", "opening_direction", "phi_from_info", "phi_from_view",
-           "probe_directions", "probe_task", "stability_check"]
+__all__ = ["HOLD_ACTIONS", "L4_DISTANCE", "L5_HOLD_ACTIONS", "PROPERTIES", "T2_DISTANCE",
+           "T6_CELLS", "L3Result", "L4MovesResult", "L4Result", "L5Result", "ProbeResult",
+           "StabilityResult", "T1L1Result", "T2Result", "T3T4Result", "T5L2Result", "T6Result",
+           "camera_grid", "l4_verdicts", "opening_direction", "phi_from_info", "phi_from_view",
+           "probe_directions", "probe_l3", "probe_l4_moves", "probe_l5", "probe_t1_l1",
+           "probe_t2", "probe_t3_t4", "probe_t5_l2", "probe_t6", "probe_task",
+           "resolve_properties", "stability_check"]
 
 log = logging.getLogger(__name__)
 
@@ -200,27 +234,33 @@ def probe_directions() -> np.ndarray:
 
 @dataclass(frozen=True)
 class ProbeResult:
-    """What :func:`probe_task` measured; :meth:`summary` holds the JSON keys of the CLI."""
+    """What :func:`probe_task` measured; :meth:`summary` holds the JSON keys of the CLI.
+
+    A property not measured (``properties``) has None in each of its keys.
+    """
 
     env_id: str
     episodes: int
     seed: int
+    #: the properties measured (:data:`PROPERTIES`' names)
+    properties: list[str]
     threshold_pixels: float
     camera_max_step_deg: float
-    t1_max_cube_over_threshold: float
-    t2_max_cube_over_threshold: float
-    t2_min_actions: int
-    t3_median_best_over_threshold: float
-    t4_min_camera_actions: int
-    t5_camera_only_success: float
-    t5_actor_only_success: float
-    t5_oracle_success: float
-    t5_random_success: float
-    t6_blind_replay_success: float
-    t6_best_pose_spread_deg: float
+    t1_max_cube_over_threshold: float | None
+    t2_max_cube_over_threshold: float | None
+    t2_min_actions: int | None
+    t3_median_best_over_threshold: float | None
+    t4_min_camera_actions: int | None
+    t5_camera_only_success: float | None
+    t5_actor_only_success: float | None
+    t5_oracle_success: float | None
+    t5_random_success: float | None
+    t6_blind_replay_success: float | None
+    t6_best_pose_spread_deg: float | None
+    t6_blind_replay_success_by_cell: dict[str, float] | None
     ladder_delta: float
-    l1_birth_ring_over_threshold: float
-    l1_max_ring_at_rest_over_threshold: float
+    l1_birth_ring_over_threshold: float | None
+    l1_max_ring_at_rest_over_threshold: float | None
     l2_median_longest_plateau: float | None
     l2_max_longest_plateau: int | None
     l2_max_first_rise: int | None
@@ -231,6 +271,8 @@ class ProbeResult:
     l3_max_drawdown: float | None
     l4_fraction_towards_opening: float | None
     l4_median_margin: float | None
+    l5_max_corner_drop: float | None
+    l5_worst_corner: dict[str, Any] | None
     sim_failures: int
     seconds: float
     per_scene: dict[str, list[Any]] = field(default_factory=dict)
@@ -311,11 +353,10 @@ def _run(env, policy: Any, seed: int, record: list | None = None,
             "ee_rest_world": np.array(last["info"]["ee_rest_world"], dtype=float)}
 
 
-def _drive_ee(env, target_world: np.ndarray, hold: int = HOLD_ACTIONS) -> tuple[int, str | None]:
-    """Drive the EE at full speed to ``target_world`` (3,), camera still, then hold.
-
-    Returns ``(actions until arrival, sim_failure)``.
-    """
+def _drive(env, target_world: np.ndarray, hold: int) -> tuple[int, str | None, str | None]:
+    """Drive the EE at full speed to ``target_world`` (3,), camera still, then hold ``hold``
+    actions. Returns ``(actions until arrival, sim_failure, end)``, ``end`` ``"success"``
+    or ``"truncated"`` if the episode ended first, else None."""
     u = env.unwrapped
     speed = u.config.ee_max_speed * u.scene.params.time_step * u.scene.params.substeps
     arrived = None
@@ -329,10 +370,21 @@ def _drive_ee(env, target_world: np.ndarray, hold: int = HOLD_ACTIONS) -> tuple[
         a[:3] = np.clip(err / speed, -1.0, 1.0)
         _, _, term, trunc, info = env.step(a)
         if info.get("sim_failure"):
-            return k + 1, info["sim_failure"]
-        if term or trunc:  # success ends the episode: the grid is measured where it stands
-            break
-    return (arrived if arrived is not None else _MAX_MOVE_ACTIONS), None
+            return k + 1, info["sim_failure"], None
+        if term or trunc:
+            return (arrived if arrived is not None else _MAX_MOVE_ACTIONS), None, \
+                "success" if term else "truncated"
+    return (arrived if arrived is not None else _MAX_MOVE_ACTIONS), None, None
+
+
+def _drive_ee(env, target_world: np.ndarray, hold: int = HOLD_ACTIONS) -> tuple[int, str | None]:
+    """Drive the EE at full speed to ``target_world`` (3,), camera still, then hold.
+
+    Returns ``(actions until arrival, sim_failure)``; success ends the episode, and the grid
+    is measured where it stands.
+    """
+    n, fail, _ = _drive(env, target_world, hold)
+    return n, fail
 
 
 def _grid(env, grid: list[tuple[float, float]]) -> list[dict[str, Any]]:
@@ -432,10 +484,629 @@ def _ladder_per_scene(per: dict[str, list[Any]], prefix: str,
     return [lad for lad in lads if lad is not None]
 
 
+#: the properties :func:`probe_task` can measure, in its order of work's naming
+PROPERTIES = ("t1", "t2", "t3", "t4", "t5", "t6", "l1", "l2", "l3", "l4", "l5")
+#: the measuring parts; a property is measured by the part named with it
+_PART_OF = {"t1": "t1_l1", "l1": "t1_l1", "t2": "t2", "l4": "l4", "t3": "t3_t4",
+            "t4": "t3_t4", "l3": "l3", "t5": "t5_l2", "l2": "t5_l2", "t6": "t6", "l5": "l5"}
+#: what a part needs from others: L4's verdicts take T1's rest Phi, its own moves and
+#: T5's oracle episodes (the opening direction)
+_NEEDS = {"l4": ("t1_l1", "l4_moves", "t5_l2")}
+#: the parts in their order of work (today's order, so that a whole probe repeats v4's)
+_PART_ORDER = ("t1_l1", "t2", "l4_moves", "t3_t4", "l3", "t5_l2", "l4", "t6", "l5")
+#: T6's birth cells, named as the experiment grid names them: (camera_birth, ee_birth)
+T6_CELLS = {"fixcam_fixee": ("fixed", "fixed"), "randcam_fixee": ("random", "fixed"),
+            "fixcam_randee": ("fixed", "random"), "randcam_randee": ("random", "random")}
+#: L5: actions the EE is held at each point of a walk before the grid is measured
+L5_HOLD_ACTIONS = 10
+
+
+def resolve_properties(properties: str | Sequence[str] | None) -> tuple[str, ...]:
+    """The properties to measure, with those they need, in :data:`PROPERTIES`' order.
+
+    Args:
+        properties: names of :data:`PROPERTIES` (a sequence, or one comma-separated
+            string; case and spaces ignored), or None for all.
+
+    Raises:
+        ValueError: an unknown name, or none.
+    """
+    if properties is None:
+        return PROPERTIES
+    names = properties.split(",") if isinstance(properties, str) else list(properties)
+    want = {str(n).strip().lower() for n in names} - {""}
+    bad = sorted(want - set(PROPERTIES))
+    if bad:
+        raise ValueError(f"unknown properties {', '.join(bad)} (known: {', '.join(PROPERTIES)})")
+    if not want:
+        raise ValueError(f"no property named (known: {', '.join(PROPERTIES)})")
+    parts = _parts_for(want)
+    return tuple(p for p in PROPERTIES if _PART_OF[p] in parts)
+
+
+def _parts_for(props: set[str]) -> set[str]:
+    parts = {_PART_OF[p] for p in props}
+    for p in list(parts):
+        parts.update(_NEEDS.get(p, ()))
+    return parts
+
+
+def _fmt(x: float | None, spec: str = ".2f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def _oracle(cfg: CubeBagConfig) -> OraclePolicy:
+    return make_scripted("oracle", obstacle=cfg.obstacle, task_version=cfg.task_version)
+
+
+def _threshold(cfg: CubeBagConfig) -> float:
+    return cfg.success_cube_fraction * cfg.image_size ** 2
+
+
+def _grid_of(env, grid: list[tuple[float, float]] | None) -> list[tuple[float, float]]:
+    return camera_grid(env.unwrapped.config) if grid is None else grid
+
+
+def _check_fixed(env, what: str) -> None:
+    cfg = env.unwrapped.config
+    if cfg.camera_birth != "fixed" or cfg.ee_birth != "fixed":
+        raise ValueError(f"{what} needs an env with fixed births, got camera_birth="
+                         f"{cfg.camera_birth!r}, ee_birth={cfg.ee_birth!r}")
+
+
+@dataclass(frozen=True)
+class _Part:
+    """A property's result: its summary numbers (the :class:`ProbeResult` keys in
+    ``SUMMARY``), its per-scene lists (``per_scene``, :class:`ProbeResult`'s keys) and its
+    simulation failures."""
+
+    SUMMARY: ClassVar[tuple[str, ...]] = ()
+
+    def summary(self) -> dict[str, Any]:
+        """The :class:`ProbeResult` summary keys this part measures."""
+        return {k: getattr(self, k) for k in self.SUMMARY}
+
+    def message(self) -> str:
+        """One line for the progress report."""
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class T1L1Result(_Part):
+    """T1 and L1 (and L4's rest-pose Phi), from the same resets (:func:`probe_t1_l1`)."""
+
+    SUMMARY: ClassVar[tuple[str, ...]] = (
+        "t1_max_cube_over_threshold", "l1_birth_ring_over_threshold",
+        "l1_max_ring_at_rest_over_threshold")
+    t1_max_cube_over_threshold: float
+    l1_birth_ring_over_threshold: float
+    l1_max_ring_at_rest_over_threshold: float
+    #: per scene, the highest Phi over the grid at rest (L4's rest pose)
+    rest_phi: list[float]
+    threshold_pixels: float
+    ring_threshold: float
+    per_scene: dict[str, list[Any]]
+    sim_failures: int = 0
+
+    def message(self) -> str:
+        p = self.per_scene
+        return (f"T1: most cube pixels at rest {max(p['t1_max_cube_pixels'])} (threshold "
+                f"{self.threshold_pixels:.0f}); L1: rim fraction at birth up to "
+                f"{max(p['l1_birth_ring_fraction']):.2f}, over the grid up to "
+                f"{max(p['l1_max_ring_fraction_at_rest']):.2f} (threshold "
+                f"{self.ring_threshold:.2f})")
+
+
+def probe_t1_l1(env, scenes: Sequence[int], grid: list[tuple[float, float]] | None = None
+                ) -> T1L1Result:
+    """T1 and L1 (module docstring) on ``scenes``; ``env`` has fixed births."""
+    _check_fixed(env, "T1/L1")
+    cfg = env.unwrapped.config
+    grid = _grid_of(env, grid)
+    t1, l1_birth, l1_grid, rest = [], [], [], []
+    for s in scenes:
+        _, info = env.reset(seed=s)
+        views = _grid(env, grid)
+        t1.append(max(v["cube_pixels"] for v in views))
+        l1_birth.append(float(info["ring_fraction"]))
+        l1_grid.append(max(float(v["ring_fraction"]) for v in views))
+        rest.append(max(_views_phi(env, views)))
+    thr = _threshold(cfg)
+    ring = cfg.success_ring_fraction
+    return T1L1Result(
+        t1_max_cube_over_threshold=float(max(t1) / thr),
+        l1_birth_ring_over_threshold=float(max(l1_birth) / ring),
+        l1_max_ring_at_rest_over_threshold=float(max(l1_grid) / ring),
+        rest_phi=rest, threshold_pixels=float(thr), ring_threshold=float(ring),
+        per_scene={"t1_max_cube_pixels": t1, "l1_birth_ring_fraction": l1_birth,
+                   "l1_max_ring_fraction_at_rest": l1_grid, "l4_rest_phi": rest})
+
+
+@dataclass(frozen=True)
+class T2Result(_Part):
+    """T2 (:func:`probe_t2`)."""
+
+    SUMMARY: ClassVar[tuple[str, ...]] = ("t2_max_cube_over_threshold", "t2_min_actions")
+    t2_max_cube_over_threshold: float
+    t2_min_actions: int
+    per_scene: dict[str, list[Any]]
+    sim_failures: int = 0
+
+    def message(self) -> str:
+        return (f"T2: most cube pixels after {T2_DISTANCE}-unit moves "
+                f"{max(self.per_scene['t2_max_cube_pixels'])}")
+
+
+def probe_t2(env, scenes: Sequence[int], grid: list[tuple[float, float]] | None = None
+             ) -> T2Result:
+    """T2 (module docstring) on ``scenes``; ``env`` has fixed births."""
+    _check_fixed(env, "T2")
+    u = env.unwrapped
+    grid = _grid_of(env, grid)
+    t2, t2_actions, failures = [], [], 0
+    for s in scenes:
+        best = 0
+        for d in probe_directions():
+            _, info = env.reset(seed=s)
+            rest = info["ee_rest_world"] + np.asarray(u.config.ee_fixed_offset)
+            target = np.clip(rest + T2_DISTANCE * d, u.scene.ee_low, u.scene.ee_high)
+            n, fail = _drive_ee(env, target)
+            if fail:
+                failures += 1
+                continue
+            t2_actions.append(n)
+            best = max(best, max(v["cube_pixels"] for v in _grid(env, grid)))
+        t2.append(best)
+    return T2Result(float(max(t2, default=0) / _threshold(u.config)),
+                    int(min(t2_actions, default=0)), {"t2_max_cube_pixels": t2}, failures)
+
+
+@dataclass(frozen=True)
+class L4MovesResult(_Part):
+    """L4's moves (:func:`probe_l4_moves`); no summary of their own (see :class:`L4Result`)."""
+
+    #: per scene, the highest Phi over the grid in each of the 14 directions (None: a
+    #: simulation failure in a direction)
+    best_phi: list[list[float] | None]
+    #: per scene, the moves' origin (the EE's fixed birth), world frame
+    origins: list[np.ndarray]
+    per_scene: dict[str, list[Any]]
+    sim_failures: int = 0
+
+    def message(self) -> str:
+        return f"L4 moves: {sum(v is not None for v in self.best_phi)} scenes"
+
+
+def probe_l4_moves(env, scenes: Sequence[int], grid: list[tuple[float, float]] | None = None
+                   ) -> L4MovesResult:
+    """L4's moves (module docstring) on ``scenes``; ``env`` has fixed births."""
+    _check_fixed(env, "L4")
+    u = env.unwrapped
+    grid = _grid_of(env, grid)
+    best: list[list[float] | None] = []
+    origins: list[np.ndarray] = []
+    failures = 0
+    for s in scenes:
+        # one reset per direction as in T2 (a shared reset would change T2's path)
+        vals: list[float] | None = []
+        for d in probe_directions():
+            _, info = env.reset(seed=s)
+            rest = info["ee_rest_world"] + np.asarray(u.config.ee_fixed_offset)
+            target = np.clip(rest + L4_DISTANCE * d, u.scene.ee_low, u.scene.ee_high)
+            _, fail = _drive_ee(env, target)
+            if fail:  # the scene fails L4: a missing direction could be the best one
+                failures += 1
+                vals = None
+                break
+            vals.append(max(_views_phi(env, _grid(env, grid))))
+        best.append(vals)
+        origins.append(rest)
+    return L4MovesResult(best, origins, {"l4_best_phi": best}, failures)
+
+
+@dataclass(frozen=True)
+class T3T4Result(_Part):
+    """T3 and T4, on the same opened bags (:func:`probe_t3_t4`)."""
+
+    SUMMARY: ClassVar[tuple[str, ...]] = ("t3_median_best_over_threshold",
+                                          "t4_min_camera_actions")
+    t3_median_best_over_threshold: float
+    t4_min_camera_actions: int
+    threshold_pixels: float
+    per_scene: dict[str, list[Any]]
+    sim_failures: int = 0
+
+    def message(self) -> str:
+        return (f"T3: median best cube pixels when open "
+                f"{self.t3_median_best_over_threshold * self.threshold_pixels:.0f}; "
+                f"T4: nearest success {self.t4_min_camera_actions} actions")
+
+
+def probe_t3_t4(env, scenes: Sequence[int], grid: list[tuple[float, float]] | None = None
+                ) -> T3T4Result:
+    """T3 and T4 (module docstring) on ``scenes``; ``env`` has fixed births."""
+    _check_fixed(env, "T3/T4")
+    cfg = env.unwrapped.config
+    grid = _grid_of(env, grid)
+    birth = sphere.unit_from_pitch_yaw(*np.radians(cfg.camera_fixed_deg))
+    step_rad = math.radians(cfg.camera_max_step_deg)
+    t3, t4, failures = [], [], 0
+    for s in scenes:
+        if _open_with_oracle(env, _oracle(cfg), s):
+            failures += 1
+            continue
+        views = _grid(env, grid)
+        ring_ok = [v for v in views if v["ring_fraction"] >= cfg.success_ring_fraction]
+        t3.append(max((v["cube_pixels"] for v in ring_ok), default=0))
+        dists = [sphere.distance(birth, sphere.unit_from_pitch_yaw(
+            math.radians(v["pitch_deg"]), math.radians(v["yaw_deg"]))) for v in views
+            if v["success"]]
+        t4.append(math.ceil(min(dists) / step_rad - 1e-9) if dists else -1)
+    thr = _threshold(cfg)
+    return T3T4Result(float(np.median(t3) / thr) if t3 else 0.0,
+                      int(min((x for x in t4 if x >= 0), default=-1)), float(thr),
+                      {"t3_best_cube_pixels": t3, "t4_camera_actions": t4}, failures)
+
+
+def _ladder_message(name: str, n: int, what: str, sums: tuple) -> str:
+    return (f"{name}: {n} {what}; longest plateau median {_fmt(sums[0], '')}, max "
+            f"{_fmt(sums[1], '')}; first rise max {_fmt(sums[2], '')}; drawdown max "
+            f"{_fmt(sums[3])}")
+
+
+@dataclass(frozen=True)
+class L3Result(_Part):
+    """L3 (:func:`probe_l3`); None where no scene is measured."""
+
+    SUMMARY: ClassVar[tuple[str, ...]] = ("l3_median_longest_plateau", "l3_max_longest_plateau",
+                                          "l3_max_first_rise", "l3_max_drawdown")
+    l3_median_longest_plateau: float | None
+    l3_max_longest_plateau: int | None
+    l3_max_first_rise: int | None
+    l3_max_drawdown: float | None
+    scenes_measured: int
+    per_scene: dict[str, list[Any]]
+    sim_failures: int = 0
+
+    def message(self) -> str:
+        return _ladder_message("L3", self.scenes_measured, "scenes",
+                               tuple(self.summary().values()))
+
+
+def probe_l3(env, scenes: Sequence[int]) -> L3Result:
+    """L3 (module docstring) on ``scenes``; ``env`` has fixed births."""
+    _check_fixed(env, "L3")
+    cfg = env.unwrapped.config
+    traces, ends, flights = [], [], []
+    for s in scenes:
+        trace, end, flight = _actor_ladder(env, _oracle(cfg), s)
+        traces.append(trace)
+        ends.append(end)
+        flights.append(flight)
+    per: dict[str, list[Any]] = {"l3_end": ends, "l3_camera_actions": flights}
+    lads = _ladder_per_scene(per, "l3", traces, ladder_delta(cfg.shaping_rigid, cfg.shaping_ring))
+    return L3Result(*_ladder_summary(lads), len(lads), per,
+                    sum(e == "sim_failure" for e in ends))
+
+
+@dataclass(frozen=True)
+class T5L2Result(_Part):
+    """T5, with L2 on its oracle episodes (:func:`probe_t5_l2`)."""
+
+    SUMMARY: ClassVar[tuple[str, ...]] = (
+        "t5_camera_only_success", "t5_actor_only_success", "t5_oracle_success",
+        "t5_random_success", "l2_median_longest_plateau", "l2_max_longest_plateau",
+        "l2_max_first_rise", "l2_max_drawdown")
+    t5_camera_only_success: float
+    t5_actor_only_success: float
+    t5_oracle_success: float
+    t5_random_success: float
+    l2_median_longest_plateau: float | None
+    l2_max_longest_plateau: int | None
+    l2_max_first_rise: int | None
+    l2_max_drawdown: float | None
+    #: per scene, the oracle's episode (:func:`_run`'s dict: success, EE at the end, rest)
+    oracle_runs: list[dict[str, Any]]
+    per_scene: dict[str, list[Any]]
+    sim_failures: int = 0
+
+    def message(self) -> str:
+        rates = ", ".join(f"{k} {getattr(self, f't5_{k}_success'):.2f}"
+                          for k in ("camera_only", "actor_only", "oracle", "random"))
+        n = sum(x is not None for x in self.per_scene["l2_phi"])
+        return (f"T5: success {rates}\n"
+                + _ladder_message("L2", n, "episodes", tuple(self.summary().values())[4:]))
+
+
+def probe_t5_l2(env, scenes: Sequence[int], seed: int = 0,
+                grid: list[tuple[float, float]] | None = None) -> T5L2Result:
+    """T5 and L2 (module docstring) on ``scenes``; ``env`` has fixed births; ``seed`` seeds
+    the random policy; ``grid`` is the camera-only policy's serpentine (7 yaws a row)."""
+    _check_fixed(env, "T5/L2")
+    cfg = env.unwrapped.config
+    grid = _grid_of(env, grid)
+    n_yaw = len({y for _, y in grid})
+    policies: dict[str, Callable[[], Any]] = {
+        "camera_only": lambda: _CameraSweep(grid, n_yaw),
+        "actor_only": lambda: dataclasses.replace(_oracle(cfg), move_camera=False),
+        "oracle": lambda: _oracle(cfg),
+        "random": lambda: RandomPolicy(seed=seed),
+    }
+    rates, per, failures = {}, {}, 0
+    traces: list[list[float] | None] = []
+    oracle_runs: list[dict[str, Any]] = []
+    for name, make in policies.items():
+        pol = make()
+        runs = []
+        for s in scenes:
+            phi: list[float] | None = [] if name == "oracle" else None
+            r = _run(env, pol, s, phi=phi)
+            runs.append(r)
+            if name == "oracle":
+                oracle_runs.append(r)
+                # L2: the successful episodes, before success (the success state is the
+                # trace's end event, kept as its last value).
+                traces.append(phi[:r["length"] + 1] if r["success"] else None)
+        failures += sum(r["sim_failure"] is not None for r in runs)
+        rates[name] = float(np.mean([r["success"] for r in runs]))
+        per[f"t5_{name}_lengths"] = [r["length"] for r in runs]
+    lads = _ladder_per_scene(per, "l2", traces, ladder_delta(cfg.shaping_rigid, cfg.shaping_ring))
+    return T5L2Result(rates["camera_only"], rates["actor_only"], rates["oracle"],
+                      rates["random"], *_ladder_summary(lads), oracle_runs, per, failures)
+
+
+@dataclass(frozen=True)
+class L4Result(_Part):
+    """L4's verdicts (:func:`l4_verdicts`)."""
+
+    SUMMARY: ClassVar[tuple[str, ...]] = ("l4_fraction_towards_opening", "l4_median_margin")
+    l4_fraction_towards_opening: float | None
+    l4_median_margin: float | None
+    delta: float
+    per_scene: dict[str, list[Any]]
+    sim_failures: int = 0
+
+    def message(self) -> str:
+        return (f"L4: towards opening in {_fmt(self.l4_fraction_towards_opening)} of the "
+                f"scenes; median margin {_fmt(self.l4_median_margin)} (2 delta = "
+                f"{2 * self.delta:.2f})")
+
+
+def l4_verdicts(config: CubeBagConfig, rest: T1L1Result, moves: L4MovesResult,
+                t5: T5L2Result) -> L4Result:
+    """L4's verdicts (module docstring): no simulation, from T1's rest Phi, L4's moves and
+    T5's oracle episodes (the opening direction), all on the same scenes.
+
+    Raises:
+        ValueError: the three measured different numbers of scenes.
+    """
+    if not len(rest.rest_phi) == len(moves.best_phi) == len(t5.oracle_runs):
+        raise ValueError("T1, L4's moves and T5 must cover the same scenes")
+    orc = _oracle(config)
+    delta = ladder_delta(config.shaping_rigid, config.shaping_ring)
+    dirs = probe_directions()
+    keys = ("l4_opening_direction", "l4_opening_from", "l4_best_direction",
+            "l4_best_angle_deg", "l4_margin", "l4_towards_opening")
+    per: dict[str, list[Any]] = {k: [] for k in keys}
+    verdicts = []
+    for vals, rest_phi, origin, r in zip(moves.best_phi, rest.rest_phi, moves.origins,
+                                         t5.oracle_runs, strict=True):
+        ok = r["success"]
+        o = opening_direction(orc, origin, r["ee_rest_world"], r["ee_world"] if ok else None)
+        per["l4_opening_direction"].append([float(x) for x in o])
+        per["l4_opening_from"].append("success" if ok else "target")
+        v = None if vals is None else direction_verdict(vals, rest_phi, dirs, o, delta)
+        verdicts.append(v)
+        per["l4_best_direction"].append(None if v is None else v.best_index)
+        per["l4_best_angle_deg"].append(None if v is None else v.best_angle_deg)
+        per["l4_margin"].append(None if v is None else v.margin)
+        per["l4_towards_opening"].append(False if v is None else v.towards_opening)
+    margins = [v.margin for v in verdicts if v is not None]
+    frac = float(np.mean(per["l4_towards_opening"])) if verdicts else None
+    return L4Result(frac, float(np.median(margins)) if margins else None, float(delta), per)
+
+
+@dataclass(frozen=True)
+class T6Result(_Part):
+    """T6 in the four birth cells, and the best-pose spread (:func:`probe_t6`)."""
+
+    SUMMARY: ClassVar[tuple[str, ...]] = ("t6_blind_replay_success", "t6_best_pose_spread_deg",
+                                          "t6_blind_replay_success_by_cell")
+    #: the random camera / random EE cell's rate (T6 as task v1 defined it)
+    t6_blind_replay_success: float
+    t6_best_pose_spread_deg: float
+    #: per cell of :data:`T6_CELLS`, the blind replay's success rate
+    t6_blind_replay_success_by_cell: dict[str, float]
+    per_scene: dict[str, list[Any]]
+    sim_failures: int = 0
+
+    def message(self) -> str:
+        cells = ", ".join(f"{k} {v:.2f}" for k, v in self.t6_blind_replay_success_by_cell.items())
+        return (f"T6: blind replay success {cells}; best-pose spread "
+                f"{self.t6_best_pose_spread_deg:.1f} deg")
+
+
+def probe_t6(env, scenes: Sequence[int], seed: int = 0,
+             grid: list[tuple[float, float]] | None = None,
+             env_kwargs: dict[str, Any] | None = None) -> T6Result:
+    """T6 (module docstring): the oracle's actions on scene ``seed`` of ``env`` (fixed
+    births) replayed blind on ``scenes`` in each cell of :data:`T6_CELLS`.
+
+    Args:
+        env: an env with fixed births (the recording, and the fixed/fixed cell).
+        scenes: the replay's scenes.
+        seed: the recording's scene.
+        grid: the camera grid of the best-pose spread.
+        env_kwargs: the ``gym.make`` keywords ``env`` was made with but its births; the
+            other cells' envs are made with them.
+    """
+    _check_fixed(env, "T6")
+    u = env.unwrapped
+    cfg = u.config
+    grid = _grid_of(env, grid)
+    kwargs = {k: v for k, v in (env_kwargs or {}).items()
+              if k not in ("camera_birth", "ee_birth")}
+    actions: list[np.ndarray] = []
+    _run(env, _oracle(cfg), seed, record=actions)
+    by_cell: dict[str, float] = {}
+    per: dict[str, list[Any]] = {}
+    failures = 0
+    spread = 0.0
+    for cell, (cam, ee) in T6_CELLS.items():
+        e = env if cam == ee == "fixed" else gym.make(u.ENV_ID, camera_birth=cam, ee_birth=ee,
+                                                      **kwargs)
+        try:
+            runs = [_run(e, _Replay(actions), s) for s in scenes]
+            failures += sum(r["sim_failure"] is not None for r in runs)
+            by_cell[cell] = float(np.mean([r["success"] for r in runs]))
+            per[f"t6_{cell}_success"] = [bool(r["success"]) for r in runs]
+            if cell == "randcam_randee":
+                spread, count, fails = _best_pose_spread(e, scenes, grid)
+                failures += fails
+                per["t6_best_pose_count"] = [count]
+        finally:
+            if e is not env:
+                e.close()
+    return T6Result(by_cell["randcam_randee"], spread, by_cell, per, failures)
+
+
+def _best_pose_spread(env, scenes: Sequence[int], grid: list[tuple[float, float]]
+                      ) -> tuple[float, int, int]:
+    """T6's spread on ``env`` (random EE births): ``(spread_deg, poses, sim failures)``."""
+    best_dirs, failures = [], 0
+    for s in scenes:
+        if _open_with_oracle(env, _oracle(env.unwrapped.config), s):
+            failures += 1
+            continue
+        v = max(_grid(env, grid), key=lambda v: v["cube_pixels"])
+        if v["cube_pixels"] > 0:
+            best_dirs.append(sphere.unit_from_pitch_yaw(math.radians(v["pitch_deg"]),
+                                                        math.radians(v["yaw_deg"])))
+    spread = 0.0
+    if best_dirs:
+        dirs = np.array(best_dirs)
+        mean = dirs.mean(axis=0)
+        mean /= np.linalg.norm(mean)
+        spread = math.degrees(math.sqrt(np.mean([sphere.distance(mean, d) ** 2
+                                                 for d in dirs])))
+    return float(spread), len(best_dirs), failures
+
+
+@dataclass(frozen=True)
+class L5Result(_Part):
+    """L5 (:func:`probe_l5`)."""
+
+    SUMMARY: ClassVar[tuple[str, ...]] = ("l5_max_corner_drop", "l5_worst_corner")
+    #: the largest fall of the best Phi below the corner's on the way to the target, over
+    #: corners and scenes (0: it never falls; None: no walk measured)
+    l5_max_corner_drop: float | None
+    #: where that fall happens: ``{"scene": seed, "offset": [x, y, z]}`` (the corner minus
+    #: the rest pose ``ee_rest_world``); None when the drop is 0 or None
+    l5_worst_corner: dict[str, Any] | None
+    per_scene: dict[str, list[Any]]
+    sim_failures: int = 0
+
+    def message(self) -> str:
+        w = self.l5_worst_corner
+        where = "" if w is None else (
+            f" at corner ({', '.join(f'{x:+.2f}' for x in w['offset'])}) of scene {w['scene']}")
+        return f"L5: largest fall from a corner {_fmt(self.l5_max_corner_drop)}{where}"
+
+
+def probe_l5(env, scenes: Sequence[int], grid: list[tuple[float, float]] | None = None,
+             hold: int = L5_HOLD_ACTIONS, corners: Sequence[int] | None = None) -> L5Result:
+    """L5 (module docstring) on ``scenes``: :func:`davs.ladder.corner_walks` with the best
+    Phi over ``grid`` after driving the EE to each point (camera still) and holding it
+    ``hold`` actions; one reset per corner.
+
+    A walk is left out (its values None) on a simulation failure or when the episode ends
+    (success; or truncation, so ``env``'s ``max_steps`` should allow
+    ``2 * L5_LEGS * (120 + hold)`` actions: :func:`probe_task` makes it so).
+
+    Args:
+        env: an env with fixed births.
+        scenes: the scenes.
+        grid: the camera grid (default :func:`camera_grid`).
+        hold: actions held at each point.
+        corners: the corners to walk (:func:`davs.ladder.box_corners`' indices; default
+            all 8; for quick tests).
+
+    Raises:
+        ValueError: births not fixed, or an oracle without an opening target (task v0).
+    """
+    _check_fixed(env, "L5")
+    u = env.unwrapped
+    cfg = u.config
+    grid = _grid_of(env, grid)
+    orc = _oracle(cfg)
+    if orc.open_offset is None:
+        raise ValueError("L5 needs an oracle with an opening target (task v1 on)")
+    keys = ("l5_phi", "l5_drop", "l5_end", "l5_corner_offsets", "l5_target_offset")
+    per: dict[str, list[Any]] = {k: [] for k in keys}
+    best = (None, None, None)  # (drop, scene, offset)
+    failures = 0
+    for s in scenes:
+        w, ends, rest = _l5_scene(env, s, grid, hold, corners)
+        failures += ends.count("sim_failure")
+        walked = list(range(8)) if corners is None else list(corners)
+        end_of = dict(zip(walked, ends, strict=True))
+        per["l5_phi"].append([None if v is None else [round(x, 5) for x in v]
+                              for v in w.values])
+        per["l5_drop"].append(list(w.drops))
+        per["l5_end"].append([end_of.get(i) for i in range(8)])
+        per["l5_corner_offsets"].append([_offset(c, rest) for c in w.corners])
+        per["l5_target_offset"].append(_offset(w.target, rest))
+        if w.max_drop is not None and (best[0] is None or w.max_drop > best[0]):
+            off = None if w.worst is None else _offset(w.corners[w.worst], rest)
+            best = (w.max_drop, s, off)
+    drop, scene, off = best
+    worst = None if off is None else {"scene": int(scene), "offset": off}
+    return L5Result(None if drop is None else float(drop), worst, per, failures)
+
+
+def _offset(point: np.ndarray, rest: np.ndarray) -> list[float]:
+    # rounded: the world box minus the rest pose reads 0.30000000000000004 for the config's 0.3
+    return [round(float(x), 6) for x in np.asarray(point) - rest]
+
+
+def _l5_scene(env, seed: int, grid: list[tuple[float, float]], hold: int,
+              corners: Sequence[int] | None) -> tuple[CornerWalks, list[str], np.ndarray]:
+    """L5's walks on scene ``seed``: ``(walks, end of each walked corner, ee_rest_world)``;
+    an end is ``"done"``, ``"sim_failure"``, ``"success"`` or ``"truncated"``."""
+    u = env.unwrapped
+    cfg = u.config
+    _, info = env.reset(seed=seed)
+    rest = np.asarray(info["ee_rest_world"], dtype=float)
+    start = rest + np.asarray(cfg.ee_fixed_offset)
+    fresh = [True]  # the reset above serves the first corner
+    ends: list[str] = []
+
+    def on_corner(i: int, corner: np.ndarray) -> None:
+        if not fresh[0]:
+            env.reset(seed=seed)
+        fresh[0] = False
+        ends.append("done")
+
+    def best_phi_at(point: np.ndarray) -> float | None:
+        _, fail, end = _drive(env, point, hold)
+        if fail or end:
+            ends[-1] = "sim_failure" if fail else end
+            return None
+        return max(_views_phi(env, _grid(env, grid)))
+
+    w = corner_walks(start, u.scene.ee_low, u.scene.ee_high,
+                     rest + np.asarray(_oracle(cfg).open_offset), best_phi_at,
+                     on_corner=on_corner, corners=corners)
+    return w, ends, rest
+
+
 def probe_task(env_id: str, episodes: int = 20, seed: int = 0,
                env_kwargs: dict[str, Any] | None = None,
-               on_progress: Callable[[str], None] | None = None) -> ProbeResult:
-    """Measure T1-T6 and L1-L4 (module docstring) on ``env_id``.
+               on_progress: Callable[[str], None] | None = None,
+               properties: str | Sequence[str] | None = None,
+               grid_shape: tuple[int, int] = (12, 7),
+               l5_hold: int = L5_HOLD_ACTIONS) -> ProbeResult:
+    """Measure T1-T6 and L1-L5 (module docstring), or some of them, on ``env_id``.
 
     Args:
         env_id: a registered env id.
@@ -444,274 +1115,85 @@ def probe_task(env_id: str, episodes: int = 20, seed: int = 0,
         env_kwargs: ``gym.make`` keywords (e.g. ``dynamics="new"``); births are set by the
             probe.
         on_progress: called with a short message after each property.
+        properties: names of :data:`PROPERTIES` to measure (a sequence or a comma list);
+            None for all. Those they need come too (:func:`resolve_properties`); the
+            summary keys of the others are None.
+        grid_shape: ``(pitches, yaws)`` of the camera grid (:func:`camera_grid`; quick
+            tests only).
+        l5_hold: L5's hold at each point (quick tests only).
 
     Raises:
-        ValueError: bad arguments (unknown env id, episodes < 1, seed < 0, bad kwargs).
+        ValueError: bad arguments (unknown env id or property, episodes < 1, seed < 0, bad
+            kwargs).
     """
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
     if not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be an int >= 0, got {seed!r}")
+    props = resolve_properties(properties)
+    parts = _parts_for(set(props))
     kwargs = {k: v for k, v in (env_kwargs or {}).items()
               if k not in ("camera_birth", "ee_birth")}
     cfg = CubeBagConfig.for_env(env_id, **kwargs)  # ValueError on bad ids/kwargs
     t_start = time.perf_counter()
     scenes = list(range(seed, seed + episodes))
-    grid = camera_grid(cfg)
-    thr = cfg.success_cube_fraction * cfg.image_size ** 2
-    step_rad = math.radians(cfg.camera_max_step_deg)
-    failures = 0
-    per: dict[str, list[Any]] = {}
-
-    def progress(msg: str) -> None:
-        log.info(msg)
-        if on_progress is not None:
-            on_progress(msg)
-
-    def oracle() -> OraclePolicy:
-        return make_scripted("oracle", obstacle=cfg.obstacle, task_version=cfg.task_version)
-
-    delta = ladder_delta(cfg.shaping_rigid, cfg.shaping_ring)
-    dirs = probe_directions()
+    grid = camera_grid(cfg, *grid_shape)
+    results: dict[str, _Part] = {}
     phases: list[list[Any]] = []
-    t_phase = [time.perf_counter()]
-
-    def phase(name: str) -> None:
-        now = time.perf_counter()
-        phases.append([name, round(now - t_phase[0], 1)])
-        t_phase[0] = now
-
-    env = gym.make(env_id, camera_birth="fixed", ee_birth="fixed", **kwargs)
+    names = {"t1_l1": "T1, L1", "t2": "T2", "l4_moves": "L4 moves", "t3_t4": "T3, T4",
+             "l3": "L3", "t5_l2": "T5, L2", "l4": "L4", "t6": "T6", "l5": "L5"}
+    measure: dict[str, Callable[[Any], _Part]] = {
+        "t1_l1": lambda e: probe_t1_l1(e, scenes, grid),
+        "t2": lambda e: probe_t2(e, scenes, grid),
+        "l4_moves": lambda e: probe_l4_moves(e, scenes, grid),
+        "t3_t4": lambda e: probe_t3_t4(e, scenes, grid),
+        "l3": lambda e: probe_l3(e, scenes),
+        "t5_l2": lambda e: probe_t5_l2(e, scenes, seed, grid),
+        "l4": lambda e: l4_verdicts(cfg, results["t1_l1"], results["l4_moves"],
+                                    results["t5_l2"]),
+        "t6": lambda e: probe_t6(e, scenes, seed, grid, kwargs),
+        "l5": lambda e: probe_l5(e, scenes, grid, hold=l5_hold),
+    }
+    env = None
     try:
-        u = env.unwrapped
-        # T1, with L1 and L4's rest pose on the same resets (the EE at its fixed birth).
-        t1, l1_birth, l1_grid, l4_rest = [], [], [], []
-        for s in scenes:
-            _, info = env.reset(seed=s)
-            views = _grid(env, grid)
-            t1.append(max(v["cube_pixels"] for v in views))
-            l1_birth.append(float(info["ring_fraction"]))
-            l1_grid.append(max(float(v["ring_fraction"]) for v in views))
-            l4_rest.append(max(_views_phi(env, views)))
-        per["t1_max_cube_pixels"] = t1
-        per["l1_birth_ring_fraction"] = l1_birth
-        per["l1_max_ring_fraction_at_rest"] = l1_grid
-        per["l4_rest_phi"] = l4_rest
-        phase("T1, L1")
-        progress(f"T1: most cube pixels at rest {max(t1)} (threshold {thr:.0f}); "
-                 f"L1: rim fraction at birth up to {max(l1_birth):.2f}, over the grid up to "
-                 f"{max(l1_grid):.2f} (threshold {cfg.success_ring_fraction:.2f})")
-
-        # T2
-        t2, t2_actions = [], []
-        for s in scenes:
-            best = 0
-            for d in dirs:
-                _, info = env.reset(seed=s)
-                rest = info["ee_rest_world"] + np.asarray(cfg.ee_fixed_offset)
-                target = np.clip(rest + T2_DISTANCE * d, u.scene.ee_low, u.scene.ee_high)
-                n, fail = _drive_ee(env, target)
-                if fail:
-                    failures += 1
-                    continue
-                t2_actions.append(n)
-                best = max(best, max(v["cube_pixels"] for v in _grid(env, grid)))
-            t2.append(best)
-        per["t2_max_cube_pixels"] = t2
-        phase("T2")
-        progress(f"T2: most cube pixels after {T2_DISTANCE}-unit moves {max(t2)}")
-
-        # L4: T2's moves to L4_DISTANCE, one reset per direction as in T2 (a shared reset
-        # would change T2's path); the highest Phi over the grid per direction.
-        l4_best: list[list[float] | None] = []
-        l4_origin: list[np.ndarray] = []
-        for s in scenes:
-            vals: list[float] | None = []
-            for d in dirs:
-                _, info = env.reset(seed=s)
-                rest = info["ee_rest_world"] + np.asarray(cfg.ee_fixed_offset)
-                target = np.clip(rest + L4_DISTANCE * d, u.scene.ee_low, u.scene.ee_high)
-                _, fail = _drive_ee(env, target)
-                if fail:  # the scene fails L4: a missing direction could be the best one
-                    failures += 1
-                    vals = None
-                    break
-                vals.append(max(_views_phi(env, _grid(env, grid))))
-            l4_best.append(vals)
-            l4_origin.append(rest)
-        per["l4_best_phi"] = l4_best
-        phase("L4 moves")
-        top = [max(v) - r for v, r in zip(l4_best, l4_rest, strict=True) if v is not None]
-        progress(f"L4: best direction minus rest, median {np.median(top) if top else 0:.2f}")
-
-        # T3 and T4
-        birth = sphere.unit_from_pitch_yaw(*np.radians(cfg.camera_fixed_deg))
-        t3, t4 = [], []
-        for s in scenes:
-            fail = _open_with_oracle(env, oracle(), s)
-            if fail:
-                failures += 1
-                continue
-            views = _grid(env, grid)
-            ring_ok = [v for v in views if v["ring_fraction"] >= cfg.success_ring_fraction]
-            t3.append(max((v["cube_pixels"] for v in ring_ok), default=0))
-            dists = [sphere.distance(birth, sphere.unit_from_pitch_yaw(
-                math.radians(v["pitch_deg"]), math.radians(v["yaw_deg"]))) for v in views
-                if v["success"]]
-            t4.append(math.ceil(min(dists) / step_rad - 1e-9) if dists else -1)
-        per["t3_best_cube_pixels"] = t3
-        per["t4_camera_actions"] = t4
-        phase("T3, T4")
-        progress(f"T3: median best cube pixels when open {np.median(t3) if t3 else 0:.0f}; "
-                 f"T4: nearest success {min((x for x in t4 if x >= 0), default=-1)} actions")
-
-        # L3
-        l3_traces, l3_end, l3_flight = [], [], []
-        for s in scenes:
-            trace, end, flight = _actor_ladder(env, oracle(), s)
-            failures += end == "sim_failure"
-            l3_traces.append(trace)
-            l3_end.append(end)
-            l3_flight.append(flight)
-        per["l3_end"] = l3_end
-        per["l3_camera_actions"] = l3_flight
-        l3 = _ladder_per_scene(per, "l3", l3_traces, delta)
-        l3_sum = _ladder_summary(l3)
-        phase("L3")
-        progress(f"L3: {len(l3)} scenes; longest plateau median {l3_sum[0]}, max {l3_sum[1]}; "
-                 f"first rise max {l3_sum[2]}; drawdown max "
-                 f"{'-' if l3_sum[3] is None else f'{l3_sum[3]:.2f}'}")
-
-        # T5, with L2 on the oracle's episodes
-        n_yaw = 7
-        rates = {}
-        policies: dict[str, Callable[[], Any]] = {
-            "camera_only": lambda: _CameraSweep(grid, n_yaw),
-            "actor_only": lambda: dataclasses.replace(oracle(), move_camera=False),
-            "oracle": oracle,
-            "random": lambda: RandomPolicy(seed=seed),
-        }
-        l2_traces: list[list[float] | None] = []
-        oracle_runs: list[dict[str, Any]] = []
-        for name, make in policies.items():
-            pol = make()
-            runs = []
-            for s in scenes:
-                phi: list[float] | None = [] if name == "oracle" else None
-                r = _run(env, pol, s, phi=phi)
-                runs.append(r)
-                if name == "oracle":
-                    oracle_runs.append(r)
-                    # L2: the successful episodes, before success (the success state is
-                    # the trace's end event, kept as its last value).
-                    l2_traces.append(phi[:r["length"] + 1] if r["success"] else None)
-            failures += sum(r["sim_failure"] is not None for r in runs)
-            rates[name] = float(np.mean([r["success"] for r in runs]))
-            per[f"t5_{name}_lengths"] = [r["length"] for r in runs]
-        l2 = _ladder_per_scene(per, "l2", l2_traces, delta)
-        l2_sum = _ladder_summary(l2)
-        phase("T5, L2")
-        progress("T5: success " + ", ".join(f"{k} {v:.2f}" for k, v in rates.items()))
-        progress(f"L2: {len(l2)} episodes; longest plateau median {l2_sum[0]}, max "
-                 f"{l2_sum[1]}; first rise max {l2_sum[2]}; drawdown max "
-                 f"{'-' if l2_sum[3] is None else f'{l2_sum[3]:.2f}'}")
-
-        # L4's verdicts: the opening direction from each scene's T5 oracle episode.
-        orc = oracle()
-        verdicts = []
-        per.update({k: [] for k in ("l4_opening_direction", "l4_opening_from",
-                                    "l4_best_direction", "l4_best_angle_deg", "l4_margin",
-                                    "l4_towards_opening")})
-        for vals, rest_phi, origin, r in zip(l4_best, l4_rest, l4_origin, oracle_runs,
-                                             strict=True):
-            ok = r["success"]
-            o = opening_direction(orc, origin, r["ee_rest_world"],
-                                  r["ee_world"] if ok else None)
-            per["l4_opening_direction"].append([float(x) for x in o])
-            per["l4_opening_from"].append("success" if ok else "target")
-            v = None if vals is None else direction_verdict(vals, rest_phi, dirs, o, delta)
-            verdicts.append(v)
-            per["l4_best_direction"].append(None if v is None else v.best_index)
-            per["l4_best_angle_deg"].append(None if v is None else v.best_angle_deg)
-            per["l4_margin"].append(None if v is None else v.margin)
-            per["l4_towards_opening"].append(False if v is None else v.towards_opening)
-        margins = [v.margin for v in verdicts if v is not None]
-        l4_frac = float(np.mean(per["l4_towards_opening"])) if verdicts else None
-        l4_margin = float(np.median(margins)) if margins else None
-        progress(f"L4: towards opening in {l4_frac:.2f} of the scenes; median margin "
-                 f"{'-' if l4_margin is None else f'{l4_margin:.2f}'} (2 delta = "
-                 f"{2 * delta:.2f})")
-
-        # T6: record on scene `seed` with fixed births, replay with random births.
-        actions: list[np.ndarray] = []
-        _run(env, oracle(), seed, record=actions)
+        for part in (p for p in _PART_ORDER if p in parts):
+            t0 = time.perf_counter()
+            if part == "l5":
+                # a walk takes up to 10 moves and holds, longer than an episode's max_steps
+                if env is not None:
+                    env.close()
+                env = gym.make(env_id, camera_birth="fixed", ee_birth="fixed",
+                               **{**kwargs, "max_steps": 2 * L5_LEGS * (
+                                   _MAX_MOVE_ACTIONS + l5_hold + 1)})
+            elif env is None:
+                env = gym.make(env_id, camera_birth="fixed", ee_birth="fixed", **kwargs)
+            r = results[part] = measure[part](env)
+            phases.append([names[part], round(time.perf_counter() - t0, 1)])
+            for line in r.message().splitlines():
+                log.info(line)
+                if on_progress is not None:
+                    on_progress(line)
     finally:
-        env.close()
+        if env is not None:
+            env.close()
 
-    rand_env = gym.make(env_id, camera_birth="random", ee_birth="random", **kwargs)
-    try:
-        replay = _Replay(actions)
-        runs = [_run(rand_env, replay, s) for s in scenes]
-        failures += sum(r["sim_failure"] is not None for r in runs)
-        t6 = float(np.mean([r["success"] for r in runs]))
-        best_dirs = []
-        for s in scenes:
-            if _open_with_oracle(rand_env, oracle(), s):
-                failures += 1
-                continue
-            views = _grid(rand_env, grid)
-            v = max(views, key=lambda v: v["cube_pixels"])
-            if v["cube_pixels"] > 0:
-                best_dirs.append(sphere.unit_from_pitch_yaw(math.radians(v["pitch_deg"]),
-                                                            math.radians(v["yaw_deg"])))
-        spread = 0.0
-        if best_dirs:
-            dirs_ = np.array(best_dirs)
-            mean = dirs_.mean(axis=0)
-            mean /= np.linalg.norm(mean)
-            spread = math.degrees(math.sqrt(np.mean([sphere.distance(mean, d) ** 2
-                                                     for d in dirs_])))
-        per["t6_best_pose_count"] = [len(best_dirs)]
-        phase("T6")
-        progress(f"T6: blind replay success {t6:.2f}; best-pose spread {spread:.1f} deg")
-    finally:
-        rand_env.close()
+    per: dict[str, list[Any]] = {}
+    values: dict[str, Any] = {}
+    for r in results.values():
+        per.update(r.per_scene)
+        values.update(r.summary())
     per["phase_seconds"] = phases
-
+    keys = [f.name for f in dataclasses.fields(ProbeResult)]
     return ProbeResult(
-        env_id=env_id,
-        episodes=episodes,
-        seed=seed,
-        threshold_pixels=float(thr),
+        env_id=env_id, episodes=episodes, seed=seed, properties=list(props),
+        threshold_pixels=float(_threshold(cfg)),
         camera_max_step_deg=float(cfg.camera_max_step_deg),
-        t1_max_cube_over_threshold=float(max(t1) / thr),
-        t2_max_cube_over_threshold=float(max(t2, default=0) / thr),
-        t2_min_actions=int(min(t2_actions, default=0)),
-        t3_median_best_over_threshold=float(np.median(t3) / thr) if t3 else 0.0,
-        t4_min_camera_actions=int(min((x for x in t4 if x >= 0), default=-1)),
-        t5_camera_only_success=rates["camera_only"],
-        t5_actor_only_success=rates["actor_only"],
-        t5_oracle_success=rates["oracle"],
-        t5_random_success=rates["random"],
-        t6_blind_replay_success=t6,
-        t6_best_pose_spread_deg=float(spread),
-        ladder_delta=float(delta),
-        l1_birth_ring_over_threshold=float(max(l1_birth) / cfg.success_ring_fraction),
-        l1_max_ring_at_rest_over_threshold=float(max(l1_grid) / cfg.success_ring_fraction),
-        l2_median_longest_plateau=l2_sum[0],
-        l2_max_longest_plateau=l2_sum[1],
-        l2_max_first_rise=l2_sum[2],
-        l2_max_drawdown=l2_sum[3],
-        l3_median_longest_plateau=l3_sum[0],
-        l3_max_longest_plateau=l3_sum[1],
-        l3_max_first_rise=l3_sum[2],
-        l3_max_drawdown=l3_sum[3],
-        l4_fraction_towards_opening=l4_frac,
-        l4_median_margin=l4_margin,
-        sim_failures=int(failures),
-        seconds=float(time.perf_counter() - t_start),
-        per_scene=per,
-    )
+        ladder_delta=float(ladder_delta(cfg.shaping_rigid, cfg.shaping_ring)),
+        sim_failures=int(sum(r.sim_failures for r in results.values())),
+        seconds=float(time.perf_counter() - t_start), per_scene=per,
+        **{k: values.get(k) for k in keys if k.startswith(("t1_", "t2_", "t3_", "t4_", "t5_",
+                                                            "t6_", "l1_", "l2_", "l3_", "l4_",
+                                                            "l5_"))})
 
 
 @dataclass(frozen=True)

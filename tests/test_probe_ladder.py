@@ -224,7 +224,7 @@ def test_probe_task_measures_l1_to_l4_on_one_scene(tmp_path, capsys):
 
     out = tmp_path / "probe.json"
     assert main(["probe-task", "--env", "CubeBagClean-v2", "--episodes", "1",
-                 "--out", str(out)]) == 0
+                 "--properties", "l1,l2,l3,l4", "--out", str(out)]) == 0
     s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     per = json.loads(out.read_text())["per_scene"]
     assert s["ladder_delta"] == pytest.approx(0.1)
@@ -233,5 +233,6 @@ def test_probe_task_measures_l1_to_l4_on_one_scene(tmp_path, capsys):
     assert per["l3_end"] == ["opened"] and s["l3_max_longest_plateau"] is not None
     assert len(per["l4_best_phi"][0]) == 14 and s["l4_fraction_towards_opening"] == 0.0
     assert s["l4_median_margin"] <= 0.0
+    assert s["t2_max_cube_over_threshold"] is None and s["l5_max_corner_drop"] is None
     phi = per["l2_phi"][0]
     assert len(phi) == per["t5_oracle_lengths"][0] + 1  # reset .. the success state

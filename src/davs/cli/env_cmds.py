@@ -118,8 +118,9 @@ def _probe_or_stability(args: argparse.Namespace, kwargs: dict) -> int:
             print(f"wrote {args.out}")
         print(json.dumps(st.summary()))
         return 0
+    # an unknown property is probe_task's ValueError: one line, exit 2, before any env is made
     res = probe_task(args.env, episodes=args.episodes, seed=args.seed, env_kwargs=kwargs,
-                     on_progress=print)
+                     on_progress=print, properties=args.properties)
     if args.out:
         with open(args.out, "w") as fh:
             json.dump({"summary": res.summary(), "per_scene": res.per_scene}, fh, indent=1)
@@ -148,15 +149,17 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     d.set_defaults(func=_demo)
 
     pt = sub.add_parser(
-        "probe-task", help="measure the task properties T1-T6 (task v1) and L1-L4 (task v3)",
+        "probe-task",
+        help="measure the task properties T1-T6 (task v1), L1-L4 (task v3) and L5",
         description="Measure a bag task's structure on scenes seed .. seed + episodes - 1: "
                     "T1-T6 of task v1 (hidden when closed, opening takes work, clear success, "
-                    "the camera must travel, neither arm alone, perception pays) and L1-L4 of "
-                    "task v3 (the ring condition not met at birth; Eq. 6's potential a "
-                    "ladder for both arms and for the actor alone; no gradient away from "
-                    "opening). Definitions in davs.probe and davs.ladder. Prints one line "
-                    "per property, then the summary as one JSON line (t* and l* keys); "
-                    "about 15 minutes on 20 scenes.")
+                    "the camera must travel, neither arm alone, perception pays; T6 in each "
+                    "of the four birth cells) and L1-L5 (the ring condition not met at "
+                    "birth; Eq. 6's potential a ladder for both arms and for the actor alone; "
+                    "no gradient away from opening; no trap at the EE box's corners). "
+                    "Definitions in davs.probe and davs.ladder. Prints one line per "
+                    "property, then the summary as one JSON line (t* and l* keys; null for "
+                    "a property not measured); about an hour on 20 scenes, L5 half of it.")
     pt.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
     pt.add_argument("--episodes", type=int_at_least(1), default=20, help="scenes per property")
     pt.add_argument("--seed", "--seed-start", dest="seed", type=int_at_least(0), default=0,
@@ -166,6 +169,9 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     add_bag_mesh(pt)
     pt.add_argument("--out", type=out_file,
                     help="JSON file for the summary and the per-scene values")
+    pt.add_argument("--properties", metavar="LIST",
+                    help="measure only these, a comma list of t1..t6, l1..l5 (those they "
+                         "need come too: l4 takes t1, l1, t5 and l2); default all")
     pt.add_argument("--stability", action="store_true",
                     help="instead: random full-speed actions (--actions per scene) in each "
                          "of the 4 birth modes, then the oracle once per scene from fixed "

@@ -42,8 +42,8 @@ PLACEHOLDERS: dict[str, str] = {
     "N": "3",                    # a count (poses, episodes)
     "B": "fixed",                # a birth mode
     "W": "1",                    # DAVS's omega
-    "ENV": "CubeBagClean-v4",    # an env id
-    "ID": "CubeBagClean-v4",     # an env id
+    "ENV": "CubeBagClean-v5",    # an env id
+    "ID": "CubeBagClean-v5",     # an env id
     "CK": "results/v1/clean_fixcam_fixee/davs_seed0",  # a checkpoint
     "RUN": "davs_seed0",         # a run folder's name
     "DIR": "runs/run",           # a folder

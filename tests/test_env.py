@@ -1,4 +1,4 @@
-"""Behaviour of CubeBagClean-v4 / CubeBagObst-v4 (the newest task)."""
+"""Behaviour of CubeBagClean-v5 / CubeBagObst-v5 (the newest task)."""
 
 import math
 
@@ -14,7 +14,7 @@ from davs.geometry import sphere
 _OPEN: list = []
 
 
-def make(env_id="CubeBagClean-v4", **kw):
+def make(env_id="CubeBagClean-v5", **kw):
     env = gym.make(env_id, **kw).unwrapped
     _OPEN.append(env)
     return env
@@ -28,7 +28,7 @@ def _close_envs():
         _OPEN.pop().close()
 
 
-@pytest.mark.parametrize("env_id", ["CubeBagClean-v4", "CubeBagObst-v4"])
+@pytest.mark.parametrize("env_id", ["CubeBagClean-v5", "CubeBagObst-v5"])
 @pytest.mark.parametrize("camera_birth,ee_birth", [("fixed", "fixed"), ("random", "random")])
 def test_check_env(env_id, camera_birth, ee_birth):
     env = gym.make(env_id, camera_birth=camera_birth, ee_birth=ee_birth)
@@ -73,9 +73,9 @@ def _assert_same(a, b, path="info"):
 @pytest.mark.parametrize(
     "env_id,kw",
     [
-        ("CubeBagClean-v4", {"ee_birth": "random"}),
-        ("CubeBagClean-v4", {"camera_birth": "random", "dynamics": "new", "shape": "unseen"}),
-        ("CubeBagObst-v4", {}),
+        ("CubeBagClean-v5", {"ee_birth": "random"}),
+        ("CubeBagClean-v5", {"camera_birth": "random", "dynamics": "new", "shape": "unseen"}),
+        ("CubeBagObst-v5", {}),
     ],
 )
 def test_seeded_determinism(env_id, kw):
@@ -120,7 +120,7 @@ def test_same_seed_same_scene_with_a_cold_or_a_warm_settle_cache(kw):
         _assert_same(i1, i2)
 
 
-@pytest.mark.parametrize("env_id,seed", [("CubeBagClean-v4", 0), ("CubeBagObst-v4", 3)])
+@pytest.mark.parametrize("env_id,seed", [("CubeBagClean-v5", 0), ("CubeBagObst-v5", 3)])
 def test_reset_leaves_the_cube_at_rest_in_the_bag(env_id, seed):
     env = make(env_id)
     _, info = env.reset(seed=seed)
@@ -230,11 +230,11 @@ def test_check_action_keeps_its_checks_and_its_numbers():
 
 def test_invalid_kwargs_list_allowed_values():
     with pytest.raises(ValueError, match=r"\['fixed', 'random'\]"):
-        gym.make("CubeBagClean-v4", camera_birth="sometimes")
+        gym.make("CubeBagClean-v5", camera_birth="sometimes")
     with pytest.raises(ValueError, match="image_size"):
-        gym.make("CubeBagClean-v4", image_size=16)
+        gym.make("CubeBagClean-v5", image_size=16)
     with pytest.raises(ValueError, match="unknown options"):
-        gym.make("CubeBagClean-v4", colour="red")
+        gym.make("CubeBagClean-v5", colour="red")
 
 
 @pytest.mark.parametrize("kw,needle", [
@@ -270,7 +270,7 @@ def test_invalid_kwargs_list_allowed_values():
 def test_out_of_range_or_mistyped_kwargs_fail_at_make(kw, needle):
     """One ValueError line at gym.make, naming the key and its range, before any scene."""
     with pytest.raises(ValueError) as info:
-        gym.make("CubeBagClean-v4", **kw)
+        gym.make("CubeBagClean-v5", **kw)
     assert needle in str(info.value) and "\n" not in str(info.value)
 
 
@@ -370,10 +370,10 @@ def test_external_obj_mesh_in_any_pose(tmp_path):
     with pytest.raises(ValueError, match="no boundary loop"):
         tet = tmp_path / "tet.obj"
         tet.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 3 1 4\n")
-        gym.make("CubeBagClean-v4", bag_mesh=str(tet))
+        gym.make("CubeBagClean-v5", bag_mesh=str(tet))
 
 
-@pytest.mark.parametrize("env_id", ["CubeBagClean-v4", "CubeBagObst-v4"])
+@pytest.mark.parametrize("env_id", ["CubeBagClean-v5", "CubeBagObst-v5"])
 def test_fixed_camera_birth_hides_the_cube(env_id):
     env = make(env_id)
     for seed in range(3):
@@ -493,7 +493,7 @@ def test_spaces_are_one_definition_with_the_documented_layout():
     assert float(obs["ee"].low.min()) == -1.0 and float(obs["camera"].high.max()) == 1.0
     act = action_space()
     assert act.shape == (5,) and act.dtype == np.float32
-    env = gym.make("CubeBagClean-v4", image_size=48)
+    env = gym.make("CubeBagClean-v5", image_size=48)
     try:
         assert env.observation_space == obs and env.action_space == act
     finally:

@@ -33,8 +33,9 @@ def _threshold(cfg):
 
 
 def test_env_specs_one_table():
-    assert ENV_IDS == ("CubeBagClean-v4", "CubeBagObst-v4")
-    assert set(ALL_ENV_IDS) == {"CubeBagClean-v4", "CubeBagObst-v4",
+    assert ENV_IDS == ("CubeBagClean-v5", "CubeBagObst-v5")
+    assert set(ALL_ENV_IDS) == {"CubeBagClean-v5", "CubeBagObst-v5",
+                                "CubeBagClean-v4", "CubeBagObst-v4",
                                 "CubeBagClean-v3", "CubeBagObst-v3",
                                 "CubeBagClean-v2", "CubeBagObst-v2", "CubeBagClean-v1",
                                 "CubeBagObst-v1", "CubeBagClean-v0", "CubeBagObst-v0"}
@@ -42,16 +43,17 @@ def test_env_specs_one_table():
     assert env_spec("CubeBagObst-v0").version == 0 and env_spec("CubeBagObst-v0").deprecated
     assert env_spec("CubeBagClean-v1").deprecated and env_spec("CubeBagClean-v2").deprecated
     assert env_spec("CubeBagClean-v3").deprecated and env_spec("CubeBagObst-v3").deprecated
-    assert not env_spec("CubeBagClean-v4").deprecated
-    assert env_id_for(True, 0) == "CubeBagObst-v0" and env_id_for(False) == "CubeBagClean-v4"
-    assert env_id_for(True) == "CubeBagObst-v4" and env_id_for(False, 3) == "CubeBagClean-v3"
+    assert env_spec("CubeBagClean-v4").deprecated and env_spec("CubeBagObst-v4").deprecated
+    assert not env_spec("CubeBagClean-v5").deprecated
+    assert env_id_for(True, 0) == "CubeBagObst-v0" and env_id_for(False) == "CubeBagClean-v5"
+    assert env_id_for(True) == "CubeBagObst-v5" and env_id_for(False, 3) == "CubeBagClean-v3"
     assert env_id_for(True, 1) == "CubeBagObst-v1"
     with pytest.raises(ValueError, match="unknown env id"):
         env_spec("CubeBagClean-v7")
 
 
 def test_v0_is_deprecated_and_keeps_its_task():
-    with pytest.warns(DeprecationWarning, match="without opening the bag; use CubeBagClean-v4"):
+    with pytest.warns(DeprecationWarning, match="without opening the bag; use CubeBagClean-v5"):
         env = gym.make("CubeBagClean-v0")
     try:
         cfg = env.unwrapped.config
@@ -62,11 +64,24 @@ def test_v0_is_deprecated_and_keeps_its_task():
         env.close()
     with warnings.catch_warnings():
         warnings.simplefilter("error", DeprecationWarning)
+        gym.make("CubeBagObst-v5").close()
+
+
+def test_v4_is_deprecated_and_says_clean_v5_is_the_same_task():
+    with pytest.warns(DeprecationWarning, match="no ladder.* use CubeBagObst-v5"):
         gym.make("CubeBagObst-v4").close()
+    with pytest.warns(DeprecationWarning, match="CubeBagClean-v5 is CubeBagClean-v4 unchanged"):
+        env = gym.make("CubeBagClean-v4")
+    try:
+        cfg = env.unwrapped.config
+        assert (cfg.task_version, cfg.obstacle_offset, cfg.obstacle_radius) == (
+            4, (-0.5, 0.0, 0.9), 0.45)
+    finally:
+        env.close()
 
 
 def test_v3_is_deprecated_and_says_clean_v4_is_the_same_task():
-    with pytest.warns(DeprecationWarning, match="14 camera actions .* use CubeBagObst-v4"):
+    with pytest.warns(DeprecationWarning, match="14 camera actions .* use CubeBagObst-v5"):
         gym.make("CubeBagObst-v3").close()
     with pytest.warns(DeprecationWarning, match="CubeBagClean-v4 is CubeBagClean-v3 unchanged"):
         env = gym.make("CubeBagClean-v3")
@@ -78,7 +93,7 @@ def test_v3_is_deprecated_and_says_clean_v4_is_the_same_task():
 
 
 def test_v1_is_deprecated_and_keeps_its_drop():
-    with pytest.warns(DeprecationWarning, match="swinging; .* use CubeBagObst-v4"):
+    with pytest.warns(DeprecationWarning, match="swinging; .* use CubeBagObst-v5"):
         env = gym.make("CubeBagObst-v1")
     try:
         cfg = env.unwrapped.config
@@ -115,7 +130,7 @@ def test_config_versions_and_hash():
     with pytest.raises(ValueError, match="flap_length"):
         CubeBagConfig.for_env("CubeBagClean-v1", flap_length=-1)
     with pytest.raises(ValueError, match="task_version"):
-        CubeBagConfig(task_version=5)
+        CubeBagConfig(task_version=6)
 
 
 def test_train_config_records_version_and_hash():
@@ -123,7 +138,7 @@ def test_train_config_records_version_and_hash():
     d = tc.to_dict()
     assert d["env_version"] == 1 and d["task_hash"] == tc.env.task_hash()
     assert TrainConfig.from_dict(json.loads(json.dumps(d))) == tc
-    with pytest.raises(ValueError, match="task v4 but CubeBagClean-v0 is task v0"):
+    with pytest.raises(ValueError, match="task v5 but CubeBagClean-v0 is task v0"):
         TrainConfig(env_id="CubeBagClean-v0", env=CubeBagConfig())
 
 

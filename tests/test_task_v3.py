@@ -13,8 +13,8 @@ from davs.methods.scripted import make_scripted
 
 @pytest.fixture(scope="module")
 def oracle_run():
-    """One oracle episode on CubeBagClean-v4, scene 0, fixed births: (infos, rewards)."""
-    env = gym.make("CubeBagClean-v4")
+    """One oracle episode on CubeBagClean-v5, scene 0, fixed births: (infos, rewards)."""
+    env = gym.make("CubeBagClean-v5")
     try:
         obs, info = env.reset(seed=0)
         pol = make_scripted("oracle", task_version=3)
@@ -36,7 +36,7 @@ def oracle_run():
 
 
 def test_the_rim_is_hidden_from_the_fixed_birth():
-    env = gym.make("CubeBagClean-v4")
+    env = gym.make("CubeBagClean-v5")
     try:
         for seed in (0, 1, 2):
             _, info = env.reset(seed=seed)

@@ -36,6 +36,11 @@ GOLDEN = {
     ("CubeBagClean-v4", (), 0): "ba5c1763a8fadc556b1f3ff14258b8ff",
     ("CubeBagObst-v4", (("camera_birth", "random"), ("ee_birth", "random")), 2):
         "0d94e07011c7dc81932499dcc9874d1e",
+    # v5: Clean is v3's task unchanged again; Obst's disc is new
+    ("CubeBagClean-v5", (), 0): "ba5c1763a8fadc556b1f3ff14258b8ff",
+    # (seed 3: from seed 2's random birth neither disc is in view within 12 actions)
+    ("CubeBagObst-v5", (("camera_birth", "random"), ("ee_birth", "random")), 3):
+        "380fddfb207e5dc4ad115bae60e23c22",
 }
 
 
@@ -103,6 +108,41 @@ def test_v4_moves_only_the_disc_from_v3():
     v3, v4 = (CubeBagConfig.from_dict({"task_version": v}) for v in (3, 4))
     assert {k for k in FIELDS if getattr(v3, k) != getattr(v4, k)} == {"obstacle_offset"}
     assert (v3.obstacle_offset, v4.obstacle_offset) == ((-0.4, 0.0, 0.9), (-0.5, 0.0, 0.9))
+
+
+def test_v5_changes_only_the_disc_from_v4():
+    v4, v5 = (CubeBagConfig.from_dict({"task_version": v}) for v in (4, 5))
+    assert {k for k in FIELDS if getattr(v4, k) != getattr(v5, k)} == {
+        "obstacle_offset", "obstacle_radius"}
+
+
+@pytest.mark.parametrize("kwargs,seed", [({}, 1),
+                                         ({"camera_birth": "random", "ee_birth": "random"}, 3)])
+def test_clean_v5_is_clean_v4_bit_for_bit(kwargs, seed):
+    """CubeBagClean has no disc, so v5's new disc leaves its episodes as they were."""
+    assert _fingerprint("CubeBagClean-v5", kwargs, seed) == _fingerprint(
+        "CubeBagClean-v4", kwargs, seed)
+
+
+def test_obst_v5_differs_from_obst_v4():
+    kwargs = {"camera_birth": "random", "ee_birth": "random"}
+    assert _fingerprint("CubeBagObst-v5", kwargs, 3) != _fingerprint("CubeBagObst-v4", kwargs, 3)
+
+
+def test_the_disc_tilts_as_its_normal_says():
+    """A disc tilted 30 deg towards +x: its normal (the cylinder's z axis) leans to +x."""
+    import pybullet as p
+
+    from davs.sim.scene import disc_orientation
+
+    for tilt, az, want in ((30.0, 0.0, (0.5, 0.0, 0.866)), (30.0, 90.0, (0.0, 0.5, 0.866)),
+                           (0.0, 45.0, (0.0, 0.0, 1.0)), (90.0, 180.0, (-1.0, 0.0, 0.0))):
+        m = np.array(p.getMatrixFromQuaternion(disc_orientation(tilt, az))).reshape(3, 3)
+        np.testing.assert_allclose(m[:, 2], want, atol=1e-3)
+    with pytest.raises(ValueError, match="obstacle_tilt_deg"):
+        CubeBagConfig(obstacle_tilt_deg=(95.0, 0.0))
+    with pytest.raises(ValueError, match="obstacle_radius"):
+        CubeBagConfig(obstacle_radius=0.0)
 
 
 @pytest.mark.parametrize("kwargs,seed", [({}, 1),

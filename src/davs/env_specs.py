@@ -12,7 +12,7 @@ __all__ = ["ALL_ENV_IDS", "DEPRECATION_REASONS", "ENV_IDS", "LATEST_VERSION", "E
            "SPECS", "env_id_for", "env_spec"]
 
 #: the newest task version; older versions stay registered, deprecated
-LATEST_VERSION = 4
+LATEST_VERSION = 5
 
 #: why each older task version is deprecated (``gym.make`` warns with it)
 DEPRECATION_REASONS: dict[int, str] = {
@@ -26,6 +26,11 @@ DEPRECATION_REASONS: dict[int, str] = {
         "camera actions in one scene (property T4 asks at least 15); v4 moves the disc "
         "0.1 units further towards the far wall. CubeBagClean-v4 is CubeBagClean-v3 "
         "unchanged: the same scenes, observations and rewards"),
+    4: ("CubeBagObst-v4's reward is no ladder: with the camera at the oracle's look pose the "
+        "opening pays nothing for its first 14-24 actions, and on the oracle's way Phi falls "
+        "by up to 2.16 while the lid folds against the disc; v5's disc is smaller, higher "
+        "and out of the lid's way. CubeBagClean-v5 is CubeBagClean-v4 unchanged: the same "
+        "scenes, observations and rewards"),
 }
 
 
@@ -59,6 +64,8 @@ def _spec(name: str, obstacle: bool, version: int) -> EnvSpec:
 SPECS: dict[str, EnvSpec] = {
     s.env_id: s
     for s in (
+        _spec("CubeBagClean", False, 5),
+        _spec("CubeBagObst", True, 5),
         _spec("CubeBagClean", False, 4),
         _spec("CubeBagObst", True, 4),
         _spec("CubeBagClean", False, 3),

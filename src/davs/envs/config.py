@@ -120,14 +120,14 @@ def _number(name: str, v: Any, low: float, high: float = math.inf, *, open_low: 
 class CubeBagConfig:
     """Every knob of the bag envs (units: scene units, s, deg).
 
-    The field defaults are the newest task version's (v4: ``CubeBagClean-v4`` /
-    ``CubeBagObst-v4``). Build a config with :meth:`for_env` to get the defaults of an env
+    The field defaults are the newest task version's (v5: ``CubeBagClean-v5`` /
+    ``CubeBagObst-v5``). Build a config with :meth:`for_env` to get the defaults of an env
     id's task version: :data:`VERSION_SETTINGS` writes out every version's settings in full,
     physics and mesh included.
 
     Attributes:
         obstacle: add the circular obstacle (CubeBagObst); set by the env id.
-        task_version: the task version (0 to 4); set by the env id.
+        task_version: the task version (0 to 5); set by the env id.
         tote: the generated tote's design. ``"lid"`` (v3): a lid hinged on a strip that
             raises the far wall, lying over both lips of the mouth and beyond the near one,
             the EE holding its free edge, the near lip clamped (:class:`BagShape`'s lid
@@ -140,7 +140,13 @@ class CubeBagConfig:
             (v0: ``(0, 0, 0.6)``, centred over the mouth; v1, v2: ``(0, -0.35, 0.6)``;
             v3: ``(-0.4, 0, 0.9)``, over V0, so that it hides the top-down views; v4:
             ``(-0.5, 0, 0.9)``, so that the fixed birth is at least 15 camera actions from
-            every scene's nearest succeeding pose, property T4).
+            every scene's nearest succeeding pose, property T4; v5: ``(-0.3, 0.03, 1.2)``,
+            above the lid's sweep, hiding the top-down views but not the look pose
+            (-70, 90) deg from which the opening pays at once, Eq. 6's ladder).
+        obstacle_radius: the disc's radius (units; 0.45 in v0-v4, 0.33 in v5), in (0, 2].
+        obstacle_tilt_deg: ``(tilt, azimuth)`` of the disc's normal (deg): ``tilt`` from
+            the vertical, in [0, 90], leaning towards the world direction ``azimuth``
+            (counter-clockwise from +x). ``(0, 0)`` (v0-v4) is a level disc.
         focus_offset: offset (world frame, units) of the camera's focus V0 from the centre
             of the settled bag's bottom. v1: 0.35 towards the pinned handle (-x), so that
             the top-down views look past the mouth's far edge and the views that succeed
@@ -202,10 +208,12 @@ class CubeBagConfig:
     """
 
     obstacle: bool = False
-    task_version: int = 4
+    task_version: int = 5
     tote: str = "lid"
     flap_length: float = 0.0
-    obstacle_offset: tuple[float, float, float] = (-0.5, 0.0, 0.9)
+    obstacle_offset: tuple[float, float, float] = (-0.3, 0.03, 1.2)
+    obstacle_radius: float = 0.33
+    obstacle_tilt_deg: tuple[float, float] = (0.0, 0.0)
     focus_offset: tuple[float, float, float] = (-0.6, 0.0, -0.3)
     ee_hold_position: bool = True
     cube_placement: str = "laid"
@@ -309,6 +317,12 @@ class CubeBagConfig:
                      "ee_random_high", "focus_offset", "obstacle_offset"):
             object.__setattr__(self, name, _numbers(name, getattr(self, name), 3,
                                                     "3 finite numbers"))
+        _number("obstacle_radius", self.obstacle_radius, 0.0, 2.0, open_low=True, unit="units")
+        tilt = _numbers("obstacle_tilt_deg", self.obstacle_tilt_deg, 2,
+                        "a pair of finite numbers (tilt, azimuth) in deg")
+        if not 0.0 <= tilt[0] <= 90.0:
+            raise ValueError(f"obstacle_tilt_deg's tilt must lie in [0, 90] deg, got {tilt[0]!r}")
+        object.__setattr__(self, "obstacle_tilt_deg", tilt)
         ox, oy, oz = self.obstacle_offset
         if not (max(abs(ox), abs(oy)) <= 2.0 and 0.0 < oz <= 3.0):
             raise ValueError("obstacle_offset must be (x, y, z) with |x|, |y| <= 2 and "
@@ -431,11 +445,50 @@ OPTION_DEFAULTS: dict[str, Any] = {
 #: another (a test checks that each is complete and that the field defaults are the
 #: newest version's).
 VERSION_SETTINGS: dict[int, dict[str, Any]] = {
+    # v5: v4 with CubeBagObst's disc smaller, higher and nearer V0's vertical (its ladder).
+    5: {
+        "tote": "lid",
+        "flap_length": 0.0,
+        "obstacle_offset": (-0.3, 0.03, 1.2),
+        "obstacle_radius": 0.33,
+        "obstacle_tilt_deg": (0.0, 0.0),
+        "focus_offset": (-0.6, 0.0, -0.3),
+        "ee_hold_position": True,
+        "cube_placement": "laid",
+        "max_steps": 200,
+        "sphere_radius": 3.0,
+        "fov_deg": 45.0,
+        "pitch_limits_deg": (-89.0, -30.0),
+        "yaw_limits_deg": (45.0, 135.0),
+        "camera_fixed_deg": (-35.0, 60.0),
+        "camera_max_step_deg": 2.0,
+        "depth_range": (0.5, 6.5),
+        "ee_max_speed": 2.0,
+        "ee_box_low": (-1.8, -0.4, -0.6),
+        "ee_box_high": (0.3, 0.4, 0.9),
+        "ee_fixed_offset": (0.0, 0.0, 0.0),
+        "ee_random_low": (-0.2, -0.2, -0.2),
+        "ee_random_high": (0.1, 0.2, 0.2),
+        "success_cube_fraction": 0.02,
+        "success_ring_fraction": 0.5,
+        "shaping_rigid": 5.0,
+        "shaping_ring": 5.0,
+        "final_scale": 100.0,
+        "max_stretch": 3.0,
+        "max_step_seconds": 2.0,
+        "new_elastic_range": (60.0, 160.0),
+        "new_damping_range": (0.05, 0.4),
+        "physics_time_step": 1.0 / 500.0,
+        "physics_substeps": 8,
+        "cloth_spacing": 1.0 / 6.0,
+    },
     # v4: v3 with the obstacle disc 0.1 units further towards the far wall (CubeBagObst's T4).
     4: {
         "tote": "lid",
         "flap_length": 0.0,
         "obstacle_offset": (-0.5, 0.0, 0.9),
+        "obstacle_radius": 0.45,
+        "obstacle_tilt_deg": (0.0, 0.0),
         "focus_offset": (-0.6, 0.0, -0.3),
         "ee_hold_position": True,
         "cube_placement": "laid",
@@ -471,6 +524,8 @@ VERSION_SETTINGS: dict[int, dict[str, Any]] = {
         "tote": "lid",
         "flap_length": 0.0,
         "obstacle_offset": (-0.4, 0.0, 0.9),
+        "obstacle_radius": 0.45,
+        "obstacle_tilt_deg": (0.0, 0.0),
         "focus_offset": (-0.6, 0.0, -0.3),
         "ee_hold_position": True,
         "cube_placement": "laid",
@@ -506,6 +561,8 @@ VERSION_SETTINGS: dict[int, dict[str, Any]] = {
         "tote": "flap",
         "flap_length": 0.7,
         "obstacle_offset": (0.0, -0.35, 0.6),
+        "obstacle_radius": 0.45,
+        "obstacle_tilt_deg": (0.0, 0.0),
         "focus_offset": (-0.35, 0.0, 0.0),
         "ee_hold_position": True,
         "cube_placement": "laid",
@@ -541,6 +598,8 @@ VERSION_SETTINGS: dict[int, dict[str, Any]] = {
         "tote": "flap",
         "flap_length": 0.7,
         "obstacle_offset": (0.0, -0.35, 0.6),
+        "obstacle_radius": 0.45,
+        "obstacle_tilt_deg": (0.0, 0.0),
         "focus_offset": (-0.35, 0.0, 0.0),
         "ee_hold_position": True,
         "cube_placement": "drop",
@@ -576,6 +635,8 @@ VERSION_SETTINGS: dict[int, dict[str, Any]] = {
         "tote": "flap",
         "flap_length": 0.0,
         "obstacle_offset": (0.0, 0.0, 0.6),
+        "obstacle_radius": 0.45,
+        "obstacle_tilt_deg": (0.0, 0.0),
         "focus_offset": (0.0, 0.0, 0.0),
         "ee_hold_position": False,
         "cube_placement": "drop",

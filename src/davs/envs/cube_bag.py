@@ -86,7 +86,7 @@ class CubeBagEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     #: the registered id this class implements (:mod:`davs.env_specs`)
-    ENV_ID = "CubeBagClean-v4"
+    ENV_ID = "CubeBagClean-v5"
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode not in (None, "rgb_array"):
@@ -141,6 +141,8 @@ class CubeBagEnv(gym.Env):
             shape_desc = {"shape_index": shape_index, **shape.__dict__}
         params = SceneParams(obstacle=cfg.obstacle,
                              obstacle_offset=tuple(map(float, cfg.obstacle_offset)),
+                             obstacle_radius=float(cfg.obstacle_radius),
+                             obstacle_tilt_deg=tuple(map(float, cfg.obstacle_tilt_deg)),
                              ee_hold_position=cfg.ee_hold_position,
                              time_step=cfg.physics_time_step,
                              substeps=cfg.physics_substeps)
@@ -619,7 +621,7 @@ class CubeBagEnv(gym.Env):
 
 
 class CubeBagCleanEnv(CubeBagEnv):
-    """CubeBagClean-v4: fold a tote's lid back and pull its mouth open with one arm, find the
+    """CubeBagClean-v5: fold a tote's lid back and pull its mouth open with one arm, find the
     cube inside with a camera on the other.
 
     **Scene.** A mass-spring tote (2 x 1 x 1 units at the bottom; its mouth a slit, the rim
@@ -702,6 +704,10 @@ class CubeBagCleanEnv(CubeBagEnv):
 
     **Version history.**
 
+    * v5: no change to this env: CubeBagClean-v5 is CubeBagClean-v4 (and v3), the same
+      scenes, observations and rewards for the same seed and actions (a test pins them to
+      one fingerprint). The version moved because CubeBagObst's disc changed
+      (:class:`CubeBagObstEnv`).
     * v4: no change to this env: CubeBagClean-v4 is CubeBagClean-v3, the same scenes,
       observations and rewards for the same seed and actions (a test pins both to one
       fingerprint). The version moved because CubeBagObst's disc moved
@@ -740,20 +746,28 @@ class CubeBagCleanEnv(CubeBagEnv):
     * v0: initial release (deprecated; ``gym.make`` warns, as for v1-v3).
     """
 
-    ENV_ID = "CubeBagClean-v4"
+    ENV_ID = "CubeBagClean-v5"
 
 
 class CubeBagObstEnv(CubeBagEnv):
-    """CubeBagObst-v4: CubeBagClean-v4 plus a circular obstacle above the bag.
+    """CubeBagObst-v5: CubeBagClean-v5 plus a circular obstacle above the bag.
 
-    A static grey disc of radius ``SceneParams.obstacle_radius`` (0.45 units) and thickness
-    0.04, centred ``obstacle_offset`` = (-0.5, 0, 0.9) units from the rim's centre at rest
-    (0.5 towards the far wall, beside V0's vertical, and 0.9 above the rim), hides the cube from the
-    top-down views, so the camera must find an oblique view beside it (the oracle's:
-    pitch -72 deg, yaw 122 deg). Everything else (actions, observations, births, reward,
-    success) is as in :class:`CubeBagCleanEnv`, whose task sheet applies.
+    A static grey disc of radius ``obstacle_radius`` (0.33 units) and thickness 0.04, level
+    (``obstacle_tilt_deg`` (0, 0)), centred ``obstacle_offset`` = (-0.3, 0.03, 1.2) units
+    from the rim's centre at rest (0.3 towards V0's side of the mouth and 1.2 above the
+    rim, above the lid's sweep), hides the cube and the rim from the top-down views (the
+    grid's pitch rows -89 and -83.6 deg, most of -78 deg), where the opened bag's DAVS
+    centroid lies, so that the camera must find an oblique view in front of or beside it
+    (the oracle's: pitch -70 deg, yaw 90 deg). Everything else (actions, observations,
+    births, reward, success) is as in :class:`CubeBagCleanEnv`, whose task sheet applies.
 
-    **Version history.** v4: the disc moves 0.1 units further towards the far wall, from
+    **Version history.** v5: the disc is smaller (radius 0.45 -> 0.33), higher (0.9 -> 1.2
+    above the rim) and nearer the mouth's axis ((-0.5, 0) -> (-0.3, 0.03)), and the
+    oracle looks in from (-70, 90) instead of (-72, 122): on v4, Eq. 6 was no ladder on
+    this env - with the camera at the look pose the opening paid nothing for its first
+    14-24 actions, and on the oracle's way Phi fell by up to 2.16 while the lid folded
+    against the disc (``docs/task-calibration.md``, "Task v5").
+    v4: the disc moves 0.1 units further towards the far wall, from
     (-0.4, 0, 0.9) to (-0.5, 0, 0.9): with v3's disc the fixed camera birth reached a
     succeeding pose in 14 camera actions in one scene (scene 4; property T4 asks >= 15).
     v3: as CubeBagClean-v3 (the lid tote); the disc moves over V0
@@ -761,8 +775,22 @@ class CubeBagObstEnv(CubeBagEnv):
     random births succeeded in 80 % of scenes (T6), all ending in the top-down views.
     v2: as CubeBagClean-v2 (the cube laid in at reset). v1: as CubeBagClean-v1, and the
     disc moves off the axis (on the flap tote a centred disc hid every grid pose from the
-    cube). v0: initial release, disc centred. v3, v2, v1 and v0 are deprecated.
+    cube). v0: initial release, disc centred. v4, v3, v2, v1 and v0 are deprecated.
     """
+
+    ENV_ID = "CubeBagObst-v5"
+
+
+class CubeBagCleanV4Env(CubeBagCleanEnv):
+    """CubeBagClean-v4 (deprecated): the same task as CubeBagClean-v5; see
+    :class:`CubeBagCleanEnv`'s version history."""
+
+    ENV_ID = "CubeBagClean-v4"
+
+
+class CubeBagObstV4Env(CubeBagObstEnv):
+    """CubeBagObst-v4 (deprecated): the disc at (-0.5, 0, 0.9), radius 0.45, in the lid's
+    way; its reward is no ladder. See :class:`CubeBagObstEnv`."""
 
     ENV_ID = "CubeBagObst-v4"
 

@@ -136,6 +136,9 @@ V3_OPEN_OFFSET = (-1.5, 0.0, 0.6)
 #: v3: the oracle's viewpoints (pitch, yaw in degrees): without and with the obstacle
 V3_LOOK_PITCH_YAW_DEG = (-70.0, 90.0)
 V3_OBSTACLE_LOOK_PITCH_YAW_DEG = (-72.0, 122.0)
+#: v5: the Obst oracle's viewpoint, in front of CubeBagObst-v5's disc: CubeBagClean's
+#: (v3's), which the v5 disc leaves open (from it the opening pays at once, property L3)
+V5_OBSTACLE_LOOK_PITCH_YAW_DEG = (-70.0, 90.0)
 
 
 def make_scripted(
@@ -153,7 +156,9 @@ def make_scripted(
     """
     if name == "oracle":
         if task_version >= 3:
-            look = V3_OBSTACLE_LOOK_PITCH_YAW_DEG if obstacle else V3_LOOK_PITCH_YAW_DEG
+            obst_look = (V5_OBSTACLE_LOOK_PITCH_YAW_DEG if task_version >= 5
+                         else V3_OBSTACLE_LOOK_PITCH_YAW_DEG)
+            look = obst_look if obstacle else V3_LOOK_PITCH_YAW_DEG
             return OraclePolicy(open_offset=V3_OPEN_OFFSET, look_pitch_yaw_deg=look)
         if task_version >= 1:
             look = V1_OBSTACLE_LOOK_PITCH_YAW_DEG if obstacle else V1_LOOK_PITCH_YAW_DEG

@@ -68,8 +68,21 @@ class SceneParams:
     #: the disc's centre: ``(x, y)`` from the bag's axis and ``z`` above the rim's mean
     #: height at rest (world frame, units)
     obstacle_offset: tuple[float, float, float] = (0.0, 0.0, 0.6)
+    #: ``(tilt, azimuth)`` of the disc's normal in deg: ``tilt`` from the vertical, leaning
+    #: towards the world direction ``azimuth`` (counter-clockwise from +x)
+    obstacle_tilt_deg: tuple[float, float] = (0.0, 0.0)
     #: hold position under a zero action (set-point tracking; task v1) or not (task v0)
     ee_hold_position: bool = False
+
+
+def disc_orientation(tilt_deg: float, azimuth_deg: float) -> list[float]:
+    """Quaternion ``[x, y, z, w]`` that turns a level disc (normal +z) so that its normal
+    leans ``tilt_deg`` from the vertical towards the world direction ``azimuth_deg``
+    (counter-clockwise from +x): a rotation by ``tilt`` about the horizontal axis
+    ``z x n``, i.e. ``(-sin azimuth, cos azimuth, 0)``."""
+    t, a = math.radians(float(tilt_deg)), math.radians(float(azimuth_deg))
+    s = math.sin(t / 2.0)
+    return [-math.sin(a) * s, math.cos(a) * s, 0.0, math.cos(t / 2.0)]
 
 
 class SimFailure(RuntimeError):
@@ -218,6 +231,7 @@ class BagScene:
                 basePosition=[float(params.obstacle_offset[0]),
                               float(params.obstacle_offset[1]),
                               rim_z + float(params.obstacle_offset[2])],
+                baseOrientation=disc_orientation(*params.obstacle_tilt_deg),
                 physicsClientId=c,
             )
         self.cube_id = -1

@@ -28,38 +28,47 @@ def base_plan() -> dict:
 
 def test_paper_plan_is_tables_1_and_2_on_the_newest_task():
     plan = load_plan(PLANS / "paper.toml")
-    assert len(plan.runs) == 34 and plan.n_evaluations == 66 and plan.retries == 2
+    assert len(plan.runs) == 42 and plan.n_evaluations == 90 and plan.retries == 2
     assert {r.config.env_id for r in plan.runs} == set(ENV_IDS)
     assert all(r.config.total_steps == 50_000 and r.config.n_envs == 2 for r in plan.runs)
-    # Table 1's four CubeBagClean cells come first: their 16 runs (ppo and davs, 2 seeds)
-    # get seen, new-dynamics and unseen-shape evaluations, the last two deferred.
-    t1 = plan.runs[:16]
-    assert [r.cell for r in t1[::4]] == ["clean_fixcam_fixee", "clean_randcam_fixee",
+    # 1. Table 1's four CubeBagClean cells come first: their 24 runs (ppo and davs, 3 seeds)
+    # get seen, new-dynamics and unseen-shape evaluations, none deferred, so that each
+    # run's three evaluations follow its training.
+    t1 = plan.runs[:24]
+    assert [r.cell for r in t1[::6]] == ["clean_fixcam_fixee", "clean_randcam_fixee",
                                          "clean_fixcam_randee", "clean_randcam_randee"]
     assert {(r.config.method, r.config.omega) for r in t1} == {("ppo", None), ("davs", 1.0)}
+    assert {r.config.seed for r in t1} == {0, 1, 2}
     for r in t1:
         assert [(e.file, e.deferred, dict(e.overrides)) for e in r.evaluations] == [
-            ("eval.json", False, {}), ("eval_newdyn.json", True, {"dynamics": "new"}),
-            ("eval_unseen.json", True, {"shape": "unseen"})]
+            ("eval.json", False, {}), ("eval_newdyn.json", False, {"dynamics": "new"}),
+            ("eval_unseen.json", False, {"shape": "unseen"})]
         assert (r.config.env.dynamics, r.config.env.shape) == ("seen", "train")
-    assert all([e.file for e in r.evaluations] == ["eval.json"] for r in plan.runs[16:])
+    assert all([e.file for e in r.evaluations] == ["eval.json"] for r in plan.runs[24:])
     # the order of the file: cell by cell, method by method, seed by seed
     assert [r.key for r in plan.runs[:4]] == [
         "clean_fixcam_fixee/ppo_seed0", "clean_fixcam_fixee/ppo_seed1",
-        "clean_fixcam_fixee/davs_seed0", "clean_fixcam_fixee/davs_seed1"]
+        "clean_fixcam_fixee/ppo_seed2", "clean_fixcam_fixee/davs_seed0"]
     births = {(r.cell, r.config.env.camera_birth, r.config.env.ee_birth) for r in plan.runs}
     assert ("clean_randcam_fixee", "random", "fixed") in births
     assert ("clean_fixcam_randee", "fixed", "random") in births
-    # Table 2: 5 methods x 2 envs, random births; Fig. 4's static run on the obstacle env.
-    t2 = {(r.config.env.obstacle, r.name) for r in plan.runs
+    # 2.-4. Table 2 (seeds 0-1): Clean's other rows, then the Obst pilot, then the rest.
+    keys = [r.key for r in plan.runs[24:]]
+    assert keys[:6] == [f"clean_randcam_randee/{n}_seed{k}"
+                        for n in ("davs_w0", "davs_w0.5", "vs") for k in (0, 1)]
+    assert keys[6:8] == ["obst_randcam_randee/ppo_seed0", "obst_randcam_randee/davs_seed0"]
+    t2 = {(r.config.env.obstacle, r.name, r.config.seed) for r in plan.runs
           if (r.config.env.camera_birth, r.config.env.ee_birth) == ("random", "random")}
     names = {"ppo", "davs", "davs_w0", "davs_w0.5", "vs"}
-    assert t2 == {(o, n) for o in (False, True) for n in names}
+    assert {(o, n, k) for o in (False, True) for n in names for k in (0, 1)} <= t2
+    assert {x for x in t2 if x[2] == 2} == {(False, "ppo", 2), (False, "davs", 2)}
     omegas = {r.name: r.config.omega for r in plan.runs if r.config.method == "davs"}
     assert omegas == {"davs": 1.0, "davs_w0": 0.0, "davs_w0.5": 0.5}
     static = [r for r in plan.runs if r.config.method == "static"]
-    assert len(static) == 2 and all(r.config.env.obstacle for r in static)
-    assert len({r.rel_dir for r in plan.runs}) == 34
+    assert [r.key for r in static] == ["obst_fixcam_randee/static_seed0",
+                                       "obst_fixcam_randee/static_seed1"]
+    assert all(r.config.env.obstacle for r in static)
+    assert len({r.rel_dir for r in plan.runs}) == 42
 
 
 def test_smoke_plan_is_two_tiny_runs():
@@ -244,7 +253,27 @@ def test_a_plan_needs_a_cell_and_an_env():
         parse_plan(d)
     d = base_plan()
     d["cell"].append(copy.deepcopy(d["cell"][0]))
-    with pytest.raises(PlanError, match="cell 'c' appears twice"):
+    with pytest.raises(PlanError, match="two runs write to c/"):
+        parse_plan(d)
+
+
+def test_a_cell_split_in_two_keeps_its_task_and_the_plans_order():
+    d = base_plan()
+    first = d["cell"][0]
+    other = {"name": "o", "camera_birth": "random", "ee_birth": "random",
+             "methods": ["ppo"]}
+    second = copy.deepcopy(first)
+    second["methods"] = [{"method": "davs", "omega": 0.0}]
+    d["cell"] = [first, other, second]
+    plan = parse_plan(d)
+    cells = [r.cell for r in plan.runs]
+    # c's second part runs after o, as the plan orders it
+    assert cells.index("o") < max(i for i, c in enumerate(cells) if c == "c")
+    assert {r.name for r in plan.runs if r.cell == "c"} >= {"davs_w0"}
+    bad = copy.deepcopy(second)
+    bad["ee_birth"] = "random" if first.get("ee_birth") != "random" else "fixed"
+    d["cell"] = [first, bad]
+    with pytest.raises(PlanError, match="cell 'c' appears twice with another env or births"):
         parse_plan(d)
 
 

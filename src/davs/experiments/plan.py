@@ -38,7 +38,9 @@ A method entry is a method name or a table with ``method``, ``omega`` (``davs`` 
 ``name`` (the run folder's prefix; default the method, or ``davs_w<omega>`` for a DAVS
 omega other than 1), ``evaluations`` and any run setting. Run settings merge defaults <
 cell < method (``ppo`` and ``env_options`` key by key). The plan's order is the order of
-work (see :mod:`davs.experiments.grid`): cell by cell, method by method, seed by seed.
+work (see :mod:`davs.experiments.grid`): cell by cell, method by method, seed by seed. A
+cell may appear in several ``[[cell]]`` tables (to order its runs among other cells'), all
+with the same env and births; its runs must still have distinct folders.
 """
 
 from __future__ import annotations
@@ -235,7 +237,10 @@ def _parse(data: dict[str, Any]) -> Plan:
     if not isinstance(cells, list) or not cells:
         raise PlanError("no [[cell]]: a plan needs at least one cell")
     runs: list[RunSpec] = []
-    seen_cells: set[str] = set()
+    # A cell may be split over several [[cell]] tables, to order its runs among other cells'
+    # (the paper plan runs Table 1's runs of a cell before Table 2's); every part must then
+    # train the same task with the same births, since they share one folder.
+    task_of_cell: dict[str, tuple[Any, ...]] = {}
     for i, cell in enumerate(cells):
         where = f"[[cell]] #{i + 1}"
         if not isinstance(cell, dict):
@@ -243,10 +248,15 @@ def _parse(data: dict[str, Any]) -> Plan:
         name = _name(cell.get("name"), f"{where} name")
         where = f"cell {name!r}"
         _keys(cell, CELL_KEYS, where)
-        if name in seen_cells:
-            raise PlanError(f"{where} appears twice")
-        seen_cells.add(name)
-        runs += _parse_cell(cell, name, where, defaults, evals)
+        part = _parse_cell(cell, name, where, defaults, evals)
+        for r in part:
+            e = r.config.env
+            task = (r.config.env_id, e.camera_birth, e.ee_birth)
+            if task_of_cell.setdefault(name, task) != task:
+                raise PlanError(f"{where} appears twice with another env or births "
+                                f"({task_of_cell[name]} and {task}): its parts share a "
+                                f"folder")
+        runs += part
     dirs: set[str] = set()
     for r in runs:
         if r.rel_dir in dirs:

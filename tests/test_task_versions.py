@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import davs  # noqa: F401 - registers the envs
-from davs.env_specs import LATEST_VERSION, SPECS
+from davs.env_specs import LATEST_VERSION, SAME_TASK, SPECS, same_task, task_id
 from davs.envs.config import OPTION_DEFAULTS, VERSION_DEFAULTS, VERSION_SETTINGS, CubeBagConfig
 
 FIELDS = {f.name for f in dataclasses.fields(CubeBagConfig)} - {"obstacle", "task_version"}
@@ -151,6 +151,34 @@ def test_clean_v4_is_clean_v3_bit_for_bit(kwargs, seed):
     """CubeBagClean has no disc, so the disc's move leaves its episodes as they were."""
     assert _fingerprint("CubeBagClean-v4", kwargs, seed) == _fingerprint(
         "CubeBagClean-v3", kwargs, seed)
+
+
+def test_the_sets_declared_one_task_hold_registered_ids_each_in_one_set():
+    ids = [i for group in SAME_TASK for i in group]
+    assert set(ids) <= set(SPECS) and len(ids) == len(set(ids))
+    assert all(len(group) >= 2 for group in SAME_TASK)
+    # one task is one scene: a clean id is never declared equal to an obstacle id
+    assert all(len({SPECS[i].obstacle for i in group}) == 1 for group in SAME_TASK)
+
+
+def test_task_id_is_the_newest_id_of_its_set():
+    assert task_id("CubeBagClean-v3") == task_id("CubeBagClean-v4") == "CubeBagClean-v4"
+    assert same_task("CubeBagClean-v3") == ("CubeBagClean-v3", "CubeBagClean-v4")
+    # declared equal to nothing: its own task, whether davs knows the id or not
+    assert task_id("CubeBagObst-v3") == "CubeBagObst-v3"
+    assert task_id("CubeBagClean-v2") == "CubeBagClean-v2"
+    assert task_id("SomeOtherEnv-v9") == "SomeOtherEnv-v9"
+    for group in SAME_TASK:
+        newest = max(group, key=lambda i: SPECS[i].version)
+        assert {task_id(i) for i in group} == {newest}
+
+
+@pytest.mark.parametrize("pair", [(group[0], other) for group in SAME_TASK
+                                  for other in group[1:]], ids="-is-".join)
+def test_the_ids_declared_one_task_play_bit_for_bit_alike(pair):
+    """What the report pools as one task (``SAME_TASK``) must be one task: the same seed
+    and actions give the same observations and rewards."""
+    assert _fingerprint(pair[1], {}, 1) == _fingerprint(pair[0], {}, 1)
 
 
 def test_obst_v4_differs_from_obst_v3():

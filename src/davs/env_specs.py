@@ -1,5 +1,5 @@
-"""The env ids of the package: the one place that says which id has the obstacle and which
-task version it runs.
+"""The env ids of the package: the one place that says which id has the obstacle, which
+task version it runs, and which ids are one task (:data:`SAME_TASK`).
 
 Pure Python (no pybullet): ``import davs`` registers these ids with Gymnasium through it.
 """
@@ -8,11 +8,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["ALL_ENV_IDS", "DEPRECATION_REASONS", "ENV_IDS", "LATEST_VERSION", "EnvSpec",
-           "SPECS", "env_id_for", "env_spec"]
+__all__ = ["ALL_ENV_IDS", "DEPRECATION_REASONS", "ENV_IDS", "LATEST_VERSION", "SAME_TASK",
+           "EnvSpec", "SPECS", "env_id_for", "env_spec", "same_task", "task_id"]
 
 #: the newest task version; older versions stay registered, deprecated
 LATEST_VERSION = 5
+
+#: sets of env ids that are one task: the same scenes, observations and rewards, bit for bit
+#: (tests/test_task_versions.py pins every pair of a set by its episodes' fingerprints).
+#: ``davs report`` pools the results of a set's ids under its newest id (:func:`task_id`).
+#: A new version that leaves a task unchanged joins its set here.
+SAME_TASK: tuple[tuple[str, ...], ...] = (
+    ("CubeBagClean-v3", "CubeBagClean-v4"),
+)
 
 #: why each older task version is deprecated (``gym.make`` warns with it)
 DEPRECATION_REASONS: dict[int, str] = {
@@ -99,3 +107,19 @@ def env_id_for(obstacle: bool, version: int = LATEST_VERSION) -> str:
         if s.obstacle == bool(obstacle) and s.version == version:
             return s.env_id
     raise ValueError(f"no env with obstacle={obstacle} at task version {version}")
+
+
+def same_task(env_id: str) -> tuple[str, ...]:
+    """The ids that are one task with ``env_id`` (:data:`SAME_TASK`), oldest first;
+    ``(env_id,)`` when it is declared equal to no other (an id this davs does not know
+    included)."""
+    for ids in SAME_TASK:
+        if env_id in ids:
+            return tuple(sorted(ids, key=lambda i: SPECS[i].version))
+    return (env_id,)
+
+
+def task_id(env_id: str) -> str:
+    """The id that names ``env_id``'s task: the newest id of its :data:`SAME_TASK` set,
+    ``env_id`` itself otherwise."""
+    return same_task(env_id)[-1]

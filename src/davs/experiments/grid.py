@@ -84,6 +84,8 @@ from typing import Any
 from davs.experiments.checkpoint import CheckpointError, find_latest, read_checkpoint
 from davs.experiments.config import TrainConfig
 from davs.experiments.plan import EvalSpec, Plan, RunSpec
+from davs.experiments.runlock import is_gone
+from davs.experiments.runlock import process_start_time as _start_time
 from davs.files import write_json_atomic
 
 __all__ = [
@@ -639,16 +641,6 @@ def check_address(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
         raise GridError(f"no Ray cluster at {address}: {why}") from None
 
 
-def _start_time(pid: int) -> str | None:
-    """A process's start time (clock ticks since boot; None: no such process), which with
-    its pid names it even after the pid is reused."""
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rpartition(")")[2].split()[19]
-    except (OSError, IndexError):
-        return None
-
-
 def _driver_alive(session: Path, cache: dict[Path, bool]) -> bool:
     """Whether the grid driver that started Ray's ``session`` folder lives (True for a
     session without :data:`DRIVER_FILE`: not a grid's, not ours to judge)."""
@@ -707,8 +699,7 @@ def end_orphans(grace_s: float = 3.0) -> list[int]:
     found = {pid: _start_time(pid) for pid in orphans()}
 
     def alive() -> list[int]:  # the same processes (a reused pid has another start time)
-        return [p for p, t in found.items() if t is not None and _start_time(p) == t
-                and not _zombie(p)]
+        return [p for p, t in found.items() if t is not None and not is_gone(p, t)]
 
     for sig in (signal.SIGTERM, signal.SIGKILL):
         for pid in alive():
@@ -723,15 +714,6 @@ def end_orphans(grace_s: float = 3.0) -> list[int]:
         log.info("ended %d process(es) left by a davs grid whose driver died: %s",
                  len(found), sorted(found))
     return sorted(found)
-
-
-def _zombie(pid: int) -> bool:
-    """Whether ``pid`` has exited and waits for its parent (or is gone)."""
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rpartition(")")[2].split()[0] == "Z"
-    except (OSError, IndexError):
-        return True
 
 
 def _mark_session(ray) -> None:

@@ -213,3 +213,65 @@ def test_a_holder_round_trips_through_its_file(tmp_path):
     h = LockHolder(HOST, 42, "7", "2026-01-02T03:04:05", "davs train", "t")
     assert LockHolder.from_json(json.dumps(h.__dict__)) == h
     assert h.describe() == f"PID 42 on {HOST} (davs train, since 2026-01-02T03:04:05)"
+
+
+# ---------------------------------------------------------------------------- davs train
+def _no_training(*a, **k):
+    raise AssertionError("training started in a run folder held by another process")
+
+
+def test_davs_train_on_a_folder_in_use_is_refused_in_one_line_writing_nothing(
+        tmp_path, sleeper, capsys, monkeypatch):
+    import davs.experiments.train as tr
+    from davs.cli import main
+
+    monkeypatch.setattr(tr, "make_vec_env", _no_training)
+    d = tmp_path / "run"
+    text = _lock_for(d, sleeper.pid)
+    base = ["train", "--method", "ppo", "--steps", "64", "--n-envs", "1", "--no-progress",
+            "--out", str(d)]
+    for argv in (base, [*base, "--resume"]):
+        rc = main(argv)
+        out, err = capsys.readouterr()
+        assert rc == 2 and "training" not in out
+        assert err == (f"davs train: error: {d} is in use by PID {sleeper.pid} on {HOST} "
+                       "(davs grid (training), since 2026-01-02T03:04:05): wait for it to "
+                       "end, or stop it\n")
+        assert sorted(p.name for p in d.iterdir()) == [LOCK_FILE]
+        assert (d / LOCK_FILE).read_text() == text
+
+
+def test_train_holds_the_folder_while_it_trains_and_lets_go_however_it_ends(tmp_path,
+                                                                            monkeypatch):
+    import davs.experiments.train as tr
+    from davs.experiments.config import TrainConfig
+
+    seen = []
+
+    def session(cfg, run_dir, venv, **kw):
+        h = read_holder(run_dir)
+        seen.append((h.pid, h.what, (run_dir / "config.json").exists()))
+        if len(seen) == 2:
+            raise KeyboardInterrupt  # a second signal in the middle of training
+        return "trained"
+
+    monkeypatch.setattr(tr, "make_vec_env", lambda cfg: object())
+    monkeypatch.setattr(tr, "run_session", session)
+    cfg = TrainConfig(total_steps=64, n_envs=1)
+    d = tmp_path / "run"
+    assert tr.train(cfg, d) == "trained"
+    assert not (d / LOCK_FILE).exists()
+    with pytest.raises(KeyboardInterrupt):
+        tr.train(cfg, d, resume=True)
+    assert not (d / LOCK_FILE).exists()
+    assert seen == [(os.getpid(), "training", True)] * 2
+    # a refused train() writes nothing at all
+    e = tmp_path / "held"
+    with subprocess.Popen(["sleep", "60"]) as p:
+        try:
+            _lock_for(e, p.pid)
+            with pytest.raises(RunLocked, match=f"PID {p.pid} on {HOST}"):
+                tr.train(cfg, e)
+            assert sorted(x.name for x in e.iterdir()) == [LOCK_FILE]
+        finally:
+            p.kill()

@@ -1,8 +1,9 @@
 """CLI commands of the learning agents: ``davs train``, ``evaluate``, ``report``, ``record``.
 
-Exit codes: 0 success, 2 bad arguments or an unusable checkpoint (with a one-line message on
-stderr, no traceback), 130 training interrupted (a checkpoint was saved; ``--resume``) or,
-for ``train``, stopped by a signal before training started (nothing was written).
+Exit codes: 0 success, 2 bad arguments, an unusable checkpoint or (``train``) a run folder in
+use by another process (with a one-line message on stderr, no traceback), 130 training
+interrupted (a checkpoint was saved; ``--resume``) or, for ``train``, stopped by a signal
+before training started (nothing was written).
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ def _train(args: argparse.Namespace) -> int:
     from davs.envs.config import CubeBagConfig
     from davs.experiments.checkpoint import CheckpointError, resolve_checkpoint
     from davs.experiments.config import PPOConfig, TrainConfig
+    from davs.experiments.runlock import RunLock, RunLocked
     from davs.experiments.train import read_config, train
 
     try:
@@ -93,14 +95,17 @@ def _train(args: argparse.Namespace) -> int:
             print(f"davs train: stopped by signal {early.signal} before training started; "
                   "nothing was written", file=sys.stderr)
             return 130
-        print(f"training {cfg.method}" + (f" (omega={cfg.omega:g})" if cfg.omega is not None
-                                          else "")
-              + f" on {cfg.env_id} [{cfg.env.camera_birth} camera, {cfg.env.ee_birth} EE, "
-              f"{cfg.env.dynamics} dynamics, {cfg.env.shape} shape] seed {cfg.seed} for "
-              f"{cfg.total_steps} steps with {cfg.n_envs} worker(s) -> {args.out}")
-        res = train(cfg, args.out, resume=args.resume, init_from=args.init_from,
-                    progress=not args.no_progress)
-    except (ValueError, CheckpointError) as exc:
+        # Held here already (train() holds it again): a run folder in use is refused before
+        # the line that says training starts.
+        with RunLock(args.out, "davs train"):
+            print(f"training {cfg.method}" + (f" (omega={cfg.omega:g})"
+                                              if cfg.omega is not None else "")
+                  + f" on {cfg.env_id} [{cfg.env.camera_birth} camera, {cfg.env.ee_birth} "
+                  f"EE, {cfg.env.dynamics} dynamics, {cfg.env.shape} shape] seed {cfg.seed} "
+                  f"for {cfg.total_steps} steps with {cfg.n_envs} worker(s) -> {args.out}")
+            res = train(cfg, args.out, resume=args.resume, init_from=args.init_from,
+                        progress=not args.no_progress)
+    except (ValueError, CheckpointError, RunLocked) as exc:
         return fail(args, str(exc))
     _print_throughput(res)
     print(f"checkpoint: {res.final_checkpoint}")

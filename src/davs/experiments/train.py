@@ -17,6 +17,9 @@
   workers wait), optional progress bar, a stop flag for SIGTERM/SIGINT (a checkpoint is
   saved before returning).
 
+:func:`train` holds the run folder while it runs (``RUN/.lock``,
+:mod:`davs.experiments.runlock`): a second ``davs train`` or grid trial on it is refused.
+
 ``resume=True`` continues from the newest checkpoint (``reset_num_timesteps=False``, the
 monitor CSV truncated to that step and appended to). ``init_from`` starts a new run from
 another run's policy weights (and its normalisation statistics) for fine-tuning under another
@@ -69,6 +72,7 @@ from davs.experiments.monitor import (
     read_monitor,
     truncate_monitor,
 )
+from davs.experiments.runlock import RunLock
 from davs.files import write_json_atomic
 
 __all__ = ["SessionHooks", "TrainResult", "build_model", "make_vec_env", "prepare_run_dir",
@@ -295,6 +299,10 @@ def train(
 ) -> TrainResult:
     """Train (or continue) the run in ``run_dir``; see the module docstring.
 
+    The run folder is held (:class:`~davs.experiments.runlock.RunLock`, ``RUN/.lock``) from
+    before anything is written until the session ends, however it ends: a second process
+    is refused.
+
     Args:
         cfg: the run config. With ``resume`` it must equal the saved one except for
             ``total_steps`` / ``n_envs`` / ``checkpoint_minutes`` (the budget may grow).
@@ -306,10 +314,20 @@ def train(
         progress: show a progress bar (stderr).
 
     Raises:
+        RunLocked: another live process holds ``run_dir`` (one line naming its host and
+            PID); nothing is written.
         ValueError: ``run_dir`` already holds a run and neither ``resume`` is set, or the
             config differs from the saved one on resume.
         CheckpointError: ``init_from`` is unusable or incompatible.
     """
+    with RunLock(run_dir, "training"):
+        return _train_held(cfg, Path(run_dir), resume=resume, init_from=init_from,
+                           progress=progress)
+
+
+def _train_held(cfg: TrainConfig, run_dir: Path, *, resume: bool,
+                init_from: str | Path | None, progress: bool) -> TrainResult:
+    """:func:`train` once the run folder is held."""
     import torch
     from stable_baselines3.common.utils import set_random_seed
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
+from pathlib import Path
 
 import pytest
 
@@ -175,7 +177,14 @@ def test_curves_plot_success_length_and_return_in_that_order(tmp_path, monkeypat
     assert ret[0] == 0.0 and ret[-1] == pytest.approx(50.0 * 177)
 
 
-def test_a_second_shorter_evaluation_of_a_seed_is_not_a_second_seed(tmp_path):
+def _checkpoint(path, checkpoint):
+    """Name the checkpoint an evaluation JSON evaluated (``meta.checkpoint``)."""
+    d = json.loads(path.read_text())
+    d["meta"]["checkpoint"] = str(checkpoint)
+    path.write_text(json.dumps(d))
+
+
+def test_a_second_shorter_evaluation_of_a_run_is_not_a_second_run(tmp_path):
     runs = tmp_path / "runs"
     _eval(runs / "davs_seed0" / "eval.json", "davs", 1.0, 0, 1.0, 40.0, 16000.0)
     _eval(runs / "trace" / "davs_seed0_eval20.json", "davs", 1.0, 0, 0.0, 200.0, 1.0)
@@ -183,6 +192,10 @@ def test_a_second_shorter_evaluation_of_a_seed_is_not_a_second_seed(tmp_path):
     d["summary"]["episodes"] = 5  # fewer than the 10 of the first
     (runs / "trace" / "davs_seed0_eval20.json").write_text(json.dumps(d))
     _eval(runs / "davs_seed1" / "eval.json", "davs", 1.0, 1, 0.5, 100.0, 8000.0)
+    # the trace evaluated the same checkpoint as davs_seed0/eval.json, named from elsewhere
+    _checkpoint(runs / "davs_seed0" / "eval.json", "/elsewhere/runs/davs_seed0/final")
+    _checkpoint(runs / "trace" / "davs_seed0_eval20.json", "/elsewhere/runs/davs_seed0/final")
+    _checkpoint(runs / "davs_seed1" / "eval.json", "/elsewhere/runs/davs_seed1/final")
     build_report(runs, tmp_path / "out")
     md = (tmp_path / "out" / "tables.md").read_text()
     assert "| Seen | DAVS (ω=1) | 70.0 / 12000.0 / 75.0 [2] |" in md
@@ -370,15 +383,16 @@ def test_learning_md_and_json(tmp_path, capsys):
     assert isinstance(json.loads((out / "summary.json").read_text()), list)
 
 
-def _eval_eps(path, seed, episodes, method="davs", omega=1.0):
-    """An evaluation JSON of ``episodes``: ``(success, length, reward, sim_failure)``."""
+def _eval_eps(path, seed, episodes, method="davs", omega=1.0, checkpoint=None):
+    """An evaluation JSON of ``episodes``: ``(success, length, reward, sim_failure)``, of
+    ``checkpoint`` (default: none named)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     eps = [{"seed": i, "success": ok, "length": n, "reward": r, "discounted_return": r,
             "sim_failure": f, "davs_fallback": 0} for i, (ok, n, r, f) in enumerate(episodes)]
     k = sum(e["success"] for e in eps)
     d = {"meta": {"env_id": "CubeBagClean-v1", "camera_birth": "fixed", "ee_birth": "fixed",
                   "dynamics": "seen", "shape": "train", "method": method, "omega": omega,
-                  "train_seed": seed},
+                  "train_seed": seed, "checkpoint": checkpoint},
          "summary": {"episodes": len(eps), "success_rate": k / len(eps),
                      "mean_length": 0.0, "mean_reward": 0.0},
          "episodes": eps}
@@ -393,12 +407,14 @@ def test_runs_md_rows_per_seed_and_pooled(tmp_path):
     s1 = ([(True, 50, 100.0, None)] * 7 + [(False, 200, 1.0, None)] * 2
           + [(False, 200, 1.0, "nan_state")])
     runs = tmp_path / "runs"
-    # seed 1 first in path order; and a shorter second evaluation of seed 0, never counted
-    _eval_eps(runs / "a" / "eval.json", 1, s1)
-    _eval_eps(runs / "b" / "eval.json", 0, s0)
-    _eval_eps(runs / "c" / "short.json", 0, [(True, 10, 500.0, None)] * 5)
+    # seed 1 first in path order; and a shorter second evaluation of seed 0's checkpoint,
+    # never counted
+    _eval_eps(runs / "a" / "eval.json", 1, s1, checkpoint="/x/davs_seed1/final")
+    _eval_eps(runs / "b" / "eval.json", 0, s0, checkpoint="/x/davs_seed0/final")
+    _eval_eps(runs / "c" / "short.json", 0, [(True, 10, 500.0, None)] * 5,
+              checkpoint="/x/davs_seed0/final")
     _eval_eps(runs / "d" / "ppo.json", 0, [(False, 200, 0.5, None), (False, 200, 0.25, None)],
-              method="ppo", omega=None)
+              method="ppo", omega=None, checkpoint="/x/ppo_seed0/final")
     res = build_report(runs, tmp_path / "out")
     md = (tmp_path / "out" / "runs.md").read_text()
     assert res["runs"] == str(tmp_path / "out" / "runs.md")
@@ -509,3 +525,121 @@ def test_finished_only_leaves_out_runs_still_training_and_torn_finals(tmp_path, 
 
     assert learning_runs(tmp_path / "all") == [("davs", 0), ("ppo", 0), ("ppo", 1)]
     assert learning_runs(tmp_path / "fin", "--finished-only") == [("davs", 0)]
+
+
+# ---------------------------------------------------------------------------- runs and tasks
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+
+
+def _copy_run(src, dst, eval_edit=None):
+    """A run folder's config.json, eval.json and final/meta.json (what the tables read)."""
+    (dst / "final").mkdir(parents=True)
+    shutil.copy(src / "config.json", dst / "config.json")
+    shutil.copy(src / "final" / "meta.json", dst / "final" / "meta.json")
+    d = json.loads((src / "eval.json").read_text())
+    if eval_edit is not None:
+        eval_edit(d)
+    (dst / "eval.json").write_text(json.dumps(d))
+
+
+def _summary_row(out, **where):
+    rows = [a for a in json.loads((out / "summary.json").read_text())
+            if all(a[k] == v for k, v in where.items())]
+    assert len(rows) == 1, rows
+    return rows[0]
+
+
+def test_a_policy_trained_on_another_task_is_never_pooled_into_a_cell(tmp_path):
+    """Beside results/v3's davs seed 0, results/v1's davs seed 1, evaluated with --env
+    CubeBagClean-v3: the v3 cell read "110.5 / 8948.2 / 50.0 [2]", the v1-trained policy
+    counted as its seed 1."""
+    from davs.envs.config import CubeBagConfig
+
+    runs = tmp_path / "runs"
+    _copy_run(RESULTS / "v3" / "clean_fixcam_fixee" / "davs_seed0", runs / "v3" / "davs_seed0")
+
+    def on_v3(d):  # what `davs evaluate --env CubeBagClean-v3` of the v1 checkpoint writes
+        d["meta"]["env_id"] = "CubeBagClean-v3"
+        d["meta"]["env"] = CubeBagConfig.for_env("CubeBagClean-v3").to_dict()
+
+    _copy_run(RESULTS / "v1" / "clean_fixcam_fixee" / "davs_seed1", runs / "v1" / "davs_seed1",
+              on_v3)
+    out = tmp_path / "out"
+    build_report(runs, out)
+    md = (out / "tables.md").read_text()
+    assert "| Seen | DAVS (ω=1) | 21.1 / 17895.9 / 100.0 [1] |" in md
+    assert "110.5 / 8948.2" not in md
+    # the v1 policy is a group of its own: trained on v1, evaluated on v3's task
+    assert ("| CubeBagClean-v1 → CubeBagClean-v4 | fixed | fixed | seen | train | default | "
+            "DAVS (ω=1) | 1 | 100 | 200.0 | 0.1 | 0.0 ± 0.0 |") in md
+    v3 = _summary_row(out, env_id="CubeBagClean-v4", method="davs")
+    assert (v3["evaluated_on"], v3["runs"], v3["train_env_ids"], v3["train_seeds"]) == (
+        "CubeBagClean-v4", ["v3/davs_seed0"], ["CubeBagClean-v3"], [0])
+    v1 = _summary_row(out, env_id="CubeBagClean-v1")
+    assert (v1["evaluated_on"], v1["runs"], v1["train_seeds"]) == (
+        "CubeBagClean-v4", ["v1/davs_seed1"], [1])
+    # runs.md and the layouts keep them apart too; no layout for a task nothing was
+    # evaluated on
+    assert "**CubeBagClean-v1, evaluated on CubeBagClean-v4: fixed camera" in \
+        (out / "runs.md").read_text()
+    assert "Table 1 layout: CubeBagClean-v1" not in md
+
+
+def test_runs_of_one_task_pool_under_its_newest_id_and_two_folders_are_two_runs(tmp_path):
+    """CubeBagClean-v3 and -v4 are one task: their runs pool, labelled CubeBagClean-v4 so
+    that the v4 layouts find them; two run folders of seed 0 are two runs."""
+    from davs.envs.config import CubeBagConfig
+
+    runs = tmp_path / "runs"
+    for env, rate, length in (("CubeBagClean-v3", 1.0, 20.0), ("CubeBagClean-v4", 0.5, 60.0)):
+        d = runs / env / "clean_fixcam_fixee" / "davs_seed0"
+        _eval(d / "eval.json", "davs", 1.0, 0, rate, length, 100.0 * rate, env=env)
+        cfg = {"env_id": env, "method": "davs", "omega": 1.0, "seed": 0,
+               "env": CubeBagConfig.for_env(env).to_dict()}
+        (d / "config.json").write_text(json.dumps(cfg))
+    out = tmp_path / "out"
+    build_report(runs, out)
+    md = (out / "tables.md").read_text()
+    assert "**Table 1 layout: CubeBagClean-v4.**" in md
+    assert "Table 1 layout: CubeBagClean-v3" not in md  # drawn once, under the newest id
+    assert "| Seen | DAVS (ω=1) | 40.0 / 75.0 / 75.0 [2] |" in md
+    assert ("CubeBagClean-v4 stands for CubeBagClean-v3, CubeBagClean-v4, one task "
+            "(`davs.env_specs.SAME_TASK`): its cells pool the runs trained on any of them "
+            "(here: CubeBagClean-v3, CubeBagClean-v4).") in md
+    row = _summary_row(out, env_id="CubeBagClean-v4")
+    assert row["train_seeds"] == [0, 0] and row["n_seeds"] == 2
+    assert row["runs"] == ["CubeBagClean-v3/clean_fixcam_fixee/davs_seed0",
+                           "CubeBagClean-v4/clean_fixcam_fixee/davs_seed0"]
+    assert row["train_env_ids"] == ["CubeBagClean-v3", "CubeBagClean-v4"]
+    runs_md = (out / "runs.md").read_text()
+    assert runs_md.count("| davs (ω=1) | 0 |") == 2
+
+
+def test_the_v3_results_keep_their_cells_traces_of_a_run_are_not_more_runs(tmp_path):
+    """results/v3 as committed: each run's 20-episode trace (in trace/, naming the run's
+    final checkpoint by another clone's path) is not a second run; the cells are the
+    committed report's, now labelled CubeBagClean-v4."""
+    out = tmp_path / "out"
+    build_report(RESULTS / "v3", out, finished_only=True)
+    md = (out / "tables.md").read_text()
+    assert "**Table 1 layout: CubeBagClean-v4.**" in md
+    for row in ("| Seen | w/o DAVS | 19.8 / 18029.6 / 100.0 [2] | – | 200.0 / 3.6 / 0.0 [1] | – |",
+                "| Seen | DAVS (ω=1) | 20.0 / 18006.3 / 100.0 [2] | – | 19.7 / 18038.9 / 100.0 "
+                "[1] | – |",
+                "| Seen | VS | 200.0 / 2.6 / 0.0 [1] | – | – | – |",
+                "| Seen | oracle | 24.6 / 17546.7 / 100.0 [1] | – | 23.8 / 17626.7 / 100.0 [1] "
+                "| – |"):
+        assert row in md, row
+    davs = _summary_row(out, env_id="CubeBagClean-v4", method="davs", ee_birth="fixed")
+    assert davs["runs"] == ["clean_fixcam_fixee/davs_seed0", "clean_fixcam_fixee/davs_seed1"]
+    assert all(f.endswith("/eval.json") for f in davs["files"])  # the 100-episode ones
+
+
+def test_an_evaluation_in_a_run_folder_of_another_policy_is_refused(tmp_path):
+    runs = tmp_path / "runs"
+    _run_config(runs / "ppo_seed0", "ppo", None, 0)
+    _eval(runs / "ppo_seed0" / "eval.json", "davs", 1.0, 3, 1.0, 20.0, 100.0)
+    with pytest.raises(ValueError, match=r"ppo_seed0/eval.json: evaluates a davs policy "
+                                         r"\(seed 3, trained on None\), but its folder holds "
+                                         r"the run of ppo seed 0 on CubeBagClean-v1"):
+        build_report(runs, tmp_path / "out")

@@ -3,14 +3,37 @@
 :func:`build_report` searches a directory tree for
 
 * evaluation JSONs written by :func:`davs.experiments.evaluate.evaluate` (``meta`` + ``summary``
-  + ``episodes``), grouped by (env, camera birth, EE birth, dynamics, shape, variant,
-  method, omega); each cell averages the per-seed summaries over the training seeds found,
-  one evaluation per seed (the one with the most episodes: a shorter extra evaluation of the
-  same checkpoint, e.g. a ``--trace`` run, never counts as a second seed);
+  + ``episodes``), grouped by (task trained on, task evaluated on, camera birth, EE birth,
+  dynamics, shape, variant, method, omega) (:class:`GroupKey`); each cell averages the
+  per-run summaries over the runs found, one evaluation per run (the one with the most
+  episodes: a shorter extra evaluation of the same checkpoint, e.g. a ``--trace`` run,
+  never counts as a second run);
 * run directories (``config.json`` + ``monitor.csv``), whose training episodes give the
   learning curves (paper Fig. 4): success rate, episode length and total discounted reward
   against env steps, each run smoothed by a moving average over episodes, then mean +- std
-  over seeds.
+  over runs.
+
+**Runs and tasks** (:func:`_place`, once for every table):
+
+* *A run is its folder* (a ``config.json`` of a training run), not its training seed: two
+  folders of seed 0 (results/v3's and a later grid's) are two runs. An evaluation in a run
+  folder is of that run, and must be of its policy (method, seed, training env), or the
+  report refuses it. One elsewhere (a ``trace/`` folder) is of the run folder its
+  ``meta.checkpoint`` names (``RUN/final``, ``RUN/checkpoints/step_*``), matched by the
+  longest shared tail of the two paths (at least the run's folder and its cell's), so that
+  a checkpoint path of another clone or machine still finds its run here. One whose run is
+  not found is a run of its own, named by its checkpoint's run path (or, naming none, by
+  its own path); each evaluation of a scripted policy is one too.
+* *Cells are tasks, by training*: a run is grouped by the env id it was *trained* on (its
+  ``config.json``; without a run folder ``meta.train_env_id``), mapped through
+  :func:`davs.env_specs.task_id`, not by the env id it was evaluated on. Ids declared one
+  task (:data:`davs.env_specs.SAME_TASK`: CubeBagClean-v3 and -v4) pool, labelled with the
+  newest id of their set, so that the paper's layouts of that version find them; any other
+  id is another task. A policy evaluated on another task than it trained on is a group of
+  its own (``on``, "evaluated on ..."), never in the paper's layouts.
+* The paper's two layouts are drawn for each task version that a policy was trained and
+  evaluated on, each once (:func:`_layouts`); a layout's column is the task of that
+  version's id (Table 1 of v3 is CubeBagClean-v4's, and is drawn once).
 
 The *variant* of a run is every env option it trained with that differs from its env id's
 defaults, other than the birth modes, dynamics and shape (which have their own columns), e.g.
@@ -31,8 +54,8 @@ Inputs are checked where they are read: an evaluation JSON (:func:`find_evals`),
 ``ValueError`` naming the file and the field (or line). A ``*.json`` that does not parse is
 skipped with a warning.
 
-``runs.md`` (:func:`runs_table`) has one table per cell (env, births, dynamics, shape,
-variant): a row per method and training seed (the evaluation :func:`_one_per_seed` keeps),
+``runs.md`` (:func:`runs_table`) has one table per cell (tasks, births, dynamics, shape,
+variant): a row per method and run (the evaluation :func:`_one_per_run` keeps),
 then a *pooled* row per method, computed over every kept evaluation's episodes together
 (``episodes`` of the JSON) with :func:`davs.experiments.evaluate.summarize`: a Wilson 95 %
 interval of the success rate over the pooled episodes and Student t 95 % intervals of the
@@ -60,7 +83,7 @@ read the training episodes of ``monitor.csv``:
   ``reason``) when a window holds fewer than 2 episodes.
 
 Cells read ``Episode Length / Reward / Success %`` (the paper's ``↓ / ↑ / ↑``), with the number
-of training seeds averaged in brackets. Table 2's birth mode is not stated in the paper; here
+of runs averaged in brackets. Table 2's birth mode is not stated in the paper; here
 it is random camera + random end-effector, seen dynamics, training shape.
 """
 
@@ -72,12 +95,12 @@ import math
 import os
 from collections import defaultdict
 from dataclasses import asdict, dataclass, fields
-from pathlib import Path
-from typing import Any
+from pathlib import Path, PurePath
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from davs.env_specs import ALL_ENV_IDS, LATEST_VERSION, env_id_for, env_spec
+from davs.env_specs import ALL_ENV_IDS, LATEST_VERSION, env_id_for, env_spec, same_task, task_id
 from davs.envs.config import CubeBagConfig
 from davs.experiments.config import method_label
 from davs.experiments.evaluate import EvalEpisode, summarize, wilson_interval
@@ -179,6 +202,7 @@ _EVAL_META = {
     "train_seed": (False, _OPT_INT), "camera_birth": (False, _OPT_STR),
     "ee_birth": (False, _OPT_STR), "dynamics": (False, _OPT_STR), "shape": (False, _OPT_STR),
     "train_env_id": (False, _OPT_STR), "env": (False, _OPT_OBJ), "train_env": (False, _OPT_OBJ),
+    "checkpoint": (False, _OPT_STR), "num_timesteps": (False, _OPT_COUNT),
 }
 #: its ``summary`` (:func:`davs.experiments.evaluate.summarize`)
 _EVAL_SUMMARY = {
@@ -273,8 +297,13 @@ def find_evals(root: str | Path) -> list[dict[str, Any]]:
     evaluation without episodes. A file that cannot be read or parsed as JSON is skipped
     with a warning: it may be a torn evaluation, but its contents cannot tell.
 
+    Each is also placed (:func:`_place`): the run it is of, and the task that run trained
+    on.
+
     Raises:
-        ValueError: an evaluation with a missing or mistyped field (:func:`_check_eval`).
+        ValueError: an evaluation with a missing or mistyped field (:func:`_check_eval`), a
+            run ``config.json`` with one (:func:`_read_run_config`), or an evaluation in a
+            run folder that is not of that run's policy.
     """
     out = []
     for p in sorted(Path(root).rglob("*.json")):
@@ -294,6 +323,7 @@ def find_evals(root: str | Path) -> list[dict[str, Any]]:
             continue
         d["_path"] = str(p)
         out.append(d)
+    _place(out, Path(root))
     return out
 
 
@@ -325,23 +355,140 @@ def find_runs(root: str | Path, finished_only: bool = False
         mon = cfg_path.parent / "monitor.csv"
         if not mon.exists():
             continue
-        try:
-            with open(cfg_path) as fh:
-                cfg = json.load(fh)
-        except (OSError, ValueError, RecursionError) as exc:
-            log.warning("report: skipped the run %s: not readable JSON (%s)", cfg_path, exc)
-            continue
-        if not (isinstance(cfg, dict) and isinstance(cfg.get("env"), dict)
-                and "camera_birth" in cfg["env"]):
-            log.warning("report: skipped %s: not a training run's config (no "
-                        "env.camera_birth)", cfg_path)
-            continue
-        _check(cfg, _RUN_CONFIG, "config", cfg_path)
-        _check(cfg["env"], _RUN_ENV, "env", cfg_path)
-        if finished_only and not run_finished(cfg_path.parent, cfg):
+        cfg = _read_run_config(cfg_path, warn=True)
+        if cfg is None or (finished_only and not run_finished(cfg_path.parent, cfg)):
             continue
         out.append((cfg, mon))
     return out
+
+
+def _read_run_config(cfg_path: Path, warn: bool) -> dict[str, Any] | None:
+    """A run's ``config.json``, checked; None for one that does not parse or is not a
+    training run's (no ``env.camera_birth``), with a warning if ``warn``.
+
+    Raises:
+        ValueError: a training run's config with a missing or mistyped field, naming it.
+    """
+    try:
+        with open(cfg_path) as fh:
+            cfg = json.load(fh)
+    except (OSError, ValueError, RecursionError) as exc:
+        if warn:
+            log.warning("report: skipped the run %s: not readable JSON (%s)", cfg_path, exc)
+        return None
+    if not (isinstance(cfg, dict) and isinstance(cfg.get("env"), dict)
+            and "camera_birth" in cfg["env"]):
+        if warn:
+            log.warning("report: skipped %s: not a training run's config (no "
+                        "env.camera_birth)", cfg_path)
+        return None
+    _check(cfg, _RUN_CONFIG, "config", cfg_path)
+    _check(cfg["env"], _RUN_ENV, "env", cfg_path)
+    return cfg
+
+
+# ---------------------------------------------------------------------------- placing
+# Which run an evaluation is of, and which task that run trained on: the rules of the module
+# docstring ("Runs and tasks"), applied once here; every table reads what _place set.
+#: trailing path parts a checkpoint path must share with a run folder to name it: the run's
+#: folder and its cell's (``clean_fixcam_fixee/davs_seed0``)
+_MIN_SHARED_PARTS = 2
+
+
+def _checkpoint_run(checkpoint: str) -> PurePath:
+    """The run folder a checkpoint path names (``RUN/final``, ``RUN/checkpoints/step_*``
+    or either's ``model.zip``); any other path is its own."""
+    p = PurePath(checkpoint)
+    if p.name == "model.zip":
+        p = p.parent
+    if p.name == "final":
+        return p.parent
+    if p.parent.name == "checkpoints":
+        return p.parent.parent
+    return p
+
+
+def _of_run(meta: dict[str, Any], cfg: dict[str, Any]) -> bool:
+    """Whether an evaluation's ``meta`` can be of the run of config ``cfg``: the same
+    method, and training env id and seed where the evaluation records them."""
+    tid, seed = meta.get("train_env_id"), meta.get("train_seed")
+    return (meta["method"] == cfg["method"] and tid in (None, cfg["env_id"])
+            and seed in (None, cfg.get("seed")))
+
+
+def _shared_tail(a: tuple[str, ...], b: tuple[str, ...]) -> int:
+    n = 0
+    while n < min(len(a), len(b)) and a[-1 - n] == b[-1 - n]:
+        n += 1
+    return n
+
+
+def _match_run(run: PurePath, meta: dict[str, Any], folders: dict[Path, dict[str, Any]],
+               path: Path) -> Path | None:
+    """The run folder under the report's root that a checkpoint's run path names: the one
+    of the same policy sharing the longest tail with it (at least
+    :data:`_MIN_SHARED_PARTS`), so that the paths of another clone or machine still match.
+    None for none, or for a tie (warned: the evaluation then counts as a run of its own)."""
+    scores: dict[int, list[Path]] = defaultdict(list)
+    for f, cfg in folders.items():
+        k = _shared_tail(f.resolve().parts, run.parts)
+        if k >= _MIN_SHARED_PARTS and _of_run(meta, cfg):
+            scores[k].append(f)
+    if not scores:
+        return None
+    best = scores[max(scores)]
+    if len(best) > 1:
+        log.warning("report: %s names the checkpoint of %s, which %d run folders match "
+                    "equally (%s): it counts as a run of its own", path, run, len(best),
+                    ", ".join(str(f) for f in best))
+        return None
+    return best[0]
+
+
+def _rel(p: Path, root: Path) -> str:
+    try:
+        return p.relative_to(root).as_posix()
+    except ValueError:
+        return str(p)
+
+
+def _place(evals: list[dict[str, Any]], root: Path) -> None:
+    """Add to each evaluation what the tables read of its run (module docstring, "Runs and
+    tasks"): ``_run`` (the run's name: its folder under ``root``), ``_train_env_id`` (the
+    env id its policy was trained on; None for a scripted policy) and ``_variant``.
+
+    Raises:
+        ValueError: an evaluation in a run folder that is not of that run's policy.
+    """
+    folders = {p.parent: cfg for p in sorted(root.rglob("config.json"))
+               if (cfg := _read_run_config(p, warn=False)) is not None}
+    for e in evals:
+        m, path = e["meta"], Path(e["_path"])
+        learned = m.get("train_seed") is not None or bool(m.get("checkpoint"))
+        folder = path.parent if learned and path.parent in folders else None
+        if folder is not None and not _of_run(m, folders[folder]):
+            cfg = folders[folder]
+            raise ValueError(
+                f"{path}: evaluates a {m['method']} policy (seed {m.get('train_seed')}, "
+                f"trained on {m.get('train_env_id')}), but its folder holds the run of "
+                f"{cfg['method']} seed {cfg.get('seed')} on {cfg['env_id']}; move it out of "
+                "the run folder")
+        if folder is None and learned and m.get("checkpoint"):
+            folder = _match_run(_checkpoint_run(m["checkpoint"]), m, folders, path)
+        if folder is not None:
+            cfg = folders[folder]
+            e["_run"], e["_train_env_id"] = _rel(folder, root), cfg["env_id"]
+            e["_variant"] = variant(cfg["env_id"], cfg["env"])
+            continue
+        if m.get("checkpoint"):
+            e["_run"] = str(_checkpoint_run(m["checkpoint"]))
+        else:  # nothing names its run: the file is its own
+            e["_run"] = _rel(path, root)
+        e["_train_env_id"] = (m.get("train_env_id") or m["env_id"]) if learned else None
+        # The variant of the training env: a policy trained at another camera tempo is
+        # another cell, even when evaluated on the same env id.
+        e["_variant"] = variant(m.get("train_env_id", m["env_id"]),
+                                m.get("train_env") or m.get("env"))
 
 
 # ---------------------------------------------------------------------------- aggregation
@@ -380,55 +527,90 @@ def _fmt_value(v: Any) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
-def _key(meta: dict[str, Any]) -> tuple:
-    omega = meta.get("omega")
-    # The variant of the training env: a policy trained at another camera tempo is another
-    # cell, even when evaluated on the same env id.
-    env = meta.get("train_env") or meta.get("env")
-    return (meta["env_id"], meta.get("camera_birth"), meta.get("ee_birth"),
-            meta.get("dynamics", "seen"), meta.get("shape", "train"),
-            variant(meta.get("train_env_id", meta["env_id"]), env), meta["method"],
-            None if omega is None else float(omega))
+class GroupKey(NamedTuple):
+    """An evaluation group: the cell (:attr:`cell`) and the policy.
+
+    Attributes:
+        env: the task the policy was trained on, named by :func:`davs.env_specs.task_id`
+            (a scripted policy's: the task it was evaluated on).
+        on: the task it was evaluated on, when that is another ("" otherwise).
+        camera_birth, ee_birth, dynamics, shape: the evaluation's.
+        variant: :func:`variant` of the training env.
+        method, omega: the policy's.
+    """
+
+    env: str
+    on: str
+    camera_birth: str | None
+    ee_birth: str | None
+    dynamics: str
+    shape: str
+    variant: str
+    method: str
+    omega: float | None
+
+    @property
+    def cell(self) -> tuple:
+        """The key without the policy (method, omega)."""
+        return tuple(self)[:7]
 
 
-def _one_per_seed(es: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One evaluation per training seed: the one with the most episodes (then the first
-    path), so that an extra, shorter evaluation of a checkpoint never counts as a seed.
-    Scripted policies have no training seed: each of their evaluations counts."""
+def _key(e: dict[str, Any]) -> GroupKey:
+    """The group of a placed evaluation (:func:`_place`)."""
+    m = e["meta"]
+    env = task_id(e["_train_env_id"] or m["env_id"])
+    on = task_id(m["env_id"])
+    omega = m.get("omega")
+    return GroupKey(env, "" if on == env else on, m.get("camera_birth"), m.get("ee_birth"),
+                    m.get("dynamics", "seen"), m.get("shape", "train"), e["_variant"],
+                    m["method"], None if omega is None else float(omega))
+
+
+def _one_per_run(es: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One evaluation per run of a group (``_run``, :func:`_place`): the one with the most
+    episodes (then the first path), so that an extra, shorter evaluation of a checkpoint
+    never counts as another run. Two runs are two run folders, even of one training seed;
+    each evaluation of a scripted policy counts."""
     def n(e: dict[str, Any]) -> int:
         return int(e["summary"].get("episodes", 0))
 
-    best: dict[Any, dict[str, Any]] = {}
+    best: dict[str, dict[str, Any]] = {}
     for e in es:
-        s = e["meta"].get("train_seed")
-        if s is not None and (s not in best or n(e) > n(best[s])):
-            best[s] = e
-    kept = [e for e in es if e["meta"].get("train_seed") is None] + list(best.values())
+        r = e["_run"]
+        if r not in best or n(e) > n(best[r]):
+            best[r] = e
     for e in es:
-        if e not in kept:
-            log.info("report: skipped %s (seed %s is %s)", e["_path"],
-                     e["meta"]["train_seed"], best[e["meta"]["train_seed"]]["_path"])
-    return kept
+        if best[e["_run"]] is not e:
+            log.info("report: %s is not counted: %s is the evaluation of the run %s in its "
+                     "group", e["_path"], best[e["_run"]]["_path"], e["_run"])
+    return sorted(best.values(), key=_run_order)
 
 
-def aggregate(evals: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
-    """Group evaluations and average their summaries over training seeds (one evaluation
-    per seed: :func:`_one_per_seed`)."""
-    groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
+def _run_order(e: dict[str, Any]) -> tuple:
+    s = e["meta"].get("train_seed")
+    return (s is None, s or 0, e["_run"], e["_path"])
+
+
+def aggregate(evals: list[dict[str, Any]]) -> dict[GroupKey, dict[str, Any]]:
+    """Group placed evaluations (:func:`find_evals`) and average their summaries over the
+    group's runs (one evaluation per run: :func:`_one_per_run`)."""
+    groups: dict[GroupKey, list[dict[str, Any]]] = defaultdict(list)
     for e in evals:
-        groups[_key(e["meta"])].append(e)
+        groups[_key(e)].append(e)
     out = {}
     for k, es in groups.items():
-        es = _one_per_seed(es)
+        es = _one_per_run(es)
         sr = [float(e["summary"]["success_rate"]) for e in es]
         ml = [float(e["summary"]["mean_length"]) for e in es]
         mr = [float(e["summary"]["mean_reward"]) for e in es]
         out[k] = {
-            "env_id": k[0], "camera_birth": k[1], "ee_birth": k[2], "dynamics": k[3],
-            "shape": k[4], "variant": k[5], "method": k[6], "omega": k[7],
+            "env_id": k.env, "evaluated_on": k.on or k.env, "camera_birth": k.camera_birth,
+            "ee_birth": k.ee_birth, "dynamics": k.dynamics, "shape": k.shape,
+            "variant": k.variant, "method": k.method, "omega": k.omega,
             "n_seeds": len(es),
-            "train_seeds": sorted({e["meta"].get("train_seed") for e in es},
-                                  key=lambda s: (s is None, s)),
+            "runs": [e["_run"] for e in es],
+            "train_seeds": [e["meta"].get("train_seed") for e in es],
+            "train_env_ids": sorted({e["_train_env_id"] for e in es} - {None}),
             "episodes": int(sum(int(e["summary"].get("episodes", 0)) for e in es)),
             "success_rate": float(np.mean(sr)),
             "success_rate_std": float(np.std(sr)),
@@ -450,20 +632,44 @@ def _paper_cell(t: tuple[float, float, float]) -> str:
     return f"{t[0]:g} / {t[1]:g} / {t[2]:g}"
 
 
-def _methods_present(agg: dict[tuple, dict], pred) -> list[tuple[str, float | None]]:
+def _methods_present(agg: dict[GroupKey, dict], pred) -> list[tuple[str, float | None]]:
     ms = {(a["method"], a["omega"]) for a in agg.values() if pred(a)}
     return sorted(ms, key=lambda m: (METHOD_ORDER.index(m[0]) if m[0] in METHOD_ORDER
                                      else 99, m[0], -1.0 if m[1] is None else m[1]))
 
 
-def table1(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
-    """Table 1 layout (CubeBagClean at task ``version``): rows dynamics x method, columns
-    birth modes."""
-    env = env_id_for(False, version)
-    methods = _methods_present(agg, lambda a: a["env_id"] == env and not a["variant"])
+def _in_layout(a: dict[str, Any], env: str) -> bool:
+    """Whether group ``a`` belongs in a paper layout's ``env`` column: trained and
+    evaluated on that task, the default variant."""
+    return a["env_id"] == env and a["evaluated_on"] == env and not a["variant"]
+
+
+def _pool_note(envs: tuple[str, ...], agg: dict[GroupKey, dict]) -> str:
+    """What a layout's env columns pool: the ids declared one task with each, and the ids
+    its runs were trained on (empty when each column is one id)."""
+    notes = []
+    for env in envs:
+        ids = same_task(env)
+        if len(ids) < 2:
+            continue
+        trained = sorted({i for a in agg.values() if _in_layout(a, env)
+                          for i in a["train_env_ids"]})
+        notes.append(f"{env} stands for {', '.join(ids)}, one task "
+                     f"(`davs.env_specs.SAME_TASK`): its cells pool the runs trained on "
+                     f"any of them (here: {', '.join(trained) or 'none'}).")
+    return " ".join(notes)
+
+
+def table1(agg: dict[GroupKey, dict], version: int = LATEST_VERSION) -> str:
+    """Table 1 layout (CubeBagClean's task at task ``version``, :func:`task_id`): rows
+    dynamics x method, columns birth modes."""
+    env = task_id(env_id_for(False, version))
+    methods = _methods_present(agg, lambda a: _in_layout(a, env))
+    note = _pool_note((env,), agg)
     lines = [
         f"**Table 1 layout: {env}.** Episode Length ↓ / Reward ↑ / Success % ↑ "
-        "[training seeds averaged]; evaluation scenes as recorded in each JSON.",
+        "[runs averaged]; evaluation scenes as recorded in each JSON." + (f" {note}" if note
+                                                                          else ""),
         "",
         "| Dynamics | Method | " + " | ".join(BIRTH_LABELS) + " |",
         "|---|---|" + "---|" * len(BIRTHS),
@@ -471,7 +677,7 @@ def table1(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
     any_row = False
     for label, dyn, shape in CONDITIONS:
         for m, w in methods:
-            cells = [_cell(agg.get((env, cam, ee, dyn, shape, "", m, w)))
+            cells = [_cell(agg.get(GroupKey(env, "", cam, ee, dyn, shape, "", m, w)))
                      for cam, ee in BIRTHS]
             if all(c == "–" for c in cells):
                 continue
@@ -490,22 +696,29 @@ def table1(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
     return "\n".join(lines)
 
 
-def table2(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
-    """Table 2 layout: methods x envs (task ``version``), random camera + random EE, seen
-    dynamics, train shape."""
-    envs = (env_id_for(False, version), env_id_for(True, version))
+def _table2_envs(version: int) -> tuple[str, str]:
+    return task_id(env_id_for(False, version)), task_id(env_id_for(True, version))
+
+
+def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION) -> str:
+    """Table 2 layout: methods x envs (the tasks of CubeBagClean and CubeBagObst at task
+    ``version``, :func:`task_id`), random camera + random EE, seen dynamics, train
+    shape."""
+    envs = _table2_envs(version)
 
     def pred(a):
-        return a["env_id"] in envs and not a["variant"] and (
+        return any(_in_layout(a, e) for e in envs) and (
             a["camera_birth"], a["ee_birth"], a["dynamics"], a["shape"]
         ) == ("random", "random", "seen", "train")
 
     methods = _methods_present(agg, pred)
+    note = _pool_note(envs, agg)
     lines = [
         f"**Table 2 layout: {envs[0]}, {envs[1]}.** Episode Length ↓ / Reward ↑ / "
-        "Success % ↑ [training seeds averaged]. The paper does not state Table 2's birth "
+        "Success % ↑ [runs averaged]. The paper does not state Table 2's birth "
         "mode: these cells use a **random camera and a random end-effector** birth (seen "
-        "dynamics, training shape). Total is the mean of the two success rates.",
+        "dynamics, training shape). Total is the mean of the two success rates."
+        + (f" {note}" if note else ""),
         "",
         "| Method | CubeBagClean | CubeBagObst | Total (%) ↑ |",
         "|---|---|---|---|",
@@ -513,7 +726,8 @@ def table2(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
     if not methods:
         lines.append("| – | – | – | – |")
     for m, w in methods:
-        cells = [agg.get((e, "random", "random", "seen", "train", "", m, w)) for e in envs]
+        cells = [agg.get(GroupKey(e, "", "random", "random", "seen", "train", "", m, w))
+                 for e in envs]
         total = ("–" if any(c is None for c in cells)
                  else f"{100 * np.mean([c['success_rate'] for c in cells]):.1f}")
         lines.append(f"| {method_label(m, w)} | {_cell(cells[0])} | {_cell(cells[1])} | "
@@ -525,16 +739,20 @@ def table2(agg: dict[tuple, dict], version: int = LATEST_VERSION) -> str:
     return "\n".join(lines)
 
 
-def all_groups_table(agg: dict[tuple, dict]) -> str:
-    lines = ["**All evaluation groups found.**", "",
+def all_groups_table(agg: dict[GroupKey, dict]) -> str:
+    lines = ["**All evaluation groups found.** *Env* is the task the policies were trained "
+             "on (the newest id of a `davs.env_specs.SAME_TASK` set), with the task they "
+             "were evaluated on after an arrow when that is another.", "",
              "| Env | Camera | EE | Dynamics | Shape | Variant | Method | Seeds | Episodes | "
              "Length ↓ | Reward ↑ | Success % ↑ |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for k in sorted(agg, key=lambda k: tuple(str(x) for x in k)):
         a = agg[k]
         seeds = ",".join(str(s) for s in a["train_seeds"])
+        env = a["env_id"] + ("" if a["evaluated_on"] == a["env_id"]
+                             else f" → {a['evaluated_on']}")
         lines.append(
-            f"| {a['env_id']} | {a['camera_birth']} | {a['ee_birth']} | {a['dynamics']} | "
+            f"| {env} | {a['camera_birth']} | {a['ee_birth']} | {a['dynamics']} | "
             f"{a['shape']} | {a['variant'] or 'default'} | "
             f"{method_label(a['method'], a['omega'])} | {seeds} | "
             f"{a['episodes']} | {a['mean_length']:.1f} | {a['mean_reward']:.1f} | "
@@ -589,10 +807,7 @@ def _curve_pngs(runs: list[tuple[dict, Path]], smooth: int) -> list[tuple[str, b
         rows = read_monitor(mon)
         if len(rows) < 2:
             continue
-        e = cfg["env"]
-        gk = (cfg["env_id"], e["camera_birth"], e["ee_birth"], e.get("dynamics", "seen"),
-              e.get("shape", "train"), variant(cfg["env_id"], e))
-        groups[gk][(cfg["method"], cfg.get("omega"))].append(rows)
+        groups[_train_cell(cfg)][(cfg["method"], cfg.get("omega"))].append(rows)
     pngs = []
     for gk, methods in sorted(groups.items(), key=lambda kv: str(kv[0])):
         fig = Figure(figsize=(14, 3.8))
@@ -622,7 +837,7 @@ def _curve_pngs(runs: list[tuple[dict, Path]], smooth: int) -> list[tuple[str, b
             ax.set_xlabel("env steps")
             ax.grid(alpha=0.3)
         axes[0].legend(fontsize=8)
-        env, cam, ee, dyn, shape, var = gk
+        env, _, cam, ee, dyn, shape, var = gk
         fig.suptitle(f"{env}{f' [{var}]' if var else ''}: {cam} camera, {ee} EE, {dyn} "
                      f"dynamics, {shape} shape "
                      f"(moving average over {smooth} episodes, mean ± std over seeds)",
@@ -640,15 +855,18 @@ def _curve_pngs(runs: list[tuple[dict, Path]], smooth: int) -> list[tuple[str, b
 
 
 # ---------------------------------------------------------------------------- per-seed rows
-def _cell_key(k: tuple) -> tuple:
-    """The cell of an aggregation key (:func:`_key` without method and omega)."""
-    return k[:6]
+def _train_cell(cfg: dict[str, Any]) -> tuple:
+    """The cell (:attr:`GroupKey.cell`) of a run's training: its task (:func:`task_id`),
+    births, dynamics, shape and variant, as its evaluations' cells name them."""
+    e = cfg["env"]
+    return (task_id(cfg["env_id"]), "", e["camera_birth"], e["ee_birth"],
+            e.get("dynamics", "seen"), e.get("shape", "train"), variant(cfg["env_id"], e))
 
 
 def _cell_title(cell: tuple) -> str:
-    env, cam, ee, dyn, shape, var = cell
-    return (f"**{env}{f' [{var}]' if var else ''}: {cam} camera, {ee} EE, {dyn} dynamics, "
-            f"{shape} shape.**")
+    env, on, cam, ee, dyn, shape, var = cell
+    return (f"**{env}{f' [{var}]' if var else ''}{f', evaluated on {on}' if on else ''}: "
+            f"{cam} camera, {ee} EE, {dyn} dynamics, {shape} shape.**")
 
 
 def _method_order(mw: tuple[str, float | None]) -> tuple:
@@ -722,12 +940,12 @@ def _stats_cells(st: dict[str, Any] | None) -> list[str]:
 def runs_table(evals: list[dict[str, Any]]) -> str:
     """``runs.md``: per cell, a row per method and training seed, then each method's row
     pooled over the episodes of its seeds (see the module docstring)."""
-    groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
+    groups: dict[GroupKey, list[dict[str, Any]]] = defaultdict(list)
     for e in evals:
-        groups[_key(e["meta"])].append(e)
+        groups[_key(e)].append(e)
     cells: dict[tuple, dict[tuple, list[dict[str, Any]]]] = defaultdict(dict)
     for k, es in groups.items():
-        cells[_cell_key(k)][(k[6], k[7])] = _one_per_seed(es)
+        cells[k.cell][(k.method, k.omega)] = _one_per_run(es)
     lines = ["# Evaluations per training seed", "",
              "One evaluation per training seed (the one with the most episodes). Length ↓ and "
              "reward ↑ (undiscounted) are means with Student t 95 % intervals, success ↑ has a "
@@ -932,7 +1150,8 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
         e = cfg["env"]
         st = learning_stats(read_monitor(mon), window, window_steps)
         entries.append({
-            "run": str(mon.parent), "env_id": cfg["env_id"], "camera_birth": e["camera_birth"],
+            "run": str(mon.parent), "env_id": cfg["env_id"], "task": task_id(cfg["env_id"]),
+            "camera_birth": e["camera_birth"],
             "ee_birth": e["ee_birth"], "dynamics": e.get("dynamics", "seen"),
             "shape": e.get("shape", "train"), "variant": variant(cfg["env_id"], e),
             "method": cfg["method"], "omega": cfg.get("omega"), "seed": cfg.get("seed"),
@@ -950,9 +1169,8 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
              f"Welch t). *Still improving*: yes if either interval lies wholly above 0; – if "
              f"a window has fewer than 2 episodes.", ""]
     cells: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
-    for en in entries:
-        cells[(en["env_id"], en["camera_birth"], en["ee_birth"], en["dynamics"],
-               en["shape"], en["variant"])].append(en)
+    for (cfg, _), en in zip(runs, entries, strict=True):
+        cells[_train_cell(cfg)].append(en)
     if not cells:
         lines.append("No run directories (config.json + monitor.csv) found.")
     for cell in sorted(cells, key=lambda c: tuple(str(x) for x in c)):
@@ -1009,7 +1227,7 @@ def behaviour_table(evals: list[dict[str, Any]]) -> str:
     cells: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     for e in evals:
         if isinstance(e.get("behaviour"), dict):
-            cells[_cell_key(_key(e["meta"]))].append(e)
+            cells[_key(e).cell].append(e)
     lines = ["# Behaviour of the traced evaluations", "",
              "Means over each traced evaluation's episodes (`davs evaluate --trace`; "
              "`davs.experiments.trace.summarize_behaviour` defines every figure). Φ is Eq. 6's "
@@ -1039,6 +1257,26 @@ def behaviour_table(evals: list[dict[str, Any]]) -> str:
                          + " | ".join(cols) + " |")
         lines.append("")
     return "\n".join(lines).rstrip("\n")
+
+
+def _layouts(agg: dict[GroupKey, dict]) -> list[str]:
+    """The paper's two layouts for each task version that a policy was trained and
+    evaluated on (newest first; the latest if none), each drawn once: a version whose table
+    shows the same tasks as a newer one's (CubeBagClean-v3's is -v4's) is not drawn
+    again."""
+    versions = sorted({env_spec(i).version for a in agg.values()
+                       if a["evaluated_on"] == a["env_id"]
+                       for i in (a["train_env_ids"] or [a["env_id"]]) if i in _KNOWN_IDS}
+                      or {LATEST_VERSION}, reverse=True)
+    md: list[str] = []
+    drawn: set[tuple] = set()
+    for v in versions:
+        for table, envs in ((table1, (task_id(env_id_for(False, v)),)),
+                            (table2, _table2_envs(v))):
+            if (table.__name__, envs) not in drawn:
+                drawn.add((table.__name__, envs))
+                md += [table(agg, v), ""]
+    return md
 
 
 def _clean(x: Any) -> Any:
@@ -1113,14 +1351,10 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
         raise ValueError(f"no evaluation JSONs or run directories (config.json + monitor.csv) "
                          f"under {root}")
     agg = aggregate(evals)
-    # One pair of tables per task version found (newest first; the latest if none).
-    versions = sorted({env_spec(a["env_id"]).version for a in agg.values()
-                       if a["env_id"] in _KNOWN_IDS} or {LATEST_VERSION}, reverse=True)
     md = ["# DAVS reproduction: results", "",
           f"Built from {len(evals)} evaluation file(s) and {len(runs)} run(s) under `{root}`.",
           ""]
-    for v in versions:
-        md += [table1(agg, v), "", table2(agg, v), ""]
+    md += _layouts(agg)
     md += [all_groups_table(agg), ""]
     learning_md, learning = learning_table(runs)
     # key -> (file name, contents); all computed before anything is written

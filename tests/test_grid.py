@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 import zipfile
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -29,6 +31,8 @@ from davs.experiments.grid import (
     todo,
 )
 from davs.experiments.plan import load_plan, parse_plan
+from davs.experiments.runlock import LOCK_FILE
+from davs.experiments.runlock import process_start_time as _start_time
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "plans" / "smoke.toml"
@@ -475,6 +479,206 @@ def test_the_summary_after_a_stop_counts_the_stopped_trials_steps(tmp_path, caps
     rc, out, _ = _run(["grid", "--plan", str(SMOKE), "--out", str(tmp_path), "--no-progress"],
                       capsys)
     assert rc == 130 and "grid: 0 run(s) trained (47104 env steps" in out
+
+
+# ------------------------------------------------------------------------ one holder per run
+HOST = socket.gethostname()
+
+
+@pytest.fixture
+def other_holder():
+    """A live process of this host, standing in for another grid's trial or a davs train:
+    ``hold(run_dir)`` writes its lock into a run folder."""
+    p = subprocess.Popen(["sleep", "60"])
+
+    def hold(run_dir: Path) -> str:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        text = json.dumps({"host": HOST, "pid": p.pid, "start": _start_time(p.pid),
+                           "started_at": "2026-01-02T03:04:05", "what": "davs grid (training)",
+                           "token": "theirs"})
+        (run_dir / LOCK_FILE).write_text(text)
+        return text
+
+    hold.pid = p.pid
+    yield hold
+    p.kill()
+    p.wait()
+
+
+def _fake_learning(monkeypatch, seen):
+    """The real trial functions, with train and evaluate replaced by stand-ins that record
+    who held the run folder while they ran."""
+    import davs.experiments.evaluate as ev
+    import davs.experiments.grid as grid
+    import davs.experiments.train as tr
+    from davs.experiments.runlock import read_holder
+
+    def train(cfg, d, resume):
+        seen.append(("train", d.name, read_holder(d).what, read_holder(d).pid, resume))
+        return SimpleNamespace(num_timesteps=cfg.total_steps, session_steps=cfg.total_steps,
+                               wall_seconds=1.0, steps_per_second=cfg.total_steps,
+                               interrupted=False)
+
+    def evaluate(run_dir, **kw):
+        seen.append(("eval", Path(run_dir).name, read_holder(run_dir).what))
+        return {"meta": {"num_timesteps": 256}, "summary": {"success_rate": 1.0}}
+
+    monkeypatch.setattr(grid, "pin_threads", lambda cpus: None)
+    monkeypatch.setattr(tr, "train", train)
+    monkeypatch.setattr(ev, "evaluate", evaluate)
+
+
+def test_a_run_held_by_another_process_is_refused_and_the_others_go_on(tmp_path, monkeypatch,
+                                                                         other_holder):
+    from davs.experiments.grid import eval_trial, train_trial
+
+    seen = []
+    _fake_learning(monkeypatch, seen)
+    plan = two_run_plan()
+    held = plan.runs[0].run_dir(tmp_path)
+    text = other_holder(held)
+    result, events, _ = _drive(tmp_path, plan, train_trial, eval_trial)
+    msg = (f"{held} is in use by PID {other_holder.pid} on {HOST} (davs grid (training), "
+           "since 2026-01-02T03:04:05): wait for it to end, or stop it")
+    assert result.refused == [("train c/ppo_seed0", msg)]
+    # not retried; its evaluations not run; the other run trained and evaluated
+    assert result.retries == 0 and result.failed == [] and not result.ok
+    assert sorted(result.not_run) == ["eval  c/ppo_seed0/eval.json",
+                                      "eval  c/ppo_seed0/eval_newdyn.json"]
+    assert result.trained == ["train c/vs_seed0"] and len(result.evaluated) == 2
+    assert [e.job for e in events if e.kind == "start"
+            and "ppo" in e.job] == []  # refused before a task was started for it
+    assert [e.message for e in events if e.kind == "not_run"] == [
+        "its run folder is in use by another process"] * 2
+    # the trials held their folder while they ran, and let it go
+    assert seen[0] == ("train", "vs_seed0", "davs grid (training)", os.getpid(), False)
+    assert {x[2] for x in seen[1:]} == {"davs grid (evaluation)"}
+    assert not (plan.runs[1].run_dir(tmp_path) / LOCK_FILE).exists()
+    assert (held / LOCK_FILE).read_text() == text and sorted(os.listdir(held)) == [LOCK_FILE]
+    # the grid's evaluation file says it is the plan's
+    vs_eval = json.loads((plan.runs[1].run_dir(tmp_path) / "eval_newdyn.json").read_text())
+    assert vs_eval["meta"]["grid"] == {"evaluation": "newdyn", "file": "eval_newdyn.json"}
+
+
+def test_a_folder_taken_after_the_drivers_check_is_refused_by_the_trial(tmp_path, monkeypatch,
+                                                                         other_holder):
+    from davs.experiments.grid import eval_trial, train_trial
+
+    seen = []
+    _fake_learning(monkeypatch, seen)
+
+    def late_train(config, run_dir, cpus):
+        if config["method"] == "ppo":
+            other_holder(Path(run_dir))  # another grid got there first
+        return train_trial(config, run_dir, cpus)
+
+    result, events, _ = _drive(tmp_path, two_run_plan(), late_train, eval_trial)
+    assert [k for k, _ in result.refused] == ["train c/ppo_seed0"]
+    assert f"PID {other_holder.pid} on {HOST}" in result.refused[0][1]
+    assert result.retries == 0 and result.trained == ["train c/vs_seed0"]
+    assert not (tmp_path / "c" / "ppo_seed0" / ERROR_LOG).exists()
+
+
+def test_a_refusal_wrapped_by_ray_is_still_a_refusal():
+    from davs.experiments.grid import _locked
+    from davs.experiments.runlock import RunLocked
+
+    exc = RunLocked("x is in use by PID 1 on h")
+    assert _locked(SimpleNamespace(cause=exc)) is exc and _locked(exc) is exc
+    assert _locked(ValueError("no")) is None
+
+
+def test_a_gone_holders_lock_is_taken_over_and_the_finish_line_says_so(tmp_path, monkeypatch,
+                                                                        capsys):
+    from davs.cli.grid_cmds import _Printer
+    from davs.experiments.grid import eval_trial, train_trial
+
+    _fake_learning(monkeypatch, [])
+    plan = two_run_plan()
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    d = plan.runs[0].run_dir(tmp_path)
+    d.mkdir(parents=True)
+    (d / LOCK_FILE).write_text(json.dumps({
+        "host": HOST, "pid": dead.pid, "start": "12345", "started_at": "2026-01-02T03:04:05",
+        "what": "davs grid (training)", "token": "killed"}))
+    result, events, _ = _drive(tmp_path, plan, train_trial, eval_trial)
+    assert result.ok and not (d / LOCK_FILE).exists()
+    fin = next(e for e in events if e.kind == "finish" and e.job == "train c/ppo_seed0")
+    assert fin.result["took_over"] == (f"PID {dead.pid} on {HOST} (davs grid (training), "
+                                       "since 2026-01-02T03:04:05)")
+    _Printer(1, progress=False)(fin)
+    assert (f"took over the lock of PID {dead.pid} on {HOST} (davs grid (training), since "
+            "2026-01-02T03:04:05), which is gone\n") in capsys.readouterr().out
+
+
+def test_jobs_of_one_run_folder_never_run_at_once(tmp_path):
+    jobs = todo(grid_status(two_run_plan(deferred=False), tmp_path))
+    t0, e0, d0, t1, e1, d1 = jobs
+    waiting = [e0, d0, t1, e1, d1]
+    # run 0 trained: its evaluations are ready, but one runs while the other waits
+    assert pick_next(waiting, {t0.key}) is e0
+    assert pick_next([d0, t1, e1, d1], {t0.key}, busy={"c/ppo_seed0"}) is t1
+    assert pick_next([d0, e1, d1], {t0.key, t1.key}, busy={"c/ppo_seed0", "c/vs_seed0"}) \
+        is None
+    running = []
+
+    class Tracking(FakeRay):
+        def wait(self, refs, num_returns, timeout):
+            # a training's arguments are (config, run_dir, cpus), an evaluation's
+            # (run_dir, spec, cpus)
+            dirs = [a[1] if isinstance(a[0], dict) else a[0]
+                    for a in (self.tasks[r][1] for r in refs)]
+            running.append(dirs)
+            return super().wait(refs, num_returns, timeout)
+
+    st = grid_status(two_run_plan(deferred=False), tmp_path)
+    result = GridResult()
+    drive(Tracking(), todo(st), tmp_path, 1, 4, 0, lambda e: None, result, _DriverStop(),
+          60.0, lambda c, d, n: _ok_train(c, d, n), lambda d, s, n: _ok_eval(d, s, n))
+    assert result.ok and len(result.evaluated) == 4
+    assert all(len(r) == len(set(r)) for r in running)  # never one folder twice at once
+
+
+def test_status_names_a_folders_holder_and_never_lists_its_lock(tmp_path, capsys,
+                                                                 other_holder):
+    plan = load_plan(SMOKE)
+    ppo, davs = plan.runs
+    out = tmp_path / "o"
+    d0 = write_run(out, ppo, checkpoints=(192, 512), final=512)
+    write_eval(d0 / "eval.json", steps=512, env_id=ppo.config.env_id)
+    other_holder(d0)
+    d1 = davs.run_dir(out)
+    other_holder(d1)  # a run that another grid is just starting: nothing but its lock
+    st = grid_status(plan, out)
+    assert [(rs.state, rs.holder is not None) for rs in st.runs] == [("finished", True),
+                                                                    ("pending", True)]
+    assert all(LOCK_FILE not in str(p) for p in st.files_to_commit())
+    rc, text, _ = _run(["grid", "--status", "--plan", str(SMOKE), "--out", str(out)], capsys)
+    assert rc == 0 and LOCK_FILE not in text
+    assert (f"[in use by PID {other_holder.pid} on {HOST} (davs grid (training), since "
+            "2026-01-02T03:04:05)]") in text
+    # the lock, and the guard beside it while a stale one is taken over, are git-ignored
+    for name in (LOCK_FILE, ".lock.takeover"):
+        p = subprocess.run(["git", "-C", str(ROOT), "check-ignore", "--no-index", "-q",
+                            f"results/v4/smoke/ppo_seed0/{name}"])
+        assert p.returncode == 0, name
+
+
+@pytest.mark.parametrize("failed,code", [([], 2), ([("train smoke/davs_seed0", "E: x")], 1)])
+def test_a_grid_with_refused_runs_exits_2_in_one_line_naming_the_holder(
+        tmp_path, capsys, monkeypatch, failed, code):
+    import davs.experiments.grid as grid
+
+    msg = f"runs/x is in use by PID 4242 on {HOST} (davs grid (training), since now): wait"
+    monkeypatch.setattr(grid, "run_grid", lambda st, **kw: GridResult(
+        trained=["train smoke/davs_seed0"] if not failed else [], failed=failed,
+        refused=[("train smoke/ppo_seed0", msg)], not_run=["eval  smoke/ppo_seed0/eval.json"]))
+    rc, out, err = _run(["grid", "--plan", str(SMOKE), "--out", str(tmp_path),
+                         "--no-progress"], capsys)
+    assert rc == code and "1 refused" in out
+    if code == 2:
+        assert err == f"davs grid: error: train smoke/ppo_seed0 refused: {msg}\n"
 
 
 # ------------------------------------------------------------------------ addresses

@@ -1,6 +1,7 @@
 """``davs grid`` on a real local Ray (loopback only): plans/smoke.toml killed with SIGKILL,
-resumed from its checkpoints to the same step count, then nothing left to do; and (slow) a
-worker killed mid-run and retried, and a SIGTERM that stops the grid at a checkpoint."""
+resumed from its checkpoints to the same step count (taking over the locks its killed
+trials left), then nothing left to do; and (slow) a worker killed mid-run and retried, a
+SIGTERM that stops the grid at a checkpoint, and two grids on one folder."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from davs.experiments.grid import grid_status
 from davs.experiments.monitor_csv import read_monitor
 from davs.experiments.plan import load_plan
 from davs.experiments.report import build_report
+from davs.experiments.runlock import LOCK_FILE
 
 pytest.importorskip("ray")
 
@@ -34,8 +36,9 @@ def _env() -> dict[str, str]:
     return env
 
 
-def _grid(out: Path, log: Path) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "davs", "grid", "--plan", str(SMOKE), "--out", str(out)]
+def _grid(out: Path, log: Path, *extra: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "davs", "grid", "--plan", str(SMOKE), "--out", str(out),
+           *extra]
     return subprocess.Popen(cmd, stdout=open(log, "w"), stderr=subprocess.STDOUT, env=_env())
 
 
@@ -147,6 +150,8 @@ def test_smoke_grid_killed_then_resumed_then_nothing_left(tmp_path):
 
     st = grid_status(plan, out)
     assert [rs.state for rs in st.runs] == ["unfinished", "unfinished"]
+    assert all(rs.holder is None for rs in st.runs)  # a killed trial's lock holds nothing
+    stale = [d for d in runs if (d / LOCK_FILE).exists()]
     resumed_from = {rs.path: rs.steps for rs in st.runs if rs.checkpoint is not None}
     assert resumed_from and all(0 < s < 512 for s in resumed_from.values())
     assert all(rs.checkpoint in st.files_to_commit() for rs in st.runs if rs.checkpoint)
@@ -168,6 +173,11 @@ def test_smoke_grid_killed_then_resumed_then_nothing_left(tmp_path):
                 "eval  smoke/ppo_seed0/eval.json", "eval  smoke/davs_seed0/eval.json"):
         assert text.count(f"start   {key}") == 1 and text.count(f"finish  {key}:") == 1
     assert "grid: 2 run(s) trained" in text and "2 evaluation(s), 0 failed" in text
+    for d in stale:  # the killed trial's lock, taken over, with a line that says so
+        line = next(x for x in text.splitlines()
+                    if x.split("] ", 1)[-1].startswith(f"finish  train smoke/{d.name}:"))
+        assert "took over the lock of PID " in line and line.endswith(", which is gone")
+    assert not any((d / LOCK_FILE).exists() for d in runs)
     _check_finished(runs, resumed_from)
     print(f"resumed grid: {time.monotonic() - t0:.1f} s")
 
@@ -225,3 +235,43 @@ def test_sigterm_stops_the_grid_at_a_checkpoint(tmp_path):
     assert "interrupt" in kinds
     st = grid_status(plan, out)
     assert all(rs.state == "unfinished" for rs in st.runs)
+
+
+@pytest.mark.slow
+def test_two_grids_on_one_folder_never_train_one_run_at_once(tmp_path):
+    """The same command in a second terminal while the first trains: each run folder has
+    one holder; the second holder is refused in one line naming host and PID (exit 2), and
+    no run trains more steps than its budget or loses monitor rows."""
+    out = tmp_path / "grid"
+    plan = load_plan(SMOKE)
+    runs = [r.run_dir(out) for r in plan.runs]
+    logs = [tmp_path / "first.log", tmp_path / "second.log"]
+    first = _grid(out, logs[0], "--max-concurrent", "1")
+    _wait_for_checkpoint(first, runs, logs[0])
+    second = _grid(out, logs[1], "--max-concurrent", "1")
+    codes = [first.wait(timeout=400), second.wait(timeout=400)]
+    texts = [x.read_text() for x in logs]
+    assert any("REFUSED train smoke/" in t for t in texts), texts
+    for code, text in zip(codes, texts, strict=True):
+        if "REFUSED" in text:
+            assert code == 2, text
+            err = [x for x in text.splitlines() if x.startswith("davs grid: error: ")]
+            assert len(err) == 1 and re.search(r"refused: \S+ is in use by PID \d+ on \S+ "
+                                               r"\(davs grid \(training\), since ", err[0])
+        else:
+            assert code == 0, text
+    # a third run of the command does what the refusals left (their evaluations)
+    third = subprocess.run([sys.executable, "-m", "davs", "grid", "--plan", str(SMOKE),
+                            "--out", str(out)], capture_output=True, text=True, env=_env(),
+                           timeout=400)
+    assert third.returncode == 0, third.stdout + third.stderr
+    for d in runs:
+        assert read_checkpoint(d / "final").num_timesteps == 512
+        rows = read_monitor(d / "monitor.csv")
+        assert [r["episode"] for r in rows] == list(range(len(rows)))
+        ts = [r["timesteps"] for r in rows]
+        assert ts == sorted(ts) and 0 < ts[-1] <= 512
+        sessions = [json.loads(x) for x in (d / "throughput.jsonl").read_text().splitlines()]
+        assert sum(x["session_steps"] for x in sessions) == 512  # not 960 for a 512 budget
+        assert json.loads((d / "eval.json").read_text())["meta"]["num_timesteps"] == 512
+        assert not (d / LOCK_FILE).exists()

@@ -2,8 +2,10 @@
 
 Exit codes: 0 everything done, 1 some trials failed after their retries (the others ran),
 2 bad input (plan, output folder, address, a conflict in the folder, no Ray) with a
-one-line message, 130 stopped by a signal (running trials saved a checkpoint; run the same
-command to continue).
+one-line message, or, once the other trials ran, a run folder that another process holds
+(its trials refused, one line naming that process's host and PID), 130 stopped by a signal
+(running trials saved a checkpoint; run the same command to continue). A stop outranks a
+failure, and a failure a refusal.
 """
 
 from __future__ import annotations
@@ -57,6 +59,8 @@ def _print_status(st) -> None:
                 f"{rs.steps:>7}/{rs.budget} steps  evals {n_done}/{len(evs)}")
         if rs.state in ("unfinished", "conflict") and rs.detail:
             line += f"  ({rs.detail})"
+        if rs.holder is not None:
+            line += f"  [in use by {rs.holder}]"
         print(line)
         for e in evs:
             if e.state == "finished":
@@ -106,17 +110,22 @@ class _Printer:
                 msg = (f"success {100 * s.get('success_rate', math.nan):.1f} %, mean length "
                        f"{s.get('mean_length', math.nan):.1f} ({s.get('episodes')} episodes, "
                        f"{r.get('wall_seconds', 0):.1f} s)")
-            self.line(f"finish  {e.job}: {msg} on {r.get('node', '?')}")
+            msg += f" on {r.get('node', '?')}"
+            if r.get("took_over"):
+                msg += f"; took over the lock of {r['took_over']}, which is gone"
+            self.line(f"finish  {e.job}: {msg}")
         elif e.kind == "retry":
             self.line(f"retry   {e.job} (attempt {e.attempt} of {e.attempts} failed: "
                       f"{e.message})")
         elif e.kind == "failed":
             self.line(f"FAILED  {e.job} after {e.attempt} attempt(s): {e.message}")
+        elif e.kind == "refused":
+            self.line(f"REFUSED {e.job}: {e.message}")
         elif e.kind == "not_run":
             self.line(f"not run {e.job}: {e.message}")
         elif e.kind in ("stopping", "stopped"):
             self.line(f"{e.kind:<7} {e.job + ': ' if e.job else ''}{e.message}")
-        if e.kind in ("finish", "failed", "not_run"):
+        if e.kind in ("finish", "failed", "refused", "not_run"):
             self.bar.update(1)
         self.bar.set_postfix(running=e.running, refresh=False)
         self.bar.refresh()
@@ -174,6 +183,9 @@ def _grid(args: argparse.Namespace) -> int:
           f"{st.count('pending', True) + st.count('stale', True)} evaluation(s) to run")
     for rs in resumed:
         print(f"  resume {rs.run.key} from step {rs.steps} ({_show(rs.checkpoint)})")
+    for rs in st.runs:
+        if rs.holder is not None:
+            print(f"  in use: {rs.run.key} by {rs.holder}: refused unless it ends first")
     if st.nothing_to_do:
         print("nothing left to do: every run and evaluation of the plan is finished")
         return 0
@@ -198,16 +210,21 @@ def _grid(args: argparse.Namespace) -> int:
     print(f"grid: {len(res.trained)} run(s) trained ({res.env_steps} env steps, "
           f"{res.steps_per_second_summed:.1f} env steps/s summed over trials), "
           f"{len(res.evaluated)} evaluation(s), {len(res.failed)} failed, "
-          f"{len(res.not_run)} not run, {res.retries} retried; wall time "
-          f"{res.wall_seconds:.1f} s")
+          f"{len(res.refused)} refused, {len(res.not_run)} not run, {res.retries} retried; "
+          f"wall time {res.wall_seconds:.1f} s")
     if res.stopped:
         print(f"stopped: {len(res.stopped)} trial(s) stopped; run the same command to continue")
         return 130
-    if res.failed or res.not_run:
-        for key, err in res.failed:
-            print(f"failed: {key}: {err}")
+    for key, err in res.failed:
+        print(f"failed: {key}: {err}")
+    if res.failed:
         return 1
-    return 0
+    if res.refused:
+        key, msg = res.refused[0]
+        more = len(res.refused) - 1
+        return fail(args, f"{key} refused: {msg}"
+                    + (f" ({more} more refused: see above)" if more else ""))
+    return 1 if res.not_run else 0
 
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:

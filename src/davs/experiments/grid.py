@@ -35,7 +35,18 @@ failed attempt.
 
 **Order of work.** Jobs start in the plan's order, greedily, up to ``max_concurrent`` at a
 time: run i's training, then its undeferred evaluations, before run i + 1; deferred
-evaluations start only when no other job is ready.
+evaluations start only when no other job is ready. Two jobs of one run folder never run at
+once (each holds the folder: below).
+
+**One holder per run folder.** Every trial holds its run folder while it runs
+(``RUN/.lock``, :mod:`davs.experiments.runlock`), as ``davs train`` does: two grids on one
+output folder never write one run folder at once, while they may work on different runs
+side by side. A job whose folder another live process holds (another grid, a ``davs
+train``) is *refused*: checked before its task is started and again, atomically, by the
+trial; it is not retried, its evaluations are not run, and the other jobs go on
+(:attr:`GridResult.refused`; ``davs grid`` exits 2 naming the holder). A lock left by a
+process of this host that is gone (a SIGKILL) is taken over, and the trial's finish line
+says so. :func:`run_status` names a folder's live holder.
 
 **Retries and failures.** A failed job (an exception, or its worker process dying) is
 submitted again up to ``plan.retries`` times (default 2: three attempts); a training resumes
@@ -77,14 +88,21 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from davs.experiments.checkpoint import CheckpointError, find_latest, read_checkpoint
 from davs.experiments.config import TrainConfig
 from davs.experiments.plan import EvalSpec, Plan, RunSpec
-from davs.experiments.runlock import is_gone
+from davs.experiments.runlock import (
+    LOCK_FILE,
+    RunLock,
+    RunLocked,
+    check_free,
+    is_gone,
+    live_holder,
+)
 from davs.experiments.runlock import process_start_time as _start_time
 from davs.files import write_json_atomic
 
@@ -143,6 +161,8 @@ class RunStatus:
             (unfinished; 0 without one).
         checkpoint: that checkpoint's folder (None: none).
         detail: why (for a conflict: the keys that differ).
+        holder: the live process that holds the folder (``RUN/.lock``), described; None
+            when none does.
     """
 
     run: RunSpec
@@ -151,6 +171,7 @@ class RunStatus:
     steps: int = 0
     checkpoint: Path | None = None
     detail: str = ""
+    holder: str | None = None
 
     @property
     def budget(self) -> int:
@@ -240,9 +261,17 @@ def _config_diff(saved: dict[str, Any], want: TrainConfig) -> list[str]:
 
 
 def run_status(run: RunSpec, out: str | Path) -> RunStatus:
-    """The state of ``run`` under ``out`` (see the module docstring)."""
+    """The state of ``run`` under ``out`` (see the module docstring), with the live holder
+    of its folder if another process holds it."""
+    rs = _run_state(run, Path(out))
+    h = live_holder(rs.path) if rs.path.is_dir() else None
+    return rs if h is None else replace(rs, holder=h.describe())
+
+
+def _run_state(run: RunSpec, out: Path) -> RunStatus:
     d = run.run_dir(out)
-    if not d.is_dir() or not any(d.iterdir()):
+    # A folder holding nothing but its lock is a run that another process is starting.
+    if not d.is_dir() or not any(p.name != LOCK_FILE for p in d.iterdir()):
         return RunStatus(run, d, "pending", detail="not started")
     try:
         saved = _saved_config(d)
@@ -417,9 +446,12 @@ def todo(status: GridStatus) -> list[Job]:
     return sorted(jobs, key=lambda j: j.order)
 
 
-def pick_next(waiting: list[Job], done: set[str]) -> Job | None:
-    """The first job of ``waiting`` (in the order of work) whose training is done."""
-    ready = [j for j in waiting if j.after is None or j.after in done]
+def pick_next(waiting: list[Job], done: set[str],
+              busy: frozenset[str] | set[str] = frozenset()) -> Job | None:
+    """The first job of ``waiting`` (in the order of work) whose training is done and
+    whose run folder no running job holds (``busy``: their ``rel_dir``)."""
+    ready = [j for j in waiting if (j.after is None or j.after in done)
+             and j.run.rel_dir not in busy]
     return min(ready, key=lambda j: j.order) if ready else None
 
 
@@ -450,32 +482,48 @@ def _node() -> str:
 
 def train_trial(config: dict[str, Any], run_dir: str, cpus: int) -> dict[str, Any]:
     """One training run, inside a Ray worker: :func:`davs.experiments.train.train`, resumed
-    from the run folder's newest checkpoint when it has one."""
+    from the run folder's newest checkpoint when it has one. The folder is held
+    (``RUN/.lock``) from before that choice to the end.
+
+    Raises:
+        RunLocked: another live process holds the run folder.
+    """
     pin_threads(cpus)
     from davs.experiments.train import train
 
     cfg = TrainConfig.from_dict(config)
     d = Path(run_dir)
-    resume = (d / "monitor.csv").exists() or find_latest(d) is not None
-    res = train(cfg, d, resume=resume)
+    with RunLock(d, "davs grid (training)") as lock:
+        resume = (d / "monitor.csv").exists() or find_latest(d) is not None
+        res = train(cfg, d, resume=resume)
     return {"num_timesteps": res.num_timesteps, "session_steps": res.session_steps,
             "wall_seconds": res.wall_seconds, "steps_per_second": res.steps_per_second,
-            "interrupted": res.interrupted, "node": _node(), "pid": os.getpid()}
+            "interrupted": res.interrupted, "node": _node(), "pid": os.getpid(),
+            "took_over": lock.took_over}
 
 
 def eval_trial(run_dir: str, spec: dict[str, Any], cpus: int) -> dict[str, Any]:
     """One evaluation, inside a Ray worker: :func:`davs.experiments.evaluate.evaluate` of
-    the run's final checkpoint, written atomically to the run folder."""
+    the run's final checkpoint, written atomically to the run folder, which it holds
+    (``RUN/.lock``) meanwhile. The file records the plan's name for it (``meta.grid``),
+    by which ``davs report`` knows the plan's evaluation of a setting.
+
+    Raises:
+        RunLocked: another live process holds the run folder.
+    """
     pin_threads(cpus)
     from davs.experiments.evaluate import evaluate
 
     s = EvalSpec.from_dict(spec)
     t0 = time.perf_counter()
-    res = evaluate(run_dir, episodes=s.episodes, seed_start=s.seed_start,
-                   overrides=dict(s.overrides))
-    write_json_atomic(Path(run_dir) / s.file, res)
+    with RunLock(run_dir, "davs grid (evaluation)") as lock:
+        res = evaluate(run_dir, episodes=s.episodes, seed_start=s.seed_start,
+                       overrides=dict(s.overrides))
+        res["meta"]["grid"] = {"evaluation": s.name, "file": s.file}
+        write_json_atomic(Path(run_dir) / s.file, res)
     return {"summary": res["summary"], "num_timesteps": res["meta"]["num_timesteps"],
-            "wall_seconds": time.perf_counter() - t0, "node": _node(), "pid": os.getpid()}
+            "wall_seconds": time.perf_counter() - t0, "node": _node(), "pid": os.getpid(),
+            "took_over": lock.took_over}
 
 
 # ------------------------------------------------------------------------ driver
@@ -485,7 +533,8 @@ class GridEvent:
 
     Attributes:
         kind: ``ray`` (the cluster is up), ``start``, ``finish``, ``retry``, ``failed``,
-            ``not_run`` (its training failed), ``stopping`` (a signal), ``stopped``.
+            ``refused`` (another process holds its run folder), ``not_run`` (its training
+            failed or was refused), ``stopping`` (a signal), ``stopped``.
         job: the job's key ("" for ``ray`` and ``stopping``).
         message: the details.
         attempt: the job's attempt (1 = first).
@@ -513,7 +562,9 @@ class GridResult:
     Attributes:
         trained, evaluated: keys of the jobs that finished.
         failed: ``(key, error)`` of the jobs that kept failing.
-        not_run: keys of evaluations whose training failed.
+        refused: ``(key, message)`` of the jobs whose run folder another process holds
+            (not retried; the message names the holder's host and PID).
+        not_run: keys of evaluations whose training failed or was refused.
         stopped: keys of the jobs stopped by a signal (resumable).
         retries: re-submissions made.
         wall_seconds: driver wall time from Ray's start to the end.
@@ -525,6 +576,7 @@ class GridResult:
     trained: list[str] = field(default_factory=list)
     evaluated: list[str] = field(default_factory=list)
     failed: list[tuple[str, str]] = field(default_factory=list)
+    refused: list[tuple[str, str]] = field(default_factory=list)
     not_run: list[str] = field(default_factory=list)
     stopped: list[str] = field(default_factory=list)
     retries: int = 0
@@ -545,7 +597,7 @@ class GridResult:
 
     @property
     def ok(self) -> bool:
-        return not self.failed and not self.not_run and not self.stopped
+        return not self.failed and not self.refused and not self.not_run and not self.stopped
 
     @property
     def steps_per_second_summed(self) -> float:
@@ -577,6 +629,16 @@ class _DriverStop:
         for s, h in self._old.items():
             signal.signal(s, h)
         self._old.clear()
+
+
+def _locked(exc: BaseException) -> RunLocked | None:
+    """The :class:`RunLocked` a trial raised (Ray hands it over wrapped in a
+    ``RayTaskError`` that is also an instance of it, with it as ``cause``), else None."""
+    cause = getattr(exc, "cause", None)
+    for e in (exc, cause):
+        if isinstance(e, RunLocked):
+            return e
+    return None
 
 
 def _one_line(exc: BaseException) -> str:
@@ -887,7 +949,9 @@ class _Scheduler:
                 if self.stop.requested and self.cancel_deadline is None:
                     self.cancel_all()
                 while self.cancel_deadline is None and len(self.running) < self.k:
-                    job = pick_next(self.waiting, self.done)
+                    # One job per run folder at a time: each trial holds its folder.
+                    busy = {j.run.rel_dir for j in self.running.values()}
+                    job = pick_next(self.waiting, self.done, busy)
                     if job is None:
                         break
                     self.waiting.remove(job)
@@ -908,6 +972,13 @@ class _Scheduler:
 
     def submit(self, job: Job) -> None:
         job.attempts += 1
+        try:
+            # Asked here as well as in the trial: a folder in use is refused without
+            # starting a task for it.
+            check_free(job.run.run_dir(self.out))
+        except RunLocked as exc:
+            self.refuse(job, exc)
+            return
         d = str(job.run.run_dir(self.out).resolve())
         if job.kind == "train":
             ref = self.train_remote.remote(job.run.config.to_dict(), d, self.cpus)
@@ -932,9 +1003,12 @@ class _Scheduler:
                 raise RuntimeError(f"training stopped early at step {res['num_timesteps']} "
                                    "(an env worker broke?)")
         except Exception as exc:  # noqa: BLE001 - any failure of the trial is retried
+            locked = _locked(exc)
             if stopping:
                 self.result.stopped.append(job.key)
                 self.event("stopped", job, "stopped")
+            elif locked is not None:
+                self.refuse(job, locked)
             else:
                 self.failure(job, exc)
             return
@@ -953,6 +1027,22 @@ class _Scheduler:
             self.result.evaluated.append(job.key)
         self.event("finish", job, "", res)
 
+    def refuse(self, job: Job, exc: RunLocked) -> None:
+        """Its run folder is another process's: not retried (that process may run for
+        hours); the job's evaluations are not run; the other jobs go on."""
+        self.ended += 1
+        self.result.refused.append((job.key, str(exc)))
+        self.event("refused", job, str(exc))
+        if job.kind == "train":
+            self.drop_after(job, "its run folder is in use by another process")
+
+    def drop_after(self, job: Job, why: str) -> None:
+        for j in [j for j in self.waiting if j.after == job.key]:
+            self.waiting.remove(j)
+            self.ended += 1
+            self.result.not_run.append(j.key)
+            self.event("not_run", j, why)
+
     def failure(self, job: Job, exc: BaseException) -> None:
         path = _log_error(job.run.run_dir(self.out), job, exc)
         if job.attempts < self.attempts:
@@ -964,11 +1054,7 @@ class _Scheduler:
         self.result.failed.append((job.key, _one_line(exc)))
         self.event("failed", job, f"{_one_line(exc)}; details in {path}")
         if job.kind == "train":
-            for j in [j for j in self.waiting if j.after == job.key]:
-                self.waiting.remove(j)
-                self.ended += 1
-                self.result.not_run.append(j.key)
-                self.event("not_run", j, "its training failed")
+            self.drop_after(job, "its training failed")
 
     def cancel_all(self) -> None:
         """After a signal: start nothing more; ask the running trials to stop (a SIGINT in

@@ -354,6 +354,6 @@ def test_the_eval_doc_of_these_tests_is_a_valid_evaluation(tmp_path):
     runs = _runs(tmp_path / "runs", doc=copy.deepcopy(_eval_doc()))
     res = build_report(runs, tmp_path / "out")
     md = Path(res["runs"]).read_text()
-    assert "| ppo (w/o DAVS) | 0 | 3 |" in md
+    assert "| ppo (w/o DAVS) | 0 | ppo_seed0 | – | 3 |" in md
     assert "| ppo (w/o DAVS) | 0 | 2/3 | – → – | –, – | –, – | 12.0 | – |" in \
         Path(res["behaviour"]).read_text()

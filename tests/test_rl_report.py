@@ -419,7 +419,7 @@ def test_runs_md_rows_per_seed_and_pooled(tmp_path):
     md = (tmp_path / "out" / "runs.md").read_text()
     assert res["runs"] == str(tmp_path / "out" / "runs.md")
 
-    def row(name, seed, eps, fails):
+    def row(name, seed, run, eps, fails):
         lengths = [float(n) for _, n, _, _ in eps]
         rewards = [r for _, _, r, _ in eps]
         k = sum(ok for ok, *_ in eps)
@@ -427,13 +427,16 @@ def test_runs_md_rows_per_seed_and_pooled(tmp_path):
         ml, ml_lo, ml_hi = _t_ci(lengths)
         mr, mr_lo, mr_hi = _t_ci(rewards)
         pct = f"{100 * k / len(eps):.1f}".removesuffix(".0")
-        return (f"| {name} | {seed} | {len(eps)} | {ml:.1f} [{ml_lo:.1f}, {ml_hi:.1f}] | "
+        return (f"| {name} | {seed} | {run} | – | {len(eps)} | {ml:.1f} [{ml_lo:.1f}, "
+                f"{ml_hi:.1f}] | "
                 f"{mr:.3f} [{mr_lo:.3f}, {mr_hi:.3f}] | {pct} % [{100 * lo:.1f}, "
                 f"{100 * hi:.1f}] | {fails} |")
 
-    r0, r1, pooled = row("davs (ω=1)", 0, s0, 0), row("davs (ω=1)", 1, s1, 1), \
-        row("davs (ω=1)", "pooled", s0 + s1, 1)
-    assert r0.startswith("| davs (ω=1) | 0 | 10 | 155.0 [") and "| 30 % [" in r0
+    r0, r1 = row("davs (ω=1)", 0, "/x/davs_seed0", s0, 0), \
+        row("davs (ω=1)", 1, "/x/davs_seed1", s1, 1)
+    pooled = row("davs (ω=1)", "pooled", "2 run(s)", s0 + s1, 1)
+    assert r0.startswith("| davs (ω=1) | 0 | /x/davs_seed0 | – | 10 | 155.0 [")
+    assert "| 30 % [" in r0
     assert "| 70.300 [" in r1 and "| 70 % [" in r1
     # pooled: 10/20, Wilson of 10/20 = 0.5 -+ z sqrt(1/80 + z^2/1600) / (1 + z^2/20)
     half = Z95 * math.sqrt(0.25 / 20 + Z95 ** 2 / 1600) / (1 + Z95 ** 2 / 20)
@@ -443,7 +446,7 @@ def test_runs_md_rows_per_seed_and_pooled(tmp_path):
     assert r0 in md and r1 in md and pooled in md
     assert md.index(r0) < md.index(r1) < md.index(pooled)
     # two constant-length ppo episodes: the length's interval has no width, the mean alone
-    assert "| ppo (w/o DAVS) | 0 | 2 | 200.0 | 0.375 [" in md
+    assert "| ppo (w/o DAVS) | 0 | /x/ppo_seed0 | – | 2 | 200.0 | 0.375 [" in md
     assert md.index("| ppo (w/o DAVS) | pooled |") < md.index(r0)
 
 
@@ -452,8 +455,10 @@ def test_runs_md_without_episodes_shows_the_summary_and_no_pooled_row(tmp_path):
     _eval(runs / "davs_seed0" / "eval.json", "davs", 1.0, 0, 1.0, 40.0, 16000.0)
     build_report(runs, tmp_path / "out")
     md = (tmp_path / "out" / "runs.md").read_text()
-    assert "| davs (ω=1) | 0 | 10 | 40.0 | 16000.000 | 100 % | – |" in md
-    assert "| davs (ω=1) | pooled | – | – | – | – | – |" in md
+    # no run folder and no checkpoint named: the file is its own run
+    assert "| davs (ω=1) | 0 | davs_seed0/eval.json | – | 10 | 40.0 | 16000.000 | 100 % | – |" \
+        in md
+    assert "| davs (ω=1) | pooled | 1 run(s) | – | – | – | – | – | – |" in md
 
 
 def _traced_eval(path, method, omega, seed, successes, behaviour):
@@ -643,3 +648,90 @@ def test_an_evaluation_in_a_run_folder_of_another_policy_is_refused(tmp_path):
                                          r"\(seed 3, trained on None\), but its folder holds "
                                          r"the run of ppo seed 0 on CubeBagClean-v1"):
         build_report(runs, tmp_path / "out")
+
+
+# ---------------------------------------------------------------------------- which evaluation
+def _grid_run(d, final_steps, env="CubeBagClean-v3"):
+    """A run folder as a grid leaves it: config.json and, if ``final_steps``, final/."""
+    from davs.envs.config import CubeBagConfig
+
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "config.json").write_text(json.dumps({
+        "env_id": env, "method": "davs", "omega": 1.0, "seed": 0, "total_steps": 512,
+        "env": CubeBagConfig.for_env(env).to_dict()}))
+    if final_steps is not None:
+        (d / "final").mkdir()
+        (d / "final" / "meta.json").write_text(json.dumps({"num_timesteps": final_steps,
+                                                           "kind": "final"}))
+
+
+def _eval_of(path, steps, successes, grid_file=None, env="CubeBagClean-v3"):
+    """An evaluation of the run's checkpoint at ``steps`` (``final`` when ``grid_file`` or
+    steps 512, else ``checkpoints/step_*``): a success takes 20 actions, a failure 200."""
+    ck = path.parent / ("final" if steps == 512 else f"checkpoints/step_{steps:09d}")
+    eps = [{"seed": i, "success": ok, "length": 20 if ok else 200,
+            "reward": 100.0 if ok else 1.0, "discounted_return": 1.0, "sim_failure": None,
+            "davs_fallback": 0} for i, ok in enumerate(successes)]
+    n, k = len(eps), sum(successes)
+    meta = {"env_id": env, "camera_birth": "fixed", "ee_birth": "fixed", "dynamics": "seen",
+            "shape": "train", "method": "davs", "omega": 1.0, "train_seed": 0,
+            "train_env_id": env, "checkpoint": str(ck), "num_timesteps": steps,
+            "episodes": n}
+    if grid_file is not None:
+        meta["grid"] = {"evaluation": "seen", "file": grid_file}
+    path.write_text(json.dumps({"meta": meta, "summary": {
+        "episodes": n, "successes": k, "success_rate": k / n,
+        "mean_length": sum(e["length"] for e in eps) / n,
+        "mean_reward": sum(e["reward"] for e in eps) / n}, "episodes": eps}))
+
+
+def test_tables_use_the_final_checkpoints_evaluation_not_one_of_an_earlier_step(tmp_path):
+    """eval.json of the final checkpoint (2 episodes) beside eval_quick.json of step 256
+    (3 episodes): the tables reported step 256's, "the one with the most episodes"."""
+    runs = tmp_path / "runs"
+    d = runs / "c" / "davs_seed0"
+    _grid_run(d, 512)
+    _eval_of(d / "eval.json", 512, [True, True], grid_file="eval.json")
+    _eval_of(d / "eval_quick.json", 256, [False, False, False])
+    out = tmp_path / "out"
+    build_report(runs, out)
+    md = (out / "tables.md").read_text()
+    assert "| Seen | DAVS (ω=1) | 20.0 / 100.0 / 100.0 [1] |" in md
+    assert "200.0 / 1.0 / 0.0" not in md
+    assert _summary_row(out, method="davs")["files"] == [str(d / "eval.json")]
+    # runs.md: every row shows the step it evaluated; step 256's in a row of its own
+    rows = [r for r in (out / "runs.md").read_text().splitlines() if r.startswith("| davs")]
+    assert [r.split(" | ")[:5] for r in rows] == [
+        ["| davs (ω=1)", "0", "c/davs_seed0", "512", "2"],
+        ["| davs (ω=1)", "pooled", "1 run(s)", "512", "2"],
+        ["| davs (ω=1)", "0", "c/davs_seed0", "256 (not final)", "3"]]
+
+
+def test_the_plans_file_for_a_setting_is_preferred_then_the_most_episodes(tmp_path):
+    runs = tmp_path / "runs"
+    a, b = runs / "c" / "davs_seed0", runs / "d" / "davs_seed0"
+    for d in (a, b):
+        _grid_run(d, 512)
+    # a: the grid's 2-episode eval.json and a 3-episode one of the same checkpoint
+    _eval_of(a / "eval.json", 512, [True, True], grid_file="eval.json")
+    _eval_of(a / "eval_more.json", 512, [False, False, False])
+    # b: no file of a plan (an eval.json copied under another name is not one)
+    _eval_of(b / "eval_copy.json", 512, [True, True], grid_file="eval.json")
+    _eval_of(b / "eval_more.json", 512, [False, False, False])
+    out = tmp_path / "out"
+    build_report(runs, out)
+    assert _summary_row(out, method="davs")["files"] == [str(a / "eval.json"),
+                                                         str(b / "eval_more.json")]
+
+
+def test_a_run_still_training_has_no_cell_only_its_runs_md_row(tmp_path):
+    runs = tmp_path / "runs"
+    d = runs / "c" / "davs_seed0"
+    _grid_run(d, None)  # no final/ yet
+    _eval_of(d / "eval_256.json", 256, [True])
+    out = tmp_path / "out"
+    build_report(runs, out)
+    assert json.loads((out / "summary.json").read_text()) == []
+    assert "| – | – | – | – | – | – |" in (out / "tables.md").read_text()  # Table 1 empty
+    assert "| davs (ω=1) | 0 | c/davs_seed0 | 256 (not final) | 1 |" in \
+        (out / "runs.md").read_text()

@@ -5,9 +5,9 @@
 * evaluation JSONs written by :func:`davs.experiments.evaluate.evaluate` (``meta`` + ``summary``
   + ``episodes``), grouped by (task trained on, task evaluated on, camera birth, EE birth,
   dynamics, shape, variant, method, omega) (:class:`GroupKey`); each cell averages the
-  per-run summaries over the runs found, one evaluation per run (the one with the most
-  episodes: a shorter extra evaluation of the same checkpoint, e.g. a ``--trace`` run,
-  never counts as a second run);
+  per-run summaries over the runs found, one evaluation of each run's final checkpoint
+  (below: a shorter extra evaluation of the same checkpoint, e.g. a ``--trace`` run, never
+  counts as a second run);
 * run directories (``config.json`` + ``monitor.csv``), whose training episodes give the
   learning curves (paper Fig. 4): success rate, episode length and total discounted reward
   against env steps, each run smoothed by a moving average over episodes, then mean +- std
@@ -31,6 +31,14 @@
   newest id of their set, so that the paper's layouts of that version find them; any other
   id is another task. A policy evaluated on another task than it trained on is a group of
   its own (``on``, "evaluated on ..."), never in the paper's layouts.
+* *Which evaluation* (:func:`_one_per_run`): the tables use an evaluation of the run's
+  *final* checkpoint: of ``final/``'s step count (``RUN/final/meta.json`` against the
+  evaluation's ``meta.num_timesteps``; without the one or the other, of a checkpoint path
+  named ``final``; an evaluation naming neither is taken to be). Of several, the file the
+  plan names for that setting (``eval.json`` for seen dynamics: the grid records it,
+  ``meta.grid``, and it lies in its run's folder under that name), else the one with the
+  most episodes. An evaluation of any other checkpoint (an earlier step, or a final/ since
+  retrained) appears only in ``runs.md``, in a row of its own labelled with its step.
 * The paper's two layouts are drawn for each task version that a policy was trained and
   evaluated on, each once (:func:`_layouts`); a layout's column is the task of that
   version's id (Table 1 of v3 is CubeBagClean-v4's, and is drawn once).
@@ -55,12 +63,14 @@ Inputs are checked where they are read: an evaluation JSON (:func:`find_evals`),
 skipped with a warning.
 
 ``runs.md`` (:func:`runs_table`) has one table per cell (tasks, births, dynamics, shape,
-variant): a row per method and run (the evaluation :func:`_one_per_run` keeps),
-then a *pooled* row per method, computed over every kept evaluation's episodes together
+variant): a row per method and run (the evaluation :func:`_one_per_run` keeps), each
+naming the run (its folder) and the step count of the checkpoint it evaluated, then a
+*pooled* row per method, computed over every kept evaluation's episodes together
 (``episodes`` of the JSON) with :func:`davs.experiments.evaluate.summarize`: a Wilson 95 %
 interval of the success rate over the pooled episodes and Student t 95 % intervals of the
-mean length and mean undiscounted reward. An evaluation without per-episode rows shows its
-stored summary, and its method's pooled row is ``–``.
+mean length and mean undiscounted reward, then a row per evaluation of another checkpoint
+(its step marked *not final*). An evaluation without per-episode rows shows its stored
+summary, and its method's pooled row is ``–``.
 
 ``learning.md`` and ``learning.json`` (:func:`learning_stats`, one entry per run directory)
 read the training episodes of ``monitor.csv``:
@@ -454,8 +464,11 @@ def _rel(p: Path, root: Path) -> str:
 
 def _place(evals: list[dict[str, Any]], root: Path) -> None:
     """Add to each evaluation what the tables read of its run (module docstring, "Runs and
-    tasks"): ``_run`` (the run's name: its folder under ``root``), ``_train_env_id`` (the
-    env id its policy was trained on; None for a scripted policy) and ``_variant``.
+    tasks" and "Which evaluation"): ``_run`` (the run's name: its folder under ``root``),
+    ``_train_env_id`` (the env id its policy was trained on; None for a scripted policy),
+    ``_variant``, ``_step`` (the step count of the checkpoint evaluated), ``_final``
+    (whether that is the run's final checkpoint) and ``_plan`` (whether it is the file a
+    plan named for its setting).
 
     Raises:
         ValueError: an evaluation in a run folder that is not of that run's policy.
@@ -475,10 +488,17 @@ def _place(evals: list[dict[str, Any]], root: Path) -> None:
                 "the run folder")
         if folder is None and learned and m.get("checkpoint"):
             folder = _match_run(_checkpoint_run(m["checkpoint"]), m, folders, path)
+        e["_step"] = m.get("num_timesteps")
+        grid = m.get("grid")
+        # The plan's file for its setting: written by a grid into its run's folder, under
+        # the name the plan gave it (not a copy elsewhere, nor a file renamed since).
+        e["_plan"] = (folder is not None and path.parent == folder
+                      and isinstance(grid, dict) and grid.get("file") == path.name)
         if folder is not None:
             cfg = folders[folder]
             e["_run"], e["_train_env_id"] = _rel(folder, root), cfg["env_id"]
             e["_variant"] = variant(cfg["env_id"], cfg["env"])
+            e["_final"] = _of_final(m, _final_steps(folder))
             continue
         if m.get("checkpoint"):
             e["_run"] = str(_checkpoint_run(m["checkpoint"]))
@@ -489,6 +509,29 @@ def _place(evals: list[dict[str, Any]], root: Path) -> None:
         # another cell, even when evaluated on the same env id.
         e["_variant"] = variant(m.get("train_env_id", m["env_id"]),
                                 m.get("train_env") or m.get("env"))
+        e["_final"] = not learned or _of_final(m, None)
+
+
+def _final_steps(run_dir: Path) -> int | None:
+    """The step count of ``RUN/final`` (its ``meta.json``; None without a readable one)."""
+    try:
+        n = json.loads((run_dir / "final" / "meta.json").read_text())["num_timesteps"]
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
+        return None
+    return n if _is_int(n) else None
+
+
+def _of_final(meta: dict[str, Any], final_steps: int | None) -> bool:
+    """Whether an evaluation is of its run's final checkpoint: of its step count when both
+    are known; else of a checkpoint named ``final``; an evaluation that names neither its
+    step nor its checkpoint (an old file) is taken to be."""
+    step, ck = meta.get("num_timesteps"), meta.get("checkpoint")
+    if final_steps is not None and step is not None:
+        return step == final_steps
+    if ck:
+        p = PurePath(ck)
+        return (p.parent if p.name == "model.zip" else p).name == "final"
+    return True
 
 
 # ---------------------------------------------------------------------------- aggregation
@@ -567,20 +610,25 @@ def _key(e: dict[str, Any]) -> GroupKey:
 
 
 def _one_per_run(es: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One evaluation per run of a group (``_run``, :func:`_place`): the one with the most
+    """One evaluation per run of a group (``_run``, :func:`_place`), of the run's final
+    checkpoint: the plan's file for the setting (``_plan``), else the one with the most
     episodes (then the first path), so that an extra, shorter evaluation of a checkpoint
     never counts as another run. Two runs are two run folders, even of one training seed;
-    each evaluation of a scripted policy counts."""
-    def n(e: dict[str, Any]) -> int:
-        return int(e["summary"].get("episodes", 0))
+    each evaluation of a scripted policy counts. Evaluations of other checkpoints are not
+    kept (``runs.md`` lists them apart)."""
+    def rank(e: dict[str, Any]) -> tuple[bool, int]:
+        return e["_plan"], int(e["summary"].get("episodes", 0))
 
     best: dict[str, dict[str, Any]] = {}
     for e in es:
         r = e["_run"]
-        if r not in best or n(e) > n(best[r]):
+        if e["_final"] and (r not in best or rank(e) > rank(best[r])):
             best[r] = e
     for e in es:
-        if best[e["_run"]] is not e:
+        if not e["_final"]:
+            log.info("report: %s is of step %s, not of the final checkpoint of the run %s: "
+                     "runs.md only", e["_path"], e["_step"], e["_run"])
+        elif best[e["_run"]] is not e:
             log.info("report: %s is not counted: %s is the evaluation of the run %s in its "
                      "group", e["_path"], best[e["_run"]]["_path"], e["_run"])
     return sorted(best.values(), key=_run_order)
@@ -600,6 +648,8 @@ def aggregate(evals: list[dict[str, Any]]) -> dict[GroupKey, dict[str, Any]]:
     out = {}
     for k, es in groups.items():
         es = _one_per_run(es)
+        if not es:  # only evaluations of other checkpoints than the final ones
+            continue
         sr = [float(e["summary"]["success_rate"]) for e in es]
         ml = [float(e["summary"]["mean_length"]) for e in es]
         mr = [float(e["summary"]["mean_reward"]) for e in es]
@@ -854,7 +904,7 @@ def _curve_pngs(runs: list[tuple[dict, Path]], smooth: int) -> list[tuple[str, b
     return pngs
 
 
-# ---------------------------------------------------------------------------- per-seed rows
+# ---------------------------------------------------------------------------- per-run rows
 def _train_cell(cfg: dict[str, Any]) -> tuple:
     """The cell (:attr:`GroupKey.cell`) of a run's training: its task (:func:`task_id`),
     births, dynamics, shape and variant, as its evaluations' cells name them."""
@@ -937,49 +987,67 @@ def _stats_cells(st: dict[str, Any] | None) -> list[str]:
             "–" if sf is None else str(int(sf))]
 
 
+def _step(e: dict[str, Any]) -> str:
+    return "–" if e["_step"] is None else str(e["_step"])
+
+
 def runs_table(evals: list[dict[str, Any]]) -> str:
-    """``runs.md``: per cell, a row per method and training seed, then each method's row
-    pooled over the episodes of its seeds (see the module docstring)."""
+    """``runs.md``: per cell, a row per method and run (the evaluation of its final
+    checkpoint that the tables use), each method's row pooled over the episodes of its
+    runs, then a row per evaluation of another checkpoint (see the module docstring)."""
     groups: dict[GroupKey, list[dict[str, Any]]] = defaultdict(list)
     for e in evals:
         groups[_key(e)].append(e)
-    cells: dict[tuple, dict[tuple, list[dict[str, Any]]]] = defaultdict(dict)
+    cells: dict[tuple, dict[tuple, tuple[list, list]]] = defaultdict(dict)
     for k, es in groups.items():
-        cells[k.cell][(k.method, k.omega)] = _one_per_run(es)
-    lines = ["# Evaluations per training seed", "",
-             "One evaluation per training seed (the one with the most episodes). Length ↓ and "
+        others = sorted((e for e in es if not e["_final"]), key=_run_order)
+        cells[k.cell][(k.method, k.omega)] = (_one_per_run(es), others)
+    lines = ["# Evaluations per run", "",
+             "One row per run (its folder): the evaluation of its final checkpoint that the "
+             "tables use (the plan's file for the setting, else the one with the most "
+             "episodes). *step* is the step count of the checkpoint evaluated. Length ↓ and "
              "reward ↑ (undiscounted) are means with Student t 95 % intervals, success ↑ has a "
-             "Wilson 95 % interval. *pooled* puts every seed's evaluation episodes together.",
+             "Wilson 95 % interval. *pooled* puts every run's evaluation episodes together. "
+             "A row whose step is marked *not final* evaluates another checkpoint than its "
+             "run's final one: it is listed here only, never in the tables or the pooled row.",
              ""]
     if not cells:
         lines.append("No evaluation JSONs found.")
     for cell in sorted(cells, key=lambda c: tuple(str(x) for x in c)):
         lines += [_cell_title(cell), "",
-                  "| method | seed | episodes | length ↓ | reward ↑ | success ↑ | "
+                  "| method | seed | run | step | episodes | length ↓ | reward ↑ | success ↑ | "
                   "sim failures |",
-                  "| --- | --- | --- | --- | --- | --- | --- |"]
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for mw in sorted(cells[cell], key=_method_order):
             name = _method_name(*mw)
-            es = sorted(cells[cell][mw], key=lambda e: (e["meta"].get("train_seed") is None,
-                                                        e["meta"].get("train_seed") or 0,
-                                                        e["_path"]))
+            finals, others = cells[cell][mw]
             pooled: list[EvalEpisode] | None = []
-            for e in es:
+            for e in finals:
                 eps = _episodes(e)
-                # An evaluation without episodes shows its stored summary; nothing to pool.
-                st = summarize(eps) if eps is not None else e["summary"]
                 if eps is None or pooled is None:
                     pooled = None
                 else:
                     pooled += eps
-                seed = e["meta"].get("train_seed")
-                lines.append(f"| {name} | {'–' if seed is None else seed} | "
-                             + " | ".join(_stats_cells(st)) + " |")
-            lines.append(f"| {name} | pooled | "
-                         + " | ".join(_stats_cells(summarize(pooled) if pooled else None))
-                         + " |")
+                lines.append(_run_row(name, e, _step(e)))
+            if finals:
+                steps = sorted({_step(e) for e in finals})
+                lines.append(f"| {name} | pooled | {len(finals)} run(s) | {', '.join(steps)} | "
+                             + " | ".join(_stats_cells(summarize(pooled) if pooled else None))
+                             + " |")
+            for e in others:
+                lines.append(_run_row(name, e, f"{_step(e)} (not final)"))
         lines.append("")
     return "\n".join(lines).rstrip("\n")
+
+
+def _run_row(name: str, e: dict[str, Any], step: str) -> str:
+    """One evaluation's row of ``runs.md``; one without episodes shows its stored summary
+    (and leaves nothing to pool)."""
+    eps = _episodes(e)
+    st = summarize(eps) if eps is not None else e["summary"]
+    seed = e["meta"].get("train_seed")
+    return (f"| {name} | {'–' if seed is None else seed} | {e['_run']} | {step} | "
+            + " | ".join(_stats_cells(st)) + " |")
 
 
 # ---------------------------------------------------------------------------- learning numbers

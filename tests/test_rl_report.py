@@ -651,30 +651,33 @@ def test_an_evaluation_in_a_run_folder_of_another_policy_is_refused(tmp_path):
 
 
 # ---------------------------------------------------------------------------- which evaluation
-def _grid_run(d, final_steps, env="CubeBagClean-v3"):
+def _grid_run(d, final_steps, env="CubeBagClean-v3", seed=0, cam="fixed", ee="fixed"):
     """A run folder as a grid leaves it: config.json and, if ``final_steps``, final/."""
     from davs.envs.config import CubeBagConfig
 
     d.mkdir(parents=True, exist_ok=True)
     (d / "config.json").write_text(json.dumps({
-        "env_id": env, "method": "davs", "omega": 1.0, "seed": 0, "total_steps": 512,
-        "env": CubeBagConfig.for_env(env).to_dict()}))
+        "env_id": env, "method": "davs", "omega": 1.0, "seed": seed,
+        "total_steps": final_steps or 512,
+        "env": CubeBagConfig.for_env(env, camera_birth=cam, ee_birth=ee).to_dict()}))
     if final_steps is not None:
         (d / "final").mkdir()
         (d / "final" / "meta.json").write_text(json.dumps({"num_timesteps": final_steps,
                                                            "kind": "final"}))
 
 
-def _eval_of(path, steps, successes, grid_file=None, env="CubeBagClean-v3"):
-    """An evaluation of the run's checkpoint at ``steps`` (``final`` when ``grid_file`` or
-    steps 512, else ``checkpoints/step_*``): a success takes 20 actions, a failure 200."""
-    ck = path.parent / ("final" if steps == 512 else f"checkpoints/step_{steps:09d}")
+def _eval_of(path, steps, successes, grid_file=None, env="CubeBagClean-v3", final=None,
+             seed=0, cam="fixed", ee="fixed"):
+    """An evaluation of the run's checkpoint at ``steps`` (``final/`` if ``final``, default
+    at 512 steps, else ``checkpoints/step_*``): a success takes 20 actions, a failure 200."""
+    final = steps == 512 if final is None else final
+    ck = path.parent / ("final" if final else f"checkpoints/step_{steps:09d}")
     eps = [{"seed": i, "success": ok, "length": 20 if ok else 200,
             "reward": 100.0 if ok else 1.0, "discounted_return": 1.0, "sim_failure": None,
             "davs_fallback": 0} for i, ok in enumerate(successes)]
     n, k = len(eps), sum(successes)
-    meta = {"env_id": env, "camera_birth": "fixed", "ee_birth": "fixed", "dynamics": "seen",
-            "shape": "train", "method": "davs", "omega": 1.0, "train_seed": 0,
+    meta = {"env_id": env, "camera_birth": cam, "ee_birth": ee, "dynamics": "seen",
+            "shape": "train", "method": "davs", "omega": 1.0, "train_seed": seed,
             "train_env_id": env, "checkpoint": str(ck), "num_timesteps": steps,
             "episodes": n}
     if grid_file is not None:
@@ -735,3 +738,44 @@ def test_a_run_still_training_has_no_cell_only_its_runs_md_row(tmp_path):
     assert "| – | – | – | – | – | – |" in (out / "tables.md").read_text()  # Table 1 empty
     assert "| davs (ω=1) | 0 | c/davs_seed0 | 256 (not final) | 1 |" in \
         (out / "runs.md").read_text()
+
+
+# ---------------------------------------------------------------------------- budgets
+def test_a_cell_pooling_runs_of_different_budgets_is_marked_in_every_table(tmp_path):
+    """Seeds trained for 640 and 256 steps were pooled into one cell without a word."""
+    runs = tmp_path / "runs"
+    for cam_ee in (("fixed", "fixed"), ("random", "random")):
+        for seed, steps in ((0, 640), (1, 256)):
+            d = runs / "_".join(cam_ee) / f"davs_seed{seed}"
+            _grid_run(d, steps, seed=seed, cam=cam_ee[0], ee=cam_ee[1])
+            _eval_of(d / "eval.json", steps, [True, seed == 0], final=True, seed=seed,
+                     cam=cam_ee[0], ee=cam_ee[1])
+    # a cell whose runs agree is not marked
+    for seed in (0, 1):
+        d = runs / "fixed_random" / f"davs_seed{seed}"
+        _grid_run(d, 512, seed=seed, ee="random")
+        _eval_of(d / "eval.json", 512, [True], seed=seed, ee="random")
+    out = tmp_path / "out"
+    build_report(runs, out)
+    md = (out / "tables.md").read_text()
+    assert ("| Seen | DAVS (ω=1) | 65.0 / 75.2 / 75.0 [2] † | – | 20.0 / 100.0 / 100.0 [2] | "
+            "65.0 / 75.2 / 75.0 [2] † |") in md
+    assert "† Seen, DAVS (ω=1), Fix Cam, Fix EE: budgets differ: 256–640 steps." in md
+    assert "† Seen, DAVS (ω=1), Rand Cam, Rand EE: budgets differ: 256–640 steps." in md
+    assert "Fix Cam, Rand EE: budgets" not in md
+    assert "| DAVS (ω=1) | 65.0 / 75.2 / 75.0 [2] † | – | – |" in md  # Table 2
+    assert "† DAVS (ω=1), CubeBagClean-v4: budgets differ: 256–640 steps." in md
+    groups = [x for x in md.splitlines() if x.startswith("| CubeBagClean-v4 |")]
+    assert sorted(x.rsplit(" | ", 1)[-1] for x in groups) == ["256–640 † |", "256–640 † |",
+                                                              "512 |"]
+    assert "† budgets differ: the row's runs trained different step counts" in md
+    # summary.json carries each row's steps, run by run
+    rows = {(a["camera_birth"], a["ee_birth"]): a
+            for a in json.loads((out / "summary.json").read_text())}
+    assert [(rows[k]["steps"], rows[k]["steps_differ"], rows[k]["train_seeds"]) for k in (
+        ("fixed", "fixed"), ("fixed", "random"))] == [([640, 256], True, [0, 1]),
+                                                     ([512, 512], False, [0, 1])]
+    runs_md = (out / "runs.md").read_text()
+    assert "| davs (ω=1) | pooled | 2 run(s) | 256–640 † | 4 |" in runs_md
+    assert "| davs (ω=1) | pooled | 2 run(s) | 512 | 2 |" in runs_md
+    assert runs_md.count("† davs (ω=1): budgets differ: 256–640 steps.") == 2

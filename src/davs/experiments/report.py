@@ -39,6 +39,11 @@
   ``meta.grid``, and it lies in its run's folder under that name), else the one with the
   most episodes. An evaluation of any other checkpoint (an earlier step, or a final/ since
   retrained) appears only in ``runs.md``, in a row of its own labelled with its step.
+* *Budgets*: a cell whose runs trained different step counts (the step of each run's
+  evaluated final checkpoint) is marked ``†`` in every table that shows it (Table 1,
+  Table 2, the list of every group, ``runs.md``'s pooled row), with a line naming the
+  range ("budgets differ: 256–640 steps"); ``summary.json`` gives each row's ``steps``, run
+  by run. A run whose evaluation records no step count is not compared.
 * The paper's two layouts are drawn for each task version that a policy was trained and
   evaluated on, each once (:func:`_layouts`); a layout's column is the task of that
   version's id (Table 1 of v3 is CubeBagClean-v4's, and is drawn once).
@@ -51,7 +56,8 @@ every group and in curves of their own.
 
 Outputs in ``out``: ``tables.md`` (Table 1 layout: rows dynamics x method, columns birth
 modes, CubeBagClean; Table 2 layout: methods x envs; and a list of every evaluation group),
-``summary.json`` (the aggregated numbers), ``runs.md``, ``learning.md`` with
+``summary.json`` (the aggregated numbers, with each row's runs, training seeds, training
+env ids and steps), ``runs.md``, ``learning.md`` with
 ``learning.json``, ``behaviour.md`` (:func:`behaviour_table`: what the traced evaluations'
 policies did) and ``curves_*.png``. They are computed in full before any is written, then
 replace the old ones together (:func:`build_report`): ``out`` never mixes two reports.
@@ -661,6 +667,8 @@ def aggregate(evals: list[dict[str, Any]]) -> dict[GroupKey, dict[str, Any]]:
             "runs": [e["_run"] for e in es],
             "train_seeds": [e["meta"].get("train_seed") for e in es],
             "train_env_ids": sorted({e["_train_env_id"] for e in es} - {None}),
+            "steps": [e["_step"] for e in es],
+            "steps_differ": len(_known([e["_step"] for e in es])) > 1,
             "episodes": int(sum(int(e["summary"].get("episodes", 0)) for e in es)),
             "success_rate": float(np.mean(sr)),
             "success_rate_std": float(np.std(sr)),
@@ -675,7 +683,29 @@ def _cell(a: dict[str, Any] | None) -> str:
     if a is None:
         return "–"
     return (f"{a['mean_length']:.1f} / {a['mean_reward']:.1f} / "
-            f"{100 * a['success_rate']:.1f} [{a['n_seeds']}]")
+            f"{100 * a['success_rate']:.1f} [{a['n_seeds']}]" + (" †" if a["steps_differ"]
+                                                                  else ""))
+
+
+# A cell that pools runs of different lengths (a 256-step run beside a 640-step one) says
+# so wherever it is shown: a dagger, and a line naming the range under the table.
+def _known(steps: list[int | None]) -> list[int]:
+    """The distinct step counts of a group's runs that are recorded, ascending (a run
+    whose evaluation records none is not compared)."""
+    return sorted({s for s in steps if s is not None})
+
+
+def _steps_text(steps: list[int | None]) -> str:
+    """``512``, ``256–640 †`` (they differ) or ``–`` (none recorded)."""
+    k = _known(steps)
+    if not k:
+        return "–"
+    return str(k[0]) if len(k) == 1 else f"{k[0]}–{k[-1]} †"
+
+
+def _budget_note(steps: list[int | None]) -> str:
+    k = _known(steps)
+    return f"budgets differ: {k[0]}–{k[-1]} steps"
 
 
 def _paper_cell(t: tuple[float, float, float]) -> str:
@@ -725,16 +755,23 @@ def table1(agg: dict[GroupKey, dict], version: int = LATEST_VERSION) -> str:
         "|---|---|" + "---|" * len(BIRTHS),
     ]
     any_row = False
+    notes = []
     for label, dyn, shape in CONDITIONS:
         for m, w in methods:
-            cells = [_cell(agg.get(GroupKey(env, "", cam, ee, dyn, shape, "", m, w)))
-                     for cam, ee in BIRTHS]
-            if all(c == "–" for c in cells):
+            groups = [agg.get(GroupKey(env, "", cam, ee, dyn, shape, "", m, w))
+                      for cam, ee in BIRTHS]
+            if all(a is None for a in groups):
                 continue
             any_row = True
-            lines.append(f"| {label} | {method_label(m, w)} | " + " | ".join(cells) + " |")
+            lines.append(f"| {label} | {method_label(m, w)} | "
+                         + " | ".join(_cell(a) for a in groups) + " |")
+            notes += [f"† {label}, {method_label(m, w)}, {birth}: {_budget_note(a['steps'])}."
+                      for a, birth in zip(groups, BIRTH_LABELS, strict=True)
+                      if a is not None and a["steps_differ"]]
     if not any_row:
         lines.append("| – | – | " + " | ".join("–" for _ in BIRTHS) + " |")
+    if notes:
+        lines += ["", *notes]
     lines += ["", "Paper (Table 1), for comparison:", "",
               "| Dynamics | Method | " + " | ".join(BIRTH_LABELS) + " |",
               "|---|---|" + "---|" * len(BIRTHS)]
@@ -775,6 +812,7 @@ def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION) -> str:
     ]
     if not methods:
         lines.append("| – | – | – | – |")
+    notes = []
     for m, w in methods:
         cells = [agg.get(GroupKey(e, "", "random", "random", "seen", "train", "", m, w))
                  for e in envs]
@@ -782,6 +820,11 @@ def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION) -> str:
                  else f"{100 * np.mean([c['success_rate'] for c in cells]):.1f}")
         lines.append(f"| {method_label(m, w)} | {_cell(cells[0])} | {_cell(cells[1])} | "
                      f"{total} |")
+        notes += [f"† {method_label(m, w)}, {e}: {_budget_note(a['steps'])}."
+                  for a, e in zip(cells, envs, strict=True) if a is not None
+                  and a["steps_differ"]]
+    if notes:
+        lines += ["", *notes]
     lines += ["", "Paper (Table 2), for comparison:", "",
               "| Method | CubeBagClean | CubeBagObst | Total (%) ↑ |", "|---|---|---|---|"]
     for label, (c, o, t) in PAPER_TABLE2.items():
@@ -794,8 +837,8 @@ def all_groups_table(agg: dict[GroupKey, dict]) -> str:
              "on (the newest id of a `davs.env_specs.SAME_TASK` set), with the task they "
              "were evaluated on after an arrow when that is another.", "",
              "| Env | Camera | EE | Dynamics | Shape | Variant | Method | Seeds | Episodes | "
-             "Length ↓ | Reward ↑ | Success % ↑ |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "Length ↓ | Reward ↑ | Success % ↑ | Steps |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for k in sorted(agg, key=lambda k: tuple(str(x) for x in k)):
         a = agg[k]
         seeds = ",".join(str(s) for s in a["train_seeds"])
@@ -806,7 +849,11 @@ def all_groups_table(agg: dict[GroupKey, dict]) -> str:
             f"{a['shape']} | {a['variant'] or 'default'} | "
             f"{method_label(a['method'], a['omega'])} | {seeds} | "
             f"{a['episodes']} | {a['mean_length']:.1f} | {a['mean_reward']:.1f} | "
-            f"{100 * a['success_rate']:.1f} ± {100 * a['success_rate_std']:.1f} |")
+            f"{100 * a['success_rate']:.1f} ± {100 * a['success_rate_std']:.1f} | "
+            f"{_steps_text(a['steps'])} |")
+    if any(a["steps_differ"] for a in agg.values()):
+        lines += ["", "† budgets differ: the row's runs trained different step counts (each "
+                      "run's is in summary.json, `steps`)."]
     return "\n".join(lines)
 
 
@@ -1018,6 +1065,7 @@ def runs_table(evals: list[dict[str, Any]]) -> str:
                   "| method | seed | run | step | episodes | length ↓ | reward ↑ | success ↑ | "
                   "sim failures |",
                   "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        notes = []
         for mw in sorted(cells[cell], key=_method_order):
             name = _method_name(*mw)
             finals, others = cells[cell][mw]
@@ -1030,12 +1078,16 @@ def runs_table(evals: list[dict[str, Any]]) -> str:
                     pooled += eps
                 lines.append(_run_row(name, e, _step(e)))
             if finals:
-                steps = sorted({_step(e) for e in finals})
-                lines.append(f"| {name} | pooled | {len(finals)} run(s) | {', '.join(steps)} | "
+                steps = [e["_step"] for e in finals]
+                lines.append(f"| {name} | pooled | {len(finals)} run(s) | {_steps_text(steps)} | "
                              + " | ".join(_stats_cells(summarize(pooled) if pooled else None))
                              + " |")
+                if len(_known(steps)) > 1:
+                    notes.append(f"† {name}: {_budget_note(steps)}.")
             for e in others:
                 lines.append(_run_row(name, e, f"{_step(e)} (not final)"))
+        if notes:
+            lines += ["", *notes]
         lines.append("")
     return "\n".join(lines).rstrip("\n")
 

@@ -579,13 +579,19 @@ def test_a_folder_taken_after_the_drivers_check_is_refused_by_the_trial(tmp_path
     assert not (tmp_path / "c" / "ppo_seed0" / ERROR_LOG).exists()
 
 
-def test_a_refusal_wrapped_by_ray_is_still_a_refusal():
+def test_a_refusal_wrapped_by_ray_is_still_a_refusal_in_one_line():
     from davs.experiments.grid import _locked
     from davs.experiments.runlock import RunLocked
 
     exc = RunLocked("x is in use by PID 1 on h")
     assert _locked(SimpleNamespace(cause=exc)) is exc and _locked(exc) is exc
     assert _locked(ValueError("no")) is None
+    ray_exceptions = pytest.importorskip("ray.exceptions")
+    # what ray.get raises: an instance of the cause's class, whose text is a traceback
+    wrapped = ray_exceptions.RayTaskError("train_trial", "Traceback ...\nRunLocked: x", exc,
+                                          pid=1, ip="127.0.0.1").as_instanceof_cause()
+    assert isinstance(wrapped, RunLocked) and "\n" in str(wrapped)
+    assert str(_locked(wrapped)) == "x is in use by PID 1 on h"
 
 
 def test_a_gone_holders_lock_is_taken_over_and_the_finish_line_says_so(tmp_path, monkeypatch,

@@ -632,10 +632,11 @@ class _DriverStop:
 
 
 def _locked(exc: BaseException) -> RunLocked | None:
-    """The :class:`RunLocked` a trial raised (Ray hands it over wrapped in a
-    ``RayTaskError`` that is also an instance of it, with it as ``cause``), else None."""
+    """The :class:`RunLocked` a trial raised, else None. Ray hands it over wrapped in a
+    ``RayTaskError`` that is also an instance of it; its ``cause`` comes first, being the
+    one whose text is the refusal's one line."""
     cause = getattr(exc, "cause", None)
-    for e in (exc, cause):
+    for e in (cause, exc):
         if isinstance(e, RunLocked):
             return e
     return None

@@ -219,6 +219,7 @@ _EVAL_META = {
     "ee_birth": (False, _OPT_STR), "dynamics": (False, _OPT_STR), "shape": (False, _OPT_STR),
     "train_env_id": (False, _OPT_STR), "env": (False, _OPT_OBJ), "train_env": (False, _OPT_OBJ),
     "checkpoint": (False, _OPT_STR), "num_timesteps": (False, _OPT_COUNT),
+    "grid": (False, _OPT_OBJ),
 }
 #: its ``summary`` (:func:`davs.experiments.evaluate.summarize`)
 _EVAL_SUMMARY = {

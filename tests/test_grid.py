@@ -910,9 +910,9 @@ def test_cli_status_of_the_paper_plan_on_an_empty_folder(tmp_path, capsys):
     rc, text, _ = _run(["grid", "--status", "--plan", str(ROOT / "plans" / "paper.toml"),
                         "--out", str(tmp_path)], capsys)
     assert rc == 0
-    assert "runs: 0 finished, 0 unfinished, 34 not started, 0 conflict(s)" in text
-    assert "evaluations: 0 finished, 0 stale, 66 to run, 0 conflict(s)" in text
-    assert text.count("not started  ") == 34 and "files to commit: none yet" in text
+    assert "runs: 0 finished, 0 unfinished, 42 not started, 0 conflict(s)" in text
+    assert "evaluations: 0 finished, 0 stale, 90 to run, 0 conflict(s)" in text
+    assert text.count("not started  ") == 42 and "files to commit: none yet" in text
 
 
 def test_a_run_with_a_torn_final_is_retrained_from_its_checkpoint_and_then_evaluates(

@@ -575,24 +575,24 @@ def test_a_policy_trained_on_another_task_is_never_pooled_into_a_cell(tmp_path):
     assert "| Seen | DAVS (ω=1) | 21.1 / 17895.9 / 100.0 [1] |" in md
     assert "110.5 / 8948.2" not in md
     # the v1 policy is a group of its own: trained on v1, evaluated on v3's task
-    assert ("| CubeBagClean-v1 → CubeBagClean-v4 | fixed | fixed | seen | train | default | "
+    assert ("| CubeBagClean-v1 → CubeBagClean-v5 | fixed | fixed | seen | train | default | "
             "DAVS (ω=1) | 1 | 100 | 200.0 | 0.1 | 0.0 ± 0.0 |") in md
-    v3 = _summary_row(out, env_id="CubeBagClean-v4", method="davs")
+    v3 = _summary_row(out, env_id="CubeBagClean-v5", method="davs")
     assert (v3["evaluated_on"], v3["runs"], v3["train_env_ids"], v3["train_seeds"]) == (
-        "CubeBagClean-v4", ["v3/davs_seed0"], ["CubeBagClean-v3"], [0])
+        "CubeBagClean-v5", ["v3/davs_seed0"], ["CubeBagClean-v3"], [0])
     v1 = _summary_row(out, env_id="CubeBagClean-v1")
     assert (v1["evaluated_on"], v1["runs"], v1["train_seeds"]) == (
-        "CubeBagClean-v4", ["v1/davs_seed1"], [1])
+        "CubeBagClean-v5", ["v1/davs_seed1"], [1])
     # runs.md and the layouts keep them apart too; no layout for a task nothing was
     # evaluated on
-    assert "**CubeBagClean-v1, evaluated on CubeBagClean-v4: fixed camera" in \
+    assert "**CubeBagClean-v1, evaluated on CubeBagClean-v5: fixed camera" in \
         (out / "runs.md").read_text()
     assert "Table 1 layout: CubeBagClean-v1" not in md
 
 
 def test_runs_of_one_task_pool_under_its_newest_id_and_two_folders_are_two_runs(tmp_path):
-    """CubeBagClean-v3 and -v4 are one task: their runs pool, labelled CubeBagClean-v4 so
-    that the v4 layouts find them; two run folders of seed 0 are two runs."""
+    """CubeBagClean-v3 and -v4 are one task: their runs pool, labelled CubeBagClean-v5 so
+    that the v5 layouts find them; two run folders of seed 0 are two runs."""
     from davs.envs.config import CubeBagConfig
 
     runs = tmp_path / "runs"
@@ -605,13 +605,13 @@ def test_runs_of_one_task_pool_under_its_newest_id_and_two_folders_are_two_runs(
     out = tmp_path / "out"
     build_report(runs, out)
     md = (out / "tables.md").read_text()
-    assert "**Table 1 layout: CubeBagClean-v4.**" in md
+    assert "**Table 1 layout: CubeBagClean-v5.**" in md
     assert "Table 1 layout: CubeBagClean-v3" not in md  # drawn once, under the newest id
     assert "| Seen | DAVS (ω=1) | 40.0 / 75.0 / 75.0 [2] |" in md
-    assert ("CubeBagClean-v4 stands for CubeBagClean-v3, CubeBagClean-v4, one task "
-            "(`davs.env_specs.SAME_TASK`): its cells pool the runs trained on any of them "
+    assert ("CubeBagClean-v5 stands for CubeBagClean-v3, CubeBagClean-v4, CubeBagClean-v5, "
+            "one task (`davs.env_specs.SAME_TASK`): its cells pool the runs trained on any of them "
             "(here: CubeBagClean-v3, CubeBagClean-v4).") in md
-    row = _summary_row(out, env_id="CubeBagClean-v4")
+    row = _summary_row(out, env_id="CubeBagClean-v5")
     assert row["train_seeds"] == [0, 0] and row["n_seeds"] == 2
     assert row["runs"] == ["CubeBagClean-v3/clean_fixcam_fixee/davs_seed0",
                            "CubeBagClean-v4/clean_fixcam_fixee/davs_seed0"]
@@ -623,11 +623,11 @@ def test_runs_of_one_task_pool_under_its_newest_id_and_two_folders_are_two_runs(
 def test_the_v3_results_keep_their_cells_traces_of_a_run_are_not_more_runs(tmp_path):
     """results/v3 as committed: each run's 20-episode trace (in trace/, naming the run's
     final checkpoint by another clone's path) is not a second run; the cells are the
-    committed report's, now labelled CubeBagClean-v4."""
+    committed report's, now labelled CubeBagClean-v5."""
     out = tmp_path / "out"
     build_report(RESULTS / "v3", out, finished_only=True)
     md = (out / "tables.md").read_text()
-    assert "**Table 1 layout: CubeBagClean-v4.**" in md
+    assert "**Table 1 layout: CubeBagClean-v5.**" in md
     for row in ("| Seen | w/o DAVS | 19.8 / 18029.6 / 100.0 [2] | – | 200.0 / 3.6 / 0.0 [1] | – |",
                 "| Seen | DAVS (ω=1) | 20.0 / 18006.3 / 100.0 [2] | – | 19.7 / 18038.9 / 100.0 "
                 "[1] | – |",
@@ -635,7 +635,7 @@ def test_the_v3_results_keep_their_cells_traces_of_a_run_are_not_more_runs(tmp_p
                 "| Seen | oracle | 24.6 / 17546.7 / 100.0 [1] | – | 23.8 / 17626.7 / 100.0 [1] "
                 "| – |"):
         assert row in md, row
-    davs = _summary_row(out, env_id="CubeBagClean-v4", method="davs", ee_birth="fixed")
+    davs = _summary_row(out, env_id="CubeBagClean-v5", method="davs", ee_birth="fixed")
     assert davs["runs"] == ["clean_fixcam_fixee/davs_seed0", "clean_fixcam_fixee/davs_seed1"]
     assert all(f.endswith("/eval.json") for f in davs["files"])  # the 100-episode ones
 
@@ -764,8 +764,8 @@ def test_a_cell_pooling_runs_of_different_budgets_is_marked_in_every_table(tmp_p
     assert "† Seen, DAVS (ω=1), Rand Cam, Rand EE: budgets differ: 256–640 steps." in md
     assert "Fix Cam, Rand EE: budgets" not in md
     assert "| DAVS (ω=1) | 65.0 / 75.2 / 75.0 [2] † | – | – |" in md  # Table 2
-    assert "† DAVS (ω=1), CubeBagClean-v4: budgets differ: 256–640 steps." in md
-    groups = [x for x in md.splitlines() if x.startswith("| CubeBagClean-v4 |")]
+    assert "† DAVS (ω=1), CubeBagClean-v5: budgets differ: 256–640 steps." in md
+    groups = [x for x in md.splitlines() if x.startswith("| CubeBagClean-v5 |")]
     assert sorted(x.rsplit(" | ", 1)[-1] for x in groups) == ["256–640 † |", "256–640 † |",
                                                               "512 |"]
     assert "† budgets differ: the row's runs trained different step counts" in md

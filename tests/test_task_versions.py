@@ -162,8 +162,10 @@ def test_the_sets_declared_one_task_hold_registered_ids_each_in_one_set():
 
 
 def test_task_id_is_the_newest_id_of_its_set():
-    assert task_id("CubeBagClean-v3") == task_id("CubeBagClean-v4") == "CubeBagClean-v4"
-    assert same_task("CubeBagClean-v3") == ("CubeBagClean-v3", "CubeBagClean-v4")
+    assert task_id("CubeBagClean-v3") == task_id("CubeBagClean-v4") == "CubeBagClean-v5"
+    assert same_task("CubeBagClean-v4") == ("CubeBagClean-v3", "CubeBagClean-v4",
+                                            "CubeBagClean-v5")
+    assert task_id("CubeBagObst-v4") == "CubeBagObst-v4"
     # declared equal to nothing: its own task, whether davs knows the id or not
     assert task_id("CubeBagObst-v3") == "CubeBagObst-v3"
     assert task_id("CubeBagClean-v2") == "CubeBagClean-v2"

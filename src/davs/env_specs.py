@@ -19,7 +19,7 @@ LATEST_VERSION = 5
 #: ``davs report`` pools the results of a set's ids under its newest id (:func:`task_id`).
 #: A new version that leaves a task unchanged joins its set here.
 SAME_TASK: tuple[tuple[str, ...], ...] = (
-    ("CubeBagClean-v3", "CubeBagClean-v4"),
+    ("CubeBagClean-v3", "CubeBagClean-v4", "CubeBagClean-v5"),
 )
 
 #: why each older task version is deprecated (``gym.make`` warns with it)

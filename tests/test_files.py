@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 
@@ -54,3 +55,22 @@ def test_newline_empty_keeps_the_texts_own_line_ends(tmp_path):
     p = tmp_path / "m.csv"
     write_text_atomic(p, "a,b\r\n1,2\r\n", newline="")
     assert p.read_bytes() == b"a,b\r\n1,2\r\n"
+
+
+def test_a_full_disk_names_the_file_and_leaves_the_old_one_whole(tmp_path, full_disk):
+    from davs.files import OutputError, atomic_file
+
+    p = tmp_path / "t.npz"
+    p.write_bytes(b"old")
+    full_disk("t.npz.tmp")
+    with pytest.raises(OutputError) as exc, atomic_file(p, "wb") as fh:
+        fh.write(bytes(10_000))  # 4 KB fit, then the disk is full
+    assert exc.value.filename == str(p) and exc.value.errno == errno.ENOSPC
+    assert str(exc.value) == f"could not write {p}: No space left on device"
+    assert p.read_bytes() == b"old"
+    assert [x.name for x in tmp_path.iterdir()] == ["t.npz"]
+    # a folder that cannot be made: named too
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(OutputError, match=f"could not write {f / 'sub' / 'a.json'}"):
+        write_json_atomic(f / "sub" / "a.json", {})

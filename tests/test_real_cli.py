@@ -145,3 +145,20 @@ def test_a_run_that_never_perceived_the_rim_prints_its_summary_and_exits_0(tmp_p
     assert ("ppo (CubeBagClean-v3) on backend sim, SOI from overhead: success 0.0 % over 1 "
             "episodes, mean length 200.0; true success 100.0 %, SOI never perceived"
             in capsys.readouterr().out)
+
+
+def test_deploy_onto_a_full_disk_prints_the_summary_then_one_line_exit_4(tmp_path, capsys,
+                                                                       full_disk):
+    out = tmp_path / "real.json"
+    out.write_text('{"old": "deploy"}')
+    full_disk("real.json.tmp", room=100)
+    assert _run(["deploy", "--checkpoint", CK, "--backend", "sim", "--episodes", "1",
+                 "--out", str(out)]) == 4
+    captured = capsys.readouterr()
+    assert "success" in captured.out and f"wrote {out}" not in captured.out
+    assert json.loads(captured.out.strip().splitlines()[-1])["episodes"] == 1
+    assert captured.err.strip().splitlines()[-1] == (
+        f"davs deploy: error: could not write {out}: No space left on device")
+    assert "Traceback" not in captured.err
+    assert out.read_text() == '{"old": "deploy"}'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["real.json"]

@@ -367,6 +367,19 @@ def test_cli_out_in_a_missing_folder_is_made_before_the_first_move(capsys, tmp_p
     assert [p.name for p in out.parent.iterdir()] == ["cal.toml"]  # no temporary left
 
 
+def test_cli_a_config_that_cannot_be_written_is_one_line_exit_4(capsys, tmp_path,
+                                                                full_disk):
+    out = tmp_path / "cal.toml"
+    out.write_text("# old\n")
+    full_disk("cal.toml.tmp", room=10)
+    assert main(["calibrate-handeye", "--poses", "3", "--out", str(out)]) == 4
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"davs calibrate-handeye: error: cannot write {out}: No space left on "
+                   f"device"], err
+    assert out.read_text() == "# old\n" and [p.name for p in tmp_path.iterdir()] == \
+        ["cal.toml"]
+
+
 def test_a_residual_above_the_limits_is_not_accepted():
     p, _, mods = _fake_rig()
     run = run_calibration(CFG, "ur", 6, HandEyeSettings(max_translation_mm=1e-9),

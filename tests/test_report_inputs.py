@@ -243,7 +243,8 @@ def test_a_report_failing_on_a_late_input_leaves_the_old_report_whole(tmp_path):
     assert _snapshot(out) == before
 
 
-def test_a_report_failing_while_it_writes_leaves_the_old_report_whole(tmp_path, monkeypatch):
+def test_a_report_failing_while_it_writes_leaves_the_old_report_whole(tmp_path, monkeypatch,
+                                                                      capsys):
     second = _runs(tmp_path / "second", doc=_eval_doc(successes=(True, True)))
     first = _runs(tmp_path / "first")
     out = tmp_path / "out"
@@ -264,11 +265,15 @@ def test_a_report_failing_while_it_writes_leaves_the_old_report_whole(tmp_path, 
         build_report(second, out)
     monkeypatch.undo()
     assert _snapshot(out) == before  # no new file, no temporary file left
-    # through the CLI: one line, exit 2
+    # through the CLI: one line, exit 4 (an output that could not be written, not bad input)
     monkeypatch.setattr(Path, "write_bytes", disk_full_on_the_third)
     written.clear()
-    assert main(["report", "--runs", str(second), "--out", str(out)]) == 2
+    capsys.readouterr()
+    assert main(["report", "--runs", str(second), "--out", str(out)]) == 4
     monkeypatch.undo()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("davs report: error: could not write ")
+    assert err[0].endswith(".tmp: No space left on device"), err
     assert _snapshot(out) == before
 
 

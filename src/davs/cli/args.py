@@ -9,14 +9,35 @@ must be a writable folder.
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["add_bag_mesh", "add_verbose", "fail", "int_at_least", "out_dir", "out_file",
-           "setup_logging"]
+__all__ = ["WRITE_FAILED", "add_bag_mesh", "add_verbose", "fail", "int_at_least", "out_dir",
+           "out_file", "setup_logging", "write_failure"]
+
+#: exit code of a command whose output could not be written (a full disk, a folder that
+#: became read-only): one line names the file (docs/layout.md, "The command line")
+WRITE_FAILED = 4
+#: errors of a write that failed for want of room or permission, not for a bug
+_WRITE_ERRNOS = frozenset(getattr(errno, n) for n in ("ENOSPC", "EDQUOT", "EROFS", "EFBIG")
+                          if hasattr(errno, n))
+
+
+def write_failure(exc: BaseException) -> str | None:
+    """The one line for ``exc`` if it is an output that could not be written (None: it is
+    not): a :class:`davs.files.OutputError`, or an :class:`OSError` of a full or read-only
+    disk raised by a write the package did not name (a library's own file)."""
+    from davs.files import OutputError
+
+    if isinstance(exc, OutputError):
+        return str(exc)
+    if isinstance(exc, OSError) and exc.errno in _WRITE_ERRNOS:
+        return f"could not write {exc.filename or 'the output'}: {exc.strerror or exc}"
+    return None
 
 
 def int_at_least(low: int) -> Callable[[str], int]:
@@ -86,7 +107,7 @@ def fail(args: argparse.Namespace, msg: str, code: int = 2) -> int:
     The prefix is the one argparse gives its own errors (``args.prog``, set for every
     subcommand by :func:`davs.cli.build_parser`), so a bad flag and a bad file named on the
     command line read alike. ``code`` is 2 for bad input; a run failure passes its own
-    documented code (1).
+    documented code (1, or :data:`WRITE_FAILED` for an output that could not be written).
     """
     print(f"{getattr(args, 'prog', 'davs')}: error: {msg}", file=sys.stderr)
     return code

@@ -3,7 +3,8 @@
 Exit codes: 0 written, 2 bad input (too few poses, unreadable config, unwritable output, the
 board found in too few frames, no robot at a configured address; one line on stderr),
 1 the calibration was rejected (residual above the limits; nothing written) or the rig
-stopped for safety (both arms stopped).
+stopped for safety (both arms stopped), 4 the calibrated config could not be written (a
+full disk; the old file is left whole).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import json
 import math
 import tomllib
 
-from davs.cli.args import add_verbose, fail, int_at_least, out_file, setup_logging
+from davs.cli.args import WRITE_FAILED, add_verbose, fail, int_at_least, out_file, setup_logging
 from davs.files import write_text_atomic
 
 
@@ -89,8 +90,8 @@ def _calibrate(args: argparse.Namespace) -> int:
         return fail(args, "internal error: the written T_flange_camera does not read back", 1)
     try:  # a file already at --out is replaced whole or not at all
         write_text_atomic(out, new)
-    except OSError as exc:
-        return fail(args, f"cannot write {args.out}: {exc.strerror or exc}")
+    except OSError as exc:  # after the calibration: not bad input but an output lost
+        return fail(args, f"cannot write {args.out}: {exc.strerror or exc}", WRITE_FAILED)
     print(f"wrote {args.out} (T_flange_camera from {res.best.method})")
     line = {"method": res.best.method, "poses_used": res.poses_used,
             "residual_rotation_deg": res.best.rotation_rms_deg,

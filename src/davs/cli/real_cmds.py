@@ -2,7 +2,9 @@
 
 Exit codes: 0 done, 2 bad arguments, an unusable config or checkpoint, or no robot at a
 configured address (one line on stderr naming it), 1 halted by a safety stop (both arms
-stopped; the JSON so far is written), 130 interrupted by SIGINT/SIGTERM (both arms stopped).
+stopped; the JSON so far is written), 4 the JSON could not be written (a full disk; the
+summary is printed first, one line names the file; over a halt's 1 or 130, whose line is
+printed too), 130 interrupted by SIGINT/SIGTERM (both arms stopped).
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ def _deploy(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(1)
     from davs.experiments.checkpoint import CheckpointError
+    from davs.files import OutputError
     from davs.real.deploy import deploy
     from davs.real.interfaces import DeviceUnavailable
 
@@ -85,34 +88,52 @@ def _deploy(args: argparse.Namespace) -> int:
                   f"{_fmt(c['actor'])}" + (f"  safety: {'; '.join(info['safety'])}"
                                            if info["safety"] else ""))
 
+    shown: dict = {}
+
+    def show_result(res: dict) -> None:  # before the write: a full disk loses no summary
+        shown["result"] = res
+        m, s = res["meta"], res["summary"]
+        if s.get("episodes"):
+            line = (f"{m['method']} ({m['env_id']}) on backend {m['backend']}"
+                    f"{' (dry run)' if m['dry_run'] else ''}, SOI from {m['soi_source']}: "
+                    f"success {100 * s['success_rate']:.1f} % over {s['episodes']} episodes, "
+                    f"mean length {s['mean_length']:.1f}")
+            if s["gt_success_rate"] is not None:
+                line += f"; true success {100 * s['gt_success_rate']:.1f} %, "
+                # No SOI error when no step perceived the rim (e.g. HSV thresholds that
+                # match nothing): the run itself went well, so this is not an error.
+                line += ("SOI never perceived" if s["soi_error_mean"] is None else
+                         f"SOI error mean {s['soi_error_mean']:.4f} max "
+                         f"{s['soi_error_max']:.4f} units")
+            print(line)
+
+    write_error = None
     try:
         res = deploy(args.checkpoint, backend=args.backend, config=cfg, episodes=args.episodes,
                      seed_start=args.seed_start, out=args.out, dry_run=args.dry_run,
                      soi_source=args.soi_source, on_step=show,
                      confirm=None if args.dry_run or args.backend == "sim"
-                     else _confirm_from_terminal(), operator_check=_need_terminal)
+                     else _confirm_from_terminal(), operator_check=_need_terminal,
+                     on_result=show_result)
     except DeviceUnavailable as exc:  # no robot or camera at a configured address
         return fail(args, str(exc))
     except (ValueError, CheckpointError) as exc:
         return fail(args, str(exc))
+    except OutputError as exc:
+        if "result" not in shown:
+            raise
+        res, write_error = shown["result"], exc
+    if "result" not in shown:  # a stand-in that does not call on_result
+        show_result(res)
     m, s = res["meta"], res["summary"]
-    if s.get("episodes"):
-        line = (f"{m['method']} ({m['env_id']}) on backend {m['backend']}"
-                f"{' (dry run)' if m['dry_run'] else ''}, SOI from {m['soi_source']}: success "
-                f"{100 * s['success_rate']:.1f} % over {s['episodes']} episodes, mean length "
-                f"{s['mean_length']:.1f}")
-        if s["gt_success_rate"] is not None:
-            line += f"; true success {100 * s['gt_success_rate']:.1f} %, "
-            # No SOI error when no step perceived the rim (e.g. HSV thresholds that match
-            # nothing): the run itself went well, so this is not an error.
-            line += ("SOI never perceived" if s["soi_error_mean"] is None else
-                     f"SOI error mean {s['soi_error_mean']:.4f} max {s['soi_error_max']:.4f} "
-                     f"units")
-        print(line)
-    print(f"wrote {args.out}")
+    if write_error is None:
+        print(f"wrote {args.out}")
     print(json.dumps({k: v for k, v in s.items() if not isinstance(v, str)}))
     if m["halted"]:
         print(f"halted: {m['halted']['reason']}", file=sys.stderr)
+    if write_error is not None:  # the results are lost: said over a halt's own code
+        return fail(args, str(write_error), 4)
+    if m["halted"]:
         return 130 if m["halted"]["kind"] == "interrupted" else 1
     return 0
 

@@ -1,9 +1,10 @@
 """CLI commands of the learning agents: ``davs train``, ``evaluate``, ``report``, ``record``.
 
 Exit codes: 0 success, 2 bad arguments, an unusable checkpoint or (``train``) a run folder in
-use by another process (with a one-line message on stderr, no traceback), 130 training
-interrupted (a checkpoint was saved; ``--resume``) or, for ``train``, stopped by a signal
-before training started (nothing was written).
+use by another process (with a one-line message on stderr, no traceback), 4 an output that
+could not be written (a full disk: one line names the file; ``evaluate`` prints its summary
+first), 130 training interrupted (a checkpoint was saved; ``--resume``) or, for ``train``,
+stopped by a signal before training started (nothing was written).
 """
 
 from __future__ import annotations
@@ -13,8 +14,10 @@ import json
 import logging
 import os
 import sys
+from pathlib import Path
 
 from davs.cli.args import (
+    WRITE_FAILED,
     add_bag_mesh,
     add_verbose,
     fail,
@@ -22,6 +25,7 @@ from davs.cli.args import (
     out_dir,
     out_file,
     setup_logging,
+    write_failure,
 )
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS
 from davs.envs.config import ALLOWED
@@ -132,6 +136,7 @@ def _policy_prelude(args: argparse.Namespace) -> dict | None:
 def _evaluate(args: argparse.Namespace) -> int:
     from davs.experiments.checkpoint import CheckpointError
     from davs.experiments.evaluate import evaluate, same_file
+    from davs.files import OutputError
 
     if args.out and args.trace and same_file(args.out, args.trace):
         return fail(args, f"--out and --trace name the same file {args.out}: the JSON would "
@@ -146,29 +151,45 @@ def _evaluate(args: argparse.Namespace) -> int:
                   f"reward {ep.reward:9.1f}" + (f"  failure: {ep.sim_failure}"
                                                 if ep.sim_failure else ""))
 
+    shown: dict = {}
+
+    def show_result(res: dict) -> None:  # before the writes: a full disk loses no summary
+        shown["result"] = res
+        m, s = res["meta"], res["summary"]
+        lo, hi = s["success_rate_ci95"]
+        print(f"{m['method']} on {m['env_id']} [{m['camera_birth']} camera, {m['ee_birth']} "
+              f"EE, {m['dynamics']} dynamics, {m['shape']} shape], seeds {m['seed_start']}.."
+              f"{m['seed_start'] + m['episodes'] - 1}")
+        print(f"  success rate {100 * s['success_rate']:.1f} % (95 % CI {100 * lo:.1f}-"
+              f"{100 * hi:.1f}), mean length {s['mean_length']:.1f}, mean reward "
+              f"{s['mean_reward']:.1f}, sim failures {s['sim_failures']}")
+        if "behaviour" in res:
+            b = res["behaviour"]
+            print("  behaviour (mean ± std over episodes): " + "; ".join(
+                f"{k} {v['mean']:.3g} ± {v['std']:.2g}" if isinstance(v, dict) else f"{k} {v}"
+                for k, v in b.items() if k != "episodes"))
+
+    write_error = None
     try:
         res = evaluate(args.checkpoint, policy=args.policy, env_id=args.env,
                        episodes=args.episodes, seed_start=args.seed_start, overrides=overrides,
-                       out=args.out, on_episode=show, trace=args.trace)
+                       out=args.out, on_episode=show, trace=args.trace, on_result=show_result)
     except (ValueError, CheckpointError) as exc:
         return fail(args, str(exc))
-    m, s = res["meta"], res["summary"]
-    lo, hi = s["success_rate_ci95"]
-    print(f"{m['method']} on {m['env_id']} [{m['camera_birth']} camera, {m['ee_birth']} EE, "
-          f"{m['dynamics']} dynamics, {m['shape']} shape], seeds {m['seed_start']}.."
-          f"{m['seed_start'] + m['episodes'] - 1}")
-    print(f"  success rate {100 * s['success_rate']:.1f} % (95 % CI {100 * lo:.1f}-"
-          f"{100 * hi:.1f}), mean length {s['mean_length']:.1f}, mean reward "
-          f"{s['mean_reward']:.1f}, sim failures {s['sim_failures']}")
-    if "behaviour" in res:
-        b = res["behaviour"]
-        print("  behaviour (mean ± std over episodes): " + "; ".join(
-            f"{k} {v['mean']:.3g} ± {v['std']:.2g}" if isinstance(v, dict) else f"{k} {v}"
-            for k, v in b.items() if k != "episodes"))
+    except OutputError as exc:
+        if "result" not in shown:
+            raise
+        res, write_error = shown["result"], exc
+    if "result" not in shown:  # a stand-in that does not call on_result
+        show_result(res)
+    # The trace failed alone when its error names it: the JSON was written after it.
+    if args.trace and "trace" in res["meta"]:
         print(f"wrote {args.trace}")
-    if args.out:
+    if args.out and (write_error is None or Path(write_error.filename) != Path(args.out)):
         print(f"wrote {args.out}")
-    print(json.dumps(s))
+    print(json.dumps(res["summary"]))
+    if write_error is not None:
+        return fail(args, str(write_error), WRITE_FAILED)
     return 0
 
 
@@ -181,8 +202,10 @@ def _report(args: argparse.Namespace) -> int:
                            finished_only=args.finished_only)
     except (ValueError, OSError) as exc:
         # ValueError: a malformed input file, named in the message; OSError: one that cannot
-        # be read, or --out that cannot be written (the old report is then left whole).
-        return fail(args, str(exc))
+        # be read (2), or --out that cannot be written (the old report is then left whole;
+        # a full or read-only disk is the command line's "could not write", 4).
+        line = write_failure(exc)
+        return fail(args, line or str(exc), 2 if line is None else WRITE_FAILED)
     for kind, path in res.items():
         print(f"wrote {kind}: {path}")
     return 0

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from davs.experiments.config import TrainConfig
+from davs.files import writing
 
 __all__ = [
     "CheckpointError",
@@ -129,18 +130,14 @@ def save_checkpoint(
     """Save ``model`` (SB3 PPO) and ``vecnorm`` (``VecNormalize`` or None) to ``directory``.
 
     The directory is replaced atomically (temporary sibling, then rename).
+
+    Raises:
+        davs.files.OutputError: a file could not be written (a full disk): the message names
+            the checkpoint, and the temporary sibling is removed, so that no torn
+            ``step_*.tmp/`` is left.
     """
     directory = Path(directory)
-    directory.parent.mkdir(parents=True, exist_ok=True)
     tmp = directory.with_name(directory.name + ".tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    model.save(tmp / MODEL_FILE)
-    if kind == "final":
-        slim_model_zip(tmp / MODEL_FILE)
-    if vecnorm is not None:
-        vecnorm.save(str(tmp / VECNORM_FILE))
     meta = {
         "num_timesteps": int(model.num_timesteps),
         "kind": kind,
@@ -148,16 +145,34 @@ def save_checkpoint(
         "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "config": config.to_dict(),
     }
-    with open(tmp / META_FILE, "w") as fh:
-        json.dump(meta, fh, indent=1)
     old = directory.with_name(directory.name + ".old")
-    if directory.exists():
+    with writing(directory):
+        directory.parent.mkdir(parents=True, exist_ok=True)
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        try:
+            tmp.mkdir()
+            model.save(tmp / MODEL_FILE)
+            if kind == "final":
+                slim_model_zip(tmp / MODEL_FILE)
+            if vecnorm is not None:
+                vecnorm.save(str(tmp / VECNORM_FILE))
+            with open(tmp / META_FILE, "w") as fh:
+                json.dump(meta, fh, indent=1)
+            if directory.exists():
+                if old.exists():
+                    shutil.rmtree(old)
+                os.replace(directory, old)
+            os.replace(tmp, directory)
+        except BaseException:
+            # A full disk or a second signal mid-save: nothing half-written stays behind,
+            # and the checkpoint this one was to replace stays under its name.
+            shutil.rmtree(tmp, ignore_errors=True)
+            if old.exists() and not directory.exists():
+                os.replace(old, directory)
+            raise
         if old.exists():
             shutil.rmtree(old)
-        os.replace(directory, old)
-    os.replace(tmp, directory)
-    if old.exists():
-        shutil.rmtree(old)
     log.info("saved %s checkpoint at %d steps to %s", kind, model.num_timesteps, directory)
     return directory
 

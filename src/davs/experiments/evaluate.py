@@ -38,7 +38,7 @@ from davs.envs.config import CubeBagConfig
 from davs.experiments.checkpoint import CheckpointError, CheckpointInfo, resolve_checkpoint
 from davs.experiments.config import SCRIPTED_POLICIES, TrainConfig
 from davs.experiments.trace import TraceRecorder, summarize_behaviour, write_trace
-from davs.files import write_json_atomic
+from davs.files import OutputError, write_json_atomic
 from davs.ladder import ladder_delta
 
 __all__ = [
@@ -293,18 +293,28 @@ def evaluate(
     out: str | Path | None = None,
     on_episode: Callable[[EvalEpisode], None] | None = None,
     trace: str | Path | None = None,
+    on_result: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Evaluate; returns (and writes to ``out`` if given) ``{"meta", "summary",
     "episodes"}``. See the module docstring.
 
     With ``trace``, every step's camera pose, EE offset and visibilities are also written
     there (:mod:`davs.experiments.trace`), and the result gains ``"behaviour"``
-    (:func:`davs.experiments.trace.summarize_behaviour`).
+    (:func:`davs.experiments.trace.summarize_behaviour`). A trace that cannot be written
+    leaves the old file whole, and ``out`` is still written (without ``meta["trace"]``)
+    before the trace's error is raised.
+
+    Args:
+        on_result: called with the result once the episodes are done, before anything is
+            written (the CLI prints the summary from it, so that a full disk does not lose
+            it).
 
     Raises:
         CheckpointError: unusable checkpoint.
         ValueError: bad arguments (``out`` and ``trace`` the same file among them), before
             any episode.
+        davs.files.OutputError: ``trace`` or ``out`` could not be written (the message
+            names it).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -354,14 +364,30 @@ def evaluate(
         "wall_seconds": round(time.perf_counter() - t0, 2),
     }
     result = {"meta": meta, "summary": summarize(rows), "episodes": [asdict(e) for e in rows]}
+    arrays = None
     if recorder is not None:
         arrays = recorder.arrays()
-        write_trace(trace, arrays)
         result["behaviour"] = summarize_behaviour(
             arrays, delta=ladder_delta(cfg.shaping_rigid, cfg.shaping_ring))
-        meta["trace"] = str(trace)
+    if on_result is not None:
+        on_result(result)
+    trace_error: OutputError | None = None
+    if arrays is not None:
+        try:
+            write_trace(trace, arrays)
+            meta["trace"] = str(trace)
+        except OutputError as exc:
+            # The episodes' results are not lost with the trace: the JSON is still written.
+            trace_error = exc
     if out is not None:
-        _write_result(out, result)
+        try:
+            _write_result(out, result)
+        except OutputError:
+            if trace_error is not None:  # raised below otherwise; said here, not lost
+                log.error("%s", trace_error)
+            raise
+    if trace_error is not None:
+        raise trace_error
     return result
 
 
@@ -384,7 +410,6 @@ def _write_result(out: str | Path, result: dict[str, Any]) -> None:
     re-check over a full evaluation).
     """
     p = Path(out)
-    p.parent.mkdir(parents=True, exist_ok=True)
     existed = p.exists()
     old = _episodes_in(p) if existed else None
     new = result["summary"]["episodes"]

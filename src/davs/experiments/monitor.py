@@ -29,6 +29,7 @@ from davs.experiments.checkpoint import prune_checkpoints, save_checkpoint
 from davs.experiments.config import TrainConfig
 from davs.experiments.monitor_csv import MONITOR_COLUMNS, read_monitor, truncate_monitor
 from davs.experiments.stop import StopFlag
+from davs.files import writing
 
 __all__ = [
     "MONITOR_COLUMNS",
@@ -85,11 +86,13 @@ class MonitorCallback(BaseCallback):
 
     def _on_training_start(self) -> None:
         new = not self.path.exists() or self.path.stat().st_size == 0
-        self._fh = open(self.path, "a", newline="")  # noqa: SIM115 - closed at training end
-        self._writer = csv.writer(self._fh)
-        if new:
-            self._writer.writerow(MONITOR_COLUMNS)
-            self._fh.flush()
+        # A full disk is an OutputError naming the CSV (the OS's error names no file).
+        with writing(self.path):
+            self._fh = open(self.path, "a", newline="")  # noqa: SIM115 - closed at the end
+            self._writer = csv.writer(self._fh)
+            if new:
+                self._writer.writerow(MONITOR_COLUMNS)
+                self._fh.flush()
         self._t0 = time.perf_counter()
 
     def _on_step(self) -> bool:
@@ -99,18 +102,21 @@ class MonitorCallback(BaseCallback):
             if st is None:
                 continue
             fail = st.get("sim_failure") or ""
-            self._writer.writerow([
-                self.num_timesteps, self.episode, i, f"{st['return']:.6g}",
-                f"{st['discounted_return']:.6g}", st["length"], int(st["success"]),
-                fail.replace("\n", " "), st.get("davs_fallback", 0), f"{self.wall_seconds:.2f}",
-            ])
+            with writing(self.path):
+                self._writer.writerow([
+                    self.num_timesteps, self.episode, i, f"{st['return']:.6g}",
+                    f"{st['discounted_return']:.6g}", st["length"], int(st["success"]),
+                    fail.replace("\n", " "), st.get("davs_fallback", 0),
+                    f"{self.wall_seconds:.2f}",
+                ])
             self.episode += 1
             self.success.append(float(st["success"]))
             self.disc.append(float(st["discounted_return"]))
             self.failures += int(bool(fail))
             self.fallback_steps += int(st.get("davs_fallback", 0))
         if infos and any("episode_stats" in x for x in infos):
-            self._fh.flush()
+            with writing(self.path):
+                self._fh.flush()
         return True
 
     def _on_rollout_end(self) -> None:
@@ -123,8 +129,9 @@ class MonitorCallback(BaseCallback):
     def close(self) -> None:
         """Close the CSV (idempotent); also called when training ends or is interrupted."""
         if self._fh is not None:
-            self._fh.close()
-            self._fh = None
+            fh, self._fh = self._fh, None
+            with writing(self.path):
+                fh.close()
 
     def _on_training_end(self) -> None:
         self.close()

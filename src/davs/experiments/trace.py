@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from davs.files import atomic_file
 from davs.geometry import sphere
 from davs.ladder import ladder
 
@@ -243,9 +244,13 @@ def summarize_behaviour(trace: dict[str, np.ndarray], delta: float = 0.1) -> dic
 
 
 def write_trace(path: str | Path, trace: dict[str, np.ndarray]) -> Path:
-    """Write ``trace`` as a compressed ``.npz`` (``np.load(path)`` reads it back)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    with open(p, "wb") as fh:  # a file object: savez would append ".npz" to other names
+    """Write ``trace`` as a compressed ``.npz`` (``np.load(path)`` reads it back), whole or
+    not at all (:func:`davs.files.atomic_file`): a full disk leaves the old trace.
+
+    Raises:
+        davs.files.OutputError: the file could not be written.
+    """
+    # A file object: savez would append ".npz" to other names.
+    with atomic_file(path, "wb") as fh:
         np.savez_compressed(fh, **trace)
-    return p
+    return Path(path)

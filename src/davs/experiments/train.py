@@ -73,7 +73,7 @@ from davs.experiments.monitor import (
     truncate_monitor,
 )
 from davs.experiments.runlock import RunLock
-from davs.files import write_json_atomic
+from davs.files import write_json_atomic, writing
 
 __all__ = ["SessionHooks", "TrainResult", "build_model", "make_vec_env", "prepare_run_dir",
            "read_config", "run_session", "train", "write_run_config"]
@@ -319,6 +319,7 @@ def train(
         ValueError: ``run_dir`` already holds a run and neither ``resume`` is set, or the
             config differs from the saved one on resume.
         CheckpointError: ``init_from`` is unusable or incompatible.
+        davs.files.OutputError: a file of the run could not be written (a full disk).
     """
     with RunLock(run_dir, "training"):
         return _train_held(cfg, Path(run_dir), resume=resume, init_from=init_from,
@@ -649,7 +650,8 @@ def _env_timing(venv) -> list[dict[str, float]]:
 
 
 def _append_throughput(run_dir: Path, cfg: TrainConfig, res: TrainResult) -> None:
-    with open(run_dir / "throughput.jsonl", "a") as fh:
+    p = run_dir / "throughput.jsonl"
+    with writing(p), open(p, "a") as fh:
         fh.write(json.dumps({
             "num_timesteps": res.num_timesteps, "session_steps": res.session_steps,
             "wall_seconds": round(res.wall_seconds, 3),

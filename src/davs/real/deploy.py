@@ -218,6 +218,7 @@ def deploy(
     confirm: Callable[[float], bool] | None = None,
     ur_modules: Any = None,
     operator_check: Callable[[], None] | None = None,
+    on_result: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Deploy ``checkpoint`` (module docstring); returns ``{"meta", "summary",
     "episodes"}`` and writes it to ``out``.
@@ -232,10 +233,13 @@ def deploy(
         ur_modules: stand-ins for ur-rtde (:func:`davs.real.fake_ur.fake_modules`).
         operator_check: called once the arms are connected, before anything moves (``ur``
             only); raises if no operator can confirm the scenes.
+        on_result: called with the result before it is written to ``out`` (the CLI prints
+            the summary from it, so that a full disk does not lose it).
 
     Raises:
         ValueError, ConfigError, CheckpointError: bad arguments (nothing moved).
         davs.real.ur.RobotUnreachable: no robot at a configured address.
+        davs.files.OutputError: ``out`` could not be written (the arms are stopped by then).
     """
     from davs.experiments.checkpoint import CheckpointError, spaces_summary
     from davs.experiments.evaluate import EvalEpisode, load_agent, run_episode, summarize
@@ -351,6 +355,8 @@ def deploy(
         meta["sim_lab"] = {"placement": "the sim's focus V0 on the config's sphere centre",
                            "rest_world_m": "measured per scene (the handle's rest)"}
     result = {"meta": meta, "summary": summary, "episodes": rows}
+    if on_result is not None:
+        on_result(result)
     if out is not None:
         write_json_atomic(out, result)
     return result

@@ -169,3 +169,68 @@ def test_evaluate_refuses_one_file_for_out_and_trace(tmp_path, capsys, monkeypat
     assert x.read_bytes() == b"old trace"
     with pytest.raises(ValueError, match="out and trace are the same file"):
         ev.evaluate(policy="oracle", episodes=1, out=x, trace=tmp_path / "." / "x")
+
+
+def _sig_caught(pid: int, signum: int) -> bool:
+    """Whether process ``pid`` has a handler for ``signum`` (Linux: SigCgt in /proc)."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("SigCgt:"):
+                    return bool(int(line.split()[1], 16) & (1 << (signum - 1)))
+    except OSError:
+        pass
+    return False
+
+
+def _maps(pid: int, needle: str) -> bool:
+    """Whether process ``pid`` has mapped a library whose path holds ``needle``."""
+    try:
+        with open(f"/proc/{pid}/maps") as fh:
+            return needle in fh.read()
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="reads /proc")
+@pytest.mark.parametrize("argv,moment", [
+    # while `import davs` imports numpy, before the command's main() runs
+    (["report", "--runs", "{tmp}", "--out", "{tmp}/report"], "numpy"),
+    # while the command's modules import (the signal held, then raised by main() itself)
+    (["evaluate", "--policy", "oracle", "--episodes", "3"], "held"),
+    # in the middle of an episode
+    (["evaluate", "--policy", "oracle", "--episodes", "3", "-v"], "episode"),
+])
+def test_ctrl_c_anywhere_is_one_line_and_exit_130(tmp_path, argv, moment):
+    import signal
+    import time
+
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    p = subprocess.Popen([sys.executable, "-m", "davs", *argv], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        deadline = time.time() + 60
+        if moment == "episode":
+            assert p.stdout.readline().startswith("seed ")  # the first episode ended
+            time.sleep(0.3)
+        else:
+            def ready() -> bool:
+                return (_maps(p.pid, "_multiarray_umath") if moment == "numpy"
+                        else _sig_caught(p.pid, signal.SIGTERM))
+            while time.time() < deadline and p.poll() is None and not ready():
+                time.sleep(0.001)
+        assert p.poll() is None, "the command ended before the signal"
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 130, err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert lines[-1] == "interrupted", err
+    if moment != "episode":
+        assert lines == ["interrupted"]
+    assert not (tmp_path / "report").exists()

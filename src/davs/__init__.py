@@ -6,9 +6,14 @@ Importing the package registers the Gymnasium environments ``CubeBagClean-v4`` a
 
 from __future__ import annotations
 
-from gymnasium.envs.registration import register, registry
+from davs import _boot
 
-from davs.env_specs import ALL_ENV_IDS, ENV_IDS, SPECS
+# Before numpy and Gymnasium import: a Ctrl-C while they do is the command's to handle.
+_boot.hold_if_command()
+
+from gymnasium.envs.registration import register, registry  # noqa: E402
+
+from davs.env_specs import ALL_ENV_IDS, ENV_IDS, SPECS  # noqa: E402
 
 __version__ = "0.3.0"
 

@@ -45,19 +45,23 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run the ``davs`` command; returns its exit code.
 
-    Handled here for every subcommand, as one line on stderr without a traceback: an output
-    that could not be written (a full disk: :class:`davs.files.OutputError`, exit
-    :data:`~davs.cli.args.WRITE_FAILED`).
+    Handled here for every subcommand, each as one line on stderr without a traceback:
+    Ctrl-C (``interrupted``, exit 130; ``train`` and ``finetune`` stop at a checkpoint
+    themselves) and an output that could not be written (a full disk:
+    :class:`davs.files.OutputError`, exit :data:`~davs.cli.args.WRITE_FAILED`).
     """
     import signal
 
+    from davs import _boot
     from davs.cli.args import WRITE_FAILED, fail, write_failure
     from davs.experiments.stop import StopFlag  # standard library only
 
-    # A SIGTERM or Ctrl-C while the command's modules import is held: a command that says it
-    # can stop cleanly (``holds_early_stop``: ``davs train``) gets it as ``args.early_stop``;
-    # any other command gets the signal's default action, as if it came now.
-    early = StopFlag(escalate=False, announce=False).install()
+    # A SIGTERM or Ctrl-C while the command's modules import is held (since the package's
+    # first line when this process is the command: davs._boot): a command that says it can
+    # stop cleanly (``holds_early_stop``: ``davs train``) gets it as ``args.early_stop``;
+    # any other command gets the signal's default action, as if it came now (for Ctrl-C
+    # the KeyboardInterrupt handled below).
+    early = _boot.take() or StopFlag(escalate=False, announce=False).install()
     args = None
     try:
         args = build_parser().parse_args(argv)
@@ -68,6 +72,9 @@ def main(argv: list[str] | None = None) -> int:
             if early.requested:
                 signal.raise_signal(early.signal)
         return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
     except OSError as exc:
         # A full or read-only disk is one line (write_failure); any other OSError is a bug,
         # shown whole.

@@ -4,7 +4,8 @@ Exit codes: 0 success, 2 bad arguments, an unusable checkpoint or (``train``) a 
 use by another process (with a one-line message on stderr, no traceback), 4 an output that
 could not be written (a full disk: one line names the file; ``evaluate`` prints its summary
 first), 130 training interrupted (a checkpoint was saved; ``--resume``) or, for ``train``,
-stopped by a signal before training started (nothing was written).
+stopped by a signal before training started (nothing was written); for the other commands
+Ctrl-C (:func:`davs.cli.main`).
 """
 
 from __future__ import annotations

@@ -242,6 +242,24 @@ def test_a_step_budget_is_bounded_at_a_billion(tmp_path):
         load_plan(f)
 
 
+@pytest.mark.parametrize("path,value,needle", [
+    ("defaults.seeds", [18446744073709551616],
+     "a seed must be at most 4_294_967_295, got 18_446_744_073_709_551_616"),
+    ("defaults.seeds", [2**32], "a seed must be at most 4_294_967_295"),
+    ("defaults.n_envs", 100000, "n_envs must be at most 64, got 100_000"),
+    ("evaluations.seen.episodes", 1000000000000000000,
+     "[evaluations.seen] episodes must be at most 100_000"),
+])
+def test_seeds_workers_and_evaluation_episodes_are_range_checked(path, value, needle):
+    with pytest.raises(PlanError) as exc:
+        parse_plan(_set(base_plan(), path, value))
+    assert needle in str(exc.value) and "\n" not in str(exc.value)
+    # the bounds themselves are allowed
+    ok = {"defaults.seeds": [2**32 - 1], "defaults.n_envs": 64,
+          "evaluations.seen.episodes": 100_000}[path]
+    parse_plan(_set(base_plan(), path, ok))
+
+
 def test_a_plan_needs_a_cell_and_an_env():
     d = base_plan()
     del d["cell"]

@@ -1,4 +1,5 @@
-"""Full disks in ``train`` and ``evaluate`` (one line, exit 4, the old files whole)."""
+"""Range checks before anything is written, and full disks in ``train`` and ``evaluate``
+(one line, exit 4, the old files whole)."""
 
 from __future__ import annotations
 
@@ -6,10 +7,11 @@ import errno
 import json
 
 import numpy as np
+import pytest
 
 from davs.cli import main
 from davs.envs.config import CubeBagConfig
-from davs.experiments.config import PPOConfig
+from davs.experiments.config import PPOConfig, TrainConfig
 
 TINY_ENV = CubeBagConfig(image_size=36, max_steps=30)
 PPO32 = PPOConfig(n_steps=32, batch_size=32, n_epochs=1)
@@ -27,6 +29,36 @@ def _code(argv: list[str]) -> int:
 
 def _err_lines(capsys) -> list[str]:
     return capsys.readouterr().err.strip().splitlines()
+
+
+# ------------------------------------------------------------------------ refusals
+@pytest.mark.parametrize("argv,flag", [
+    (["train", "--seed", "18446744073709551616"], "--seed: must be <= 4294967295"),
+    (["train", "--seed", "4294967296"], "--seed: must be <= 4294967295"),
+    (["train", "--n-envs", "100000"], "--n-envs: must be <= 64"),
+    (["evaluate", "--policy", "oracle", "--episodes", "1000000000000000000"],
+     "--episodes: must be <= 100000"),
+    (["finetune", "--checkpoint", "x", "--seed", "4294967296"], "--seed: must be <= "),
+])
+def test_out_of_range_seeds_workers_and_episodes_are_refused_before_anything(
+        tmp_path, capsys, argv, flag):
+    out = tmp_path / "out"
+    assert _code([*argv, "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert flag in captured.err.strip().splitlines()[-1]
+    assert "training" not in captured.out and not out.exists()
+
+
+def test_the_configs_refuse_seeds_workers_and_episodes_out_of_range():
+    from davs.experiments.evaluate import evaluate
+
+    with pytest.raises(ValueError, match=r"seed must be in \[0, 4294967295\]"):
+        TrainConfig(seed=2**32)
+    assert TrainConfig(seed=2**32 - 1).seed == 2**32 - 1
+    with pytest.raises(ValueError, match=r"n_envs must be in \[1, 64\]"):
+        TrainConfig(n_envs=65)
+    with pytest.raises(ValueError, match=r"episodes must be in \[1, 100000\]"):
+        evaluate(policy="oracle", episodes=10**18)
 
 
 # ------------------------------------------------------------------------ full disks

@@ -16,8 +16,8 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["WRITE_FAILED", "add_bag_mesh", "add_verbose", "fail", "int_at_least", "out_dir",
-           "out_file", "setup_logging", "write_failure"]
+__all__ = ["WRITE_FAILED", "add_bag_mesh", "add_verbose", "fail", "int_at_least", "int_between",
+           "out_dir", "out_file", "setup_logging", "write_failure"]
 
 #: exit code of a command whose output could not be written (a full disk, a folder that
 #: became read-only): one line names the file (docs/layout.md, "The command line")
@@ -53,6 +53,19 @@ def int_at_least(low: int) -> Callable[[str], int]:
         return v
 
     parse.__name__ = f"int>={low}"
+    return parse
+
+
+def int_between(low: int, high: int) -> Callable[[str], int]:
+    """An int in ``[low, high]``."""
+
+    def parse(text: str) -> int:
+        v = int_at_least(low)(text)
+        if v > high:
+            raise argparse.ArgumentTypeError(f"must be <= {high}, got {v}")
+        return v
+
+    parse.__name__ = f"int in [{low}, {high}]"
     return parse
 
 

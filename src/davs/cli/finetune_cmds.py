@@ -17,7 +17,7 @@ import sys
 from collections.abc import Callable
 from typing import IO
 
-from davs.cli.args import add_verbose, fail, int_at_least, out_dir, setup_logging
+from davs.cli.args import add_verbose, fail, int_at_least, int_between, out_dir, setup_logging
 
 #: what the operator is asked before each episode (``--reset operator``)
 PROMPT = "reset the bag, then press Enter"
@@ -128,6 +128,7 @@ def _finetune(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
+    from davs.experiments.config import MAX_SEED
     from davs.real.config import BACKENDS, EXAMPLE_CONFIG, SOI_SOURCES
     from davs.real.finetune_config import DEFAULT_N_STEPS, RESETS, FinetuneConfig
 
@@ -148,7 +149,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     f.add_argument("--reset", choices=RESETS, default=None,
                    help="between episodes: the backend's own reset, or the operator's "
                         "(Enter on stdin); default scripted on sim, operator on ur")
-    f.add_argument("--seed", type=int_at_least(0), default=None,
+    f.add_argument("--seed", type=int_between(0, MAX_SEED), default=None,
                    help="training seed (default: the checkpoint's)")
     f.add_argument("--soi-source", choices=SOI_SOURCES, default=None,
                    help="where the SOI is seen (default: the config's soi_source)")

@@ -23,6 +23,7 @@ from davs.cli.args import (
     add_verbose,
     fail,
     int_at_least,
+    int_between,
     out_dir,
     out_file,
     setup_logging,
@@ -246,7 +247,14 @@ def _add_env_options(p: argparse.ArgumentParser, default_none: bool) -> None:
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
     from davs.envs.config import CubeBagConfig
-    from davs.experiments.config import METHODS, SCRIPTED_POLICIES, TrainConfig
+    from davs.experiments.config import (
+        MAX_EPISODES,
+        MAX_N_ENVS,
+        MAX_SEED,
+        METHODS,
+        SCRIPTED_POLICIES,
+        TrainConfig,
+    )
 
     t = sub.add_parser("train", help="train a method with PPO (checkpoints, TensorBoard, CSV)")
     t.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
@@ -257,11 +265,11 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     t.add_argument("--steps", type=int_at_least(1), default=None,
                    help=f"total env-step budget (default {TrainConfig().total_steps}; with "
                         f"--resume: the saved one)")
-    t.add_argument("--seed", type=int_at_least(0), default=0, help="training seed")
+    t.add_argument("--seed", type=int_between(0, MAX_SEED), default=0, help="training seed")
     t.add_argument("--out", type=out_dir, required=True, help="run folder")
     t.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     t.add_argument("--init-from", help="checkpoint whose policy initialises this run")
-    t.add_argument("--n-envs", type=int_at_least(1), default=None,
+    t.add_argument("--n-envs", type=int_between(1, MAX_N_ENVS), default=None,
                    help=f"env worker processes (default {TrainConfig().n_envs}; with --resume: "
                         f"the saved number)")
     t.add_argument("--checkpoint-minutes", type=float, default=None,
@@ -281,7 +289,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     e.add_argument("--policy", choices=SCRIPTED_POLICIES, help="scripted policy instead")
     e.add_argument("--env", choices=ALL_ENV_IDS, default=None,
                    help=f"env id (default: the checkpoint's; {ENV_IDS[0]} for --policy)")
-    e.add_argument("--episodes", type=int_at_least(1), default=100)
+    e.add_argument("--episodes", type=int_between(1, MAX_EPISODES), default=100)
     e.add_argument("--seed-start", "--seed", dest="seed_start", type=int_at_least(0), default=0,
                    help="first scene seed")
     _add_env_options(e, default_none=True)

@@ -19,6 +19,9 @@ from davs.envs.config import CubeBagConfig, finite_number
 from davs.methods.rules import METHODS, check_method, check_omega
 
 __all__ = [
+    "MAX_EPISODES",
+    "MAX_N_ENVS",
+    "MAX_SEED",
     "METHODS",
     "SCRIPTED_POLICIES",
     "PPOConfig",
@@ -41,6 +44,16 @@ MAX_LAYER_WIDTH = 65_536
 #: still make training diverge (-25 and -40 did there, -30 and 38 did not): that is a poor
 #: hyperparameter, which depends on the data, not an input that cannot work.
 MAX_ABS_LOG_STD = 40.0
+#: the largest training seed: SB3 seeds numpy's legacy generator with it
+#: (``np.random.seed``), which takes no more than 2**32 - 1
+MAX_SEED = 2**32 - 1
+#: the most env workers of a run: each is a process with a PyBullet world; more than 64 is
+#: a typo, not a machine these runs train on
+MAX_N_ENVS = 64
+#: the most episodes of one evaluation (``davs evaluate``, a plan's evaluations): 100 000
+#: scenes are days of simulation at the env's some 100 steps/s; more is a typo (an
+#: exponent), not an evaluation
+MAX_EPISODES = 100_000
 
 
 def _layer_width(v: Any) -> bool:
@@ -164,9 +177,11 @@ class TrainConfig:
             ``obstacle`` is set from ``env_id``.
         method: one of :data:`METHODS`.
         omega: DAVS sector parameter in [0, 1] (used by ``davs`` only; None otherwise).
-        seed: training seed (torch, PPO and the workers' first scene seeds).
+        seed: training seed (torch, PPO and the workers' first scene seeds), in
+            [0, :data:`MAX_SEED`].
         total_steps: env-step budget of the run (``--steps``).
-        n_envs: ``SubprocVecEnv`` workers (1: a ``DummyVecEnv`` in-process).
+        n_envs: ``SubprocVecEnv`` workers (1: a ``DummyVecEnv`` in-process), at most
+            :data:`MAX_N_ENVS`.
         checkpoint_minutes: wall minutes between checkpoints.
         keep_checkpoints: how many periodic checkpoints to keep (the newest).
         ppo: the PPO hyperparameters.
@@ -212,10 +227,12 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool):
                 raise ValueError(f"{name} must be an int, got {v!r}")
-        if self.seed < 0:
-            raise ValueError(f"seed must be >= 0, got {self.seed}")
-        if self.total_steps < 1 or self.n_envs < 1 or self.keep_checkpoints < 1:
-            raise ValueError("total_steps, n_envs and keep_checkpoints must be >= 1")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ValueError(f"seed must be in [0, {MAX_SEED}], got {self.seed}")
+        if not 1 <= self.n_envs <= MAX_N_ENVS:
+            raise ValueError(f"n_envs must be in [1, {MAX_N_ENVS}], got {self.n_envs}")
+        if self.total_steps < 1 or self.keep_checkpoints < 1:
+            raise ValueError("total_steps and keep_checkpoints must be >= 1")
         m = self.checkpoint_minutes
         if not (finite_number(m) and m > 0):
             raise ValueError(f"checkpoint_minutes must be positive, got {m!r}")

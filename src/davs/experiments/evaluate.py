@@ -36,7 +36,7 @@ from davs import __version__
 from davs.env_specs import ENV_IDS, env_spec
 from davs.envs.config import CubeBagConfig
 from davs.experiments.checkpoint import CheckpointError, CheckpointInfo, resolve_checkpoint
-from davs.experiments.config import SCRIPTED_POLICIES, TrainConfig
+from davs.experiments.config import MAX_EPISODES, SCRIPTED_POLICIES, TrainConfig
 from davs.experiments.trace import TraceRecorder, summarize_behaviour, write_trace
 from davs.files import OutputError, write_json_atomic
 from davs.ladder import ladder_delta
@@ -311,13 +311,13 @@ def evaluate(
 
     Raises:
         CheckpointError: unusable checkpoint.
-        ValueError: bad arguments (``out`` and ``trace`` the same file among them), before
-            any episode.
+        ValueError: bad arguments (``out`` and ``trace`` the same file among them; more
+            than :data:`~davs.experiments.config.MAX_EPISODES` episodes), before any episode.
         davs.files.OutputError: ``trace`` or ``out`` could not be written (the message
             names it).
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if not 1 <= episodes <= MAX_EPISODES:
+        raise ValueError(f"episodes must be in [1, {MAX_EPISODES}], got {episodes}")
     if seed_start < 0:
         raise ValueError(f"seed_start must be >= 0, got {seed_start}")
     if out is not None and trace is not None and same_file(out, trace):

@@ -10,8 +10,8 @@ the place (``cell 'x', method 'davs'``) and the key. Its tables::
 
     [defaults]                  # run settings for every run (a cell or a method overrides)
     steps = 50_000              # env-step budget of each run (TrainConfig.total_steps, <= 10^9)
-    seeds = [0, 1]              # training seeds: one run per seed
-    n_envs = 2                  # env workers of a run
+    seeds = [0, 1]              # training seeds: one run per seed (0 .. 4294967295)
+    n_envs = 2                  # env workers of a run (1 .. 64)
     checkpoint_minutes = 3.0
     keep_checkpoints = 3
     ppo = { n_steps = 256 }     # PPOConfig fields
@@ -21,7 +21,7 @@ the place (``cell 'x', method 'davs'``) and the key. Its tables::
 
     [evaluations.seen]          # one table per evaluation kind
     file = "eval.json"          # written in the run folder; eval*.json (default eval_<name>.json)
-    episodes = 100              # scenes seed_start .. seed_start + episodes - 1
+    episodes = 100              # scenes seed_start .. seed_start + episodes - 1 (<= 100 000)
     seed_start = 0
     dynamics = "new"            # env overrides of davs.experiments.evaluate.OVERRIDABLE
     deferred = true             # start only when no training or undeferred evaluation is ready
@@ -54,7 +54,15 @@ from typing import Any
 
 from davs.env_specs import env_spec
 from davs.envs.config import ALLOWED, CubeBagConfig, finite_number
-from davs.experiments.config import PPOConfig, TrainConfig, check_method, check_omega
+from davs.experiments.config import (
+    MAX_EPISODES,
+    MAX_N_ENVS,
+    MAX_SEED,
+    PPOConfig,
+    TrainConfig,
+    check_method,
+    check_omega,
+)
 
 __all__ = ["EvalSpec", "Plan", "PlanError", "RunSpec", "load_plan", "parse_plan"]
 
@@ -276,7 +284,7 @@ def _parse_evaluations(table: Any) -> dict[str, EvalSpec]:
         file = t.get("file", f"eval_{name}.json")
         if not isinstance(file, str) or not _EVAL_FILE.match(file):
             raise PlanError(f"{where} file must be a file name eval*.json, got {file!r}")
-        episodes = _int(t.get("episodes", 100), 1, f"{where} episodes")
+        episodes = _int(t.get("episodes", 100), 1, f"{where} episodes", MAX_EPISODES)
         seed_start = _int(t.get("seed_start", 0), 0, f"{where} seed_start")
         deferred = t.get("deferred", False)
         if not isinstance(deferred, bool):
@@ -407,7 +415,7 @@ def _parse_cell(cell: dict[str, Any], name: str, where: str, defaults: dict[str,
         if not isinstance(seeds, list) or not seeds:
             raise PlanError(f"{mwhere}: seeds must be a non-empty list of integers")
         for s in seeds:
-            _int(s, 0, f"{mwhere}: a seed")
+            _int(s, 0, f"{mwhere}: a seed", MAX_SEED)
         if len(set(seeds)) != len(seeds):
             raise PlanError(f"{mwhere}: a seed is listed twice")
         for s in seeds:
@@ -431,9 +439,9 @@ def _train_config(settings: dict[str, Any], env_id: str, births: dict[str, str],
         if v is not None and not (finite_number(v) and v > 0):
             raise PlanError(f"{where}: {key} must be a positive number, got {v!r}")
     given = {}
-    for key in ("n_envs", "keep_checkpoints"):
+    for key, high in (("n_envs", MAX_N_ENVS), ("keep_checkpoints", None)):
         if key in settings:
-            given[key] = _int(settings[key], 1, f"{where}: {key}")
+            given[key] = _int(settings[key], 1, f"{where}: {key}", high)
     if "checkpoint_minutes" in settings:
         given["checkpoint_minutes"] = float(settings["checkpoint_minutes"])
     try:

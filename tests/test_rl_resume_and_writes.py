@@ -1,17 +1,21 @@
-"""Range checks before anything is written, and full disks in ``train`` and ``evaluate``
-(one line, exit 4, the old files whole)."""
+"""What ``davs train --resume`` keeps of its run (the run's own settings, a fine-tuning
+run's kind), the range checks before anything is written, and full disks in ``train`` and
+``evaluate`` (one line, exit 4, the old files whole)."""
 
 from __future__ import annotations
 
 import errno
 import json
+import shutil
 
 import numpy as np
 import pytest
 
 from davs.cli import main
 from davs.envs.config import CubeBagConfig
+from davs.experiments.checkpoint import read_checkpoint
 from davs.experiments.config import PPOConfig, TrainConfig
+from davs.experiments.train import train
 
 TINY_ENV = CubeBagConfig(image_size=36, max_steps=30)
 PPO32 = PPOConfig(n_steps=32, batch_size=32, n_epochs=1)
@@ -29,6 +33,72 @@ def _code(argv: list[str]) -> int:
 
 def _err_lines(capsys) -> list[str]:
     return capsys.readouterr().err.strip().splitlines()
+
+
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory):
+    """A finished 32-step ppo run (fixed births, seed 0, n_steps 32, 36 px)."""
+    out = tmp_path_factory.mktemp("runs") / "ppo"
+    train(TrainConfig(env=TINY_ENV, method="ppo", total_steps=32, n_envs=1, ppo=PPO32), out)
+    return out
+
+
+@pytest.fixture
+def run_copy(ppo_run, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(ppo_run, out)
+    return out
+
+
+def _files(d) -> dict[str, bytes]:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+# ------------------------------------------------------------------------ resume
+def test_train_resume_refuses_a_fine_tuning_run(run_copy, capsys):
+    cfg = json.loads((run_copy / "config.json").read_text())
+    cfg["finetune"] = {"source": "elsewhere", "source_num_timesteps": 32, "backend": "sim"}
+    (run_copy / "config.json").write_text(json.dumps(cfg))
+    before = _files(run_copy)
+    assert _code(["train", "--resume", "--out", str(run_copy), "--no-progress"]) == 2
+    err = _err_lines(capsys)
+    assert len(err) == 1 and "is a fine-tuning run" in err[0], err
+    assert "davs finetune --resume" in err[0]
+    assert _files(run_copy) == before  # the finetune block and the run untouched
+
+
+def test_resume_without_config_json_takes_the_checkpoints_settings(run_copy, capsys):
+    (run_copy / "config.json").unlink()
+    # the command line's settings that differ from the checkpoint's are refused, by flag
+    assert _code(["train", "--resume", "--ee-birth", "random", "--seed", "7", "--out",
+                  str(run_copy), "--no-progress"]) == 2
+    err = _err_lines(capsys)
+    assert len(err) == 1 and "--ee-birth random (the run's: fixed)" in err[0], err
+    assert "--seed 7 (the run's: 0)" in err[0] and "meta.json" in err[0]
+    assert not (run_copy / "config.json").exists()
+    # those not given are the checkpoint's, not the command line's defaults
+    assert _code(["train", "--resume", "--steps", "64", "--out", str(run_copy),
+                  "--no-progress"]) == 0
+    cfg = json.loads((run_copy / "config.json").read_text())
+    assert (cfg["seed"], cfg["ppo"]["n_steps"], cfg["env"]["image_size"], cfg["method"],
+            cfg["env"]["ee_birth"], cfg["n_envs"]) == (0, 32, 36, "ppo", "fixed", 1)
+    assert read_checkpoint(run_copy / "final").num_timesteps == 64
+
+
+def test_resume_refuses_run_settings_that_differ_and_takes_budget_workers_interval(
+        run_copy, capsys):
+    final = (run_copy / "final" / "model.zip").read_bytes()
+    assert _code(["train", "--resume", "--method", "davs", "--env", "CubeBagObst-v4", "--out",
+                  str(run_copy), "--no-progress"]) == 2
+    err = _err_lines(capsys)
+    assert len(err) == 1 and "--method davs (the run's: ppo)" in err[0], err
+    assert "--env CubeBagObst-v4 (the run's: CubeBagClean-v4)" in err[0]
+    assert (run_copy / "final" / "model.zip").read_bytes() == final  # not rewritten
+    # the run's own values given again, and what a resume may change (the grid's extension)
+    assert _code(["train", "--resume", *TINY_ARGS, "--steps", "64", "--checkpoint-minutes",
+                  "5", "--out", str(run_copy)]) == 0
+    cfg = json.loads((run_copy / "config.json").read_text())
+    assert (cfg["total_steps"], cfg["checkpoint_minutes"], cfg["method"]) == (64, 5.0, "ppo")
 
 
 # ------------------------------------------------------------------------ refusals

@@ -53,6 +53,95 @@ def _print_throughput(res) -> None:
               "action mapping)")
 
 
+#: the run's settings that ``davs train --resume`` may not change: flag, where the run keeps
+#: it (the budget, the workers and the checkpoint interval may change, as the grid's
+#: extensions do)
+_RUN_FLAGS = {
+    "--env": lambda c: c.env_id,
+    "--camera-birth": lambda c: c.env.camera_birth,
+    "--ee-birth": lambda c: c.env.ee_birth,
+    "--dynamics": lambda c: c.env.dynamics,
+    "--shape": lambda c: c.env.shape,
+    "--image-size": lambda c: c.env.image_size,
+    "--bag-mesh": lambda c: c.env.bag_mesh,
+    "--method": lambda c: c.method,
+    "--omega": lambda c: c.omega,
+    "--seed": lambda c: c.seed,
+    "--n-steps": lambda c: c.ppo.n_steps,
+}
+
+
+def _given(args: argparse.Namespace, flag: str):
+    """The value of ``flag`` on the command line (None: not given; every run setting of
+    ``davs train`` defaults to None so that a resume can tell)."""
+    return getattr(args, flag[2:].replace("-", "_"))
+
+
+def _saved_run(out: str):
+    """The config of the run in ``out``: its ``config.json``, else its newest checkpoint's
+    (``meta.json`` holds the config it trained with); None without either."""
+    from davs.experiments.checkpoint import find_latest
+    from davs.experiments.train import read_config
+
+    if os.path.exists(os.path.join(out, "config.json")):
+        return read_config(out), os.path.join(out, "config.json")
+    latest = find_latest(out) if os.path.isdir(out) else None
+    if latest is None:
+        return None, None
+    return latest.config, str(latest.path / "meta.json")
+
+
+def _resumed_config(args: argparse.Namespace, saved, source: str):
+    """The saved run's config with the budget, workers and interval given again; a run
+    setting given with another value than the run's is refused (ValueError)."""
+    from math import isclose
+
+    diff = []
+    for flag, get in _RUN_FLAGS.items():
+        v, have = _given(args, flag), get(saved)
+        if v is None or (flag == "--omega" and saved.method != "davs"):
+            continue  # omega means nothing to the other methods, as on a new run
+        same = (isclose(float(v), float(have)) if flag == "--omega" else
+                os.path.realpath(v) == os.path.realpath(have) if flag == "--bag-mesh" and have
+                else v == have)
+        if not same:
+            diff.append(f"{flag} {v} (the run's: {have})")
+    if diff:
+        raise ValueError(f"--resume: {', '.join(diff)} differ from {source}; a resume may "
+                         f"change --steps, --n-envs and --checkpoint-minutes only")
+    given = {"n_envs": args.n_envs, "checkpoint_minutes": args.checkpoint_minutes,
+             "total_steps": args.steps}
+    return saved.replace(**{k: v for k, v in given.items() if v is not None})
+
+
+def _new_config(args: argparse.Namespace):
+    """A new run's config from the command line and the defaults."""
+    from davs.envs.config import CubeBagConfig
+    from davs.experiments.config import PPOConfig, TrainConfig
+
+    d, env_id = CubeBagConfig(), args.env or ENV_IDS[0]
+    env_kwargs = {k: getattr(args, k) if getattr(args, k) is not None else getattr(d, k)
+                  for k in ("camera_birth", "ee_birth", "dynamics", "shape", "image_size",
+                            "bag_mesh")}
+    given = {"total_steps": args.steps, "n_envs": args.n_envs,
+             "checkpoint_minutes": args.checkpoint_minutes}
+    given = {k: v for k, v in given.items() if v is not None}
+    ppo = PPOConfig()
+    if args.n_steps:
+        n_envs = given.get("n_envs", TrainConfig().n_envs)
+        ppo = PPOConfig(n_steps=args.n_steps,
+                        batch_size=min(ppo.batch_size, args.n_steps * n_envs))
+    return TrainConfig(
+        env_id=env_id,
+        env=CubeBagConfig.for_env(env_id, **env_kwargs),
+        method=args.method or TrainConfig().method,
+        omega=args.omega if args.omega is not None else TrainConfig().omega,
+        seed=args.seed if args.seed is not None else 0,
+        ppo=ppo,
+        **given,
+    )
+
+
 def _train(args: argparse.Namespace) -> int:
     setup_logging(args.verbose)
     # Held since the CLI's first line (davs.cli.main): a SIGTERM or Ctrl-C while torch and
@@ -61,46 +150,21 @@ def _train(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from davs.envs.config import CubeBagConfig
     from davs.experiments.checkpoint import CheckpointError, resolve_checkpoint
-    from davs.experiments.config import PPOConfig, TrainConfig
     from davs.experiments.runlock import RunLock, RunLocked
-    from davs.experiments.train import read_config, train
+    from davs.experiments.train import train
 
     try:
-        if args.resume and os.path.exists(os.path.join(args.out, "config.json")):
-            saved = read_config(args.out)
-            # Only what is given again changes: the run keeps its workers and interval.
-            given = {"n_envs": args.n_envs, "checkpoint_minutes": args.checkpoint_minutes,
-                     "total_steps": args.steps}
-            cfg = saved.replace(**{k: v for k, v in given.items() if v is not None})
-        else:
-            env_kwargs = {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth,
-                          "dynamics": args.dynamics, "shape": args.shape,
-                          "image_size": args.image_size, "bag_mesh": args.bag_mesh}
-            given = {"total_steps": args.steps, "n_envs": args.n_envs,
-                     "checkpoint_minutes": args.checkpoint_minutes}
-            given = {k: v for k, v in given.items() if v is not None}
-            ppo = PPOConfig()
-            if args.n_steps:
-                n_envs = given.get("n_envs", TrainConfig().n_envs)
-                ppo = PPOConfig(n_steps=args.n_steps,
-                                batch_size=min(ppo.batch_size, args.n_steps * n_envs))
-            cfg = TrainConfig(
-                env_id=args.env,
-                env=CubeBagConfig.for_env(args.env, **env_kwargs),
-                method=args.method,
-                omega=args.omega,
-                seed=args.seed,
-                ppo=ppo,
-                **given,
-            )
+        saved, source = _saved_run(args.out) if args.resume else (None, None)
+        cfg = _new_config(args) if saved is None else _resumed_config(args, saved, source)
         if args.init_from is not None:  # before the run folder and the workers
             resolve_checkpoint(args.init_from)
         if early.requested:
             print(f"davs train: stopped by signal {early.signal} before training started; "
                   "nothing was written", file=sys.stderr)
             return 130
+        if source is not None and source.endswith("meta.json"):
+            print(f"{args.out} has no config.json: resuming with the settings of {source}")
         # Held here already (train() holds it again): a run folder in use is refused before
         # the line that says training starts.
         with RunLock(args.out, "davs train"):
@@ -234,14 +298,17 @@ def _record(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_env_options(p: argparse.ArgumentParser, default_none: bool) -> None:
-    """The env's string options; choices and defaults from ``CubeBagConfig``."""
+def _add_env_options(p: argparse.ArgumentParser, default_help: bool = False) -> None:
+    """The env's string options (default None: the checkpoint's, or for ``train`` the
+    run's on a resume and ``CubeBagConfig``'s otherwise, said in the help); choices from
+    ``CubeBagConfig``."""
     from davs.envs.config import CubeBagConfig
 
     defaults = CubeBagConfig()
     for key in ("camera_birth", "ee_birth", "dynamics", "shape"):
-        p.add_argument("--" + key.replace("_", "-"), choices=ALLOWED[key],
-                       default=None if default_none else getattr(defaults, key))
+        p.add_argument("--" + key.replace("_", "-"), choices=ALLOWED[key], default=None,
+                       help=(f"default {getattr(defaults, key)} (with --resume: the run's)"
+                             if default_help else None))
     add_bag_mesh(p)
 
 
@@ -253,19 +320,26 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
         MAX_SEED,
         METHODS,
         SCRIPTED_POLICIES,
+        PPOConfig,
         TrainConfig,
     )
 
+    # The run's settings default to None, so that --resume refuses only those given with
+    # another value than the run's (davs.cli.rl_cmds._resumed_config).
     t = sub.add_parser("train", help="train a method with PPO (checkpoints, TensorBoard, CSV)")
-    t.add_argument("--env", default=ENV_IDS[0], choices=ALL_ENV_IDS)
-    _add_env_options(t, default_none=False)
-    t.add_argument("--method", default="davs", choices=METHODS)
-    t.add_argument("--omega", type=float, default=TrainConfig().omega,
-                   help="DAVS sector parameter in [0, 1]")
+    t.add_argument("--env", default=None, choices=ALL_ENV_IDS,
+                   help=f"default {ENV_IDS[0]} (with --resume: the run's)")
+    _add_env_options(t, default_help=True)
+    t.add_argument("--method", default=None, choices=METHODS,
+                   help=f"default {TrainConfig().method} (with --resume: the run's)")
+    t.add_argument("--omega", type=float, default=None,
+                   help=f"DAVS sector parameter in [0, 1] (default {TrainConfig().omega:g}; "
+                        f"with --resume: the run's)")
     t.add_argument("--steps", type=int_at_least(1), default=None,
                    help=f"total env-step budget (default {TrainConfig().total_steps}; with "
                         f"--resume: the saved one)")
-    t.add_argument("--seed", type=int_between(0, MAX_SEED), default=0, help="training seed")
+    t.add_argument("--seed", type=int_between(0, MAX_SEED), default=None,
+                   help="training seed (default 0; with --resume: the run's)")
     t.add_argument("--out", type=out_dir, required=True, help="run folder")
     t.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     t.add_argument("--init-from", help="checkpoint whose policy initialises this run")
@@ -275,10 +349,12 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     t.add_argument("--checkpoint-minutes", type=float, default=None,
                    help=f"minutes between checkpoints (default "
                         f"{TrainConfig().checkpoint_minutes:g}; with --resume: the saved value)")
-    t.add_argument("--image-size", type=int, default=CubeBagConfig().image_size,
-                   help="side of the square images (px)")
+    t.add_argument("--image-size", type=int, default=None,
+                   help=f"side of the square images (px; default {CubeBagConfig().image_size}; "
+                        f"with --resume: the run's)")
     t.add_argument("--n-steps", type=int_at_least(1), default=None,
-                   help="PPO rollout length per worker")
+                   help=f"PPO rollout length per worker (default {PPOConfig().n_steps}; with "
+                        f"--resume: the run's)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_verbose(t)
     t.set_defaults(func=_train, holds_early_stop=True)
@@ -292,7 +368,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     e.add_argument("--episodes", type=int_between(1, MAX_EPISODES), default=100)
     e.add_argument("--seed-start", "--seed", dest="seed_start", type=int_at_least(0), default=0,
                    help="first scene seed")
-    _add_env_options(e, default_none=True)
+    _add_env_options(e)
     e.add_argument("--out", type=out_file, help="JSON file for per-episode rows and summary")
     e.add_argument("--trace", type=out_file, metavar="FILE.npz",
                    help="also write every step's camera pose, EE offset and visibilities "
@@ -315,7 +391,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     c.add_argument("--policy", choices=SCRIPTED_POLICIES, help="scripted policy instead")
     c.add_argument("--env", choices=ALL_ENV_IDS, default=None)
     c.add_argument("--seed", type=int_at_least(0), default=0, help="scene seed")
-    _add_env_options(c, default_none=True)
+    _add_env_options(c)
     c.add_argument("--out", type=out_dir, required=True, help="output folder")
     c.add_argument("--davs-view", action="store_true", help="add the DAVS 3-D view per frame")
     c.add_argument("--frames", type=int_at_least(1), default=6, help="filmstrip frames")

@@ -316,8 +316,9 @@ def train(
     Raises:
         RunLocked: another live process holds ``run_dir`` (one line naming its host and
             PID); nothing is written.
-        ValueError: ``run_dir`` already holds a run and neither ``resume`` is set, or the
-            config differs from the saved one on resume.
+        ValueError: ``run_dir`` already holds a run and neither ``resume`` is set, the
+            config differs from the saved one on resume, or ``run_dir`` is a fine-tuning
+            run (``davs finetune --resume`` continues those).
         CheckpointError: ``init_from`` is unusable or incompatible.
         davs.files.OutputError: a file of the run could not be written (a full disk).
     """
@@ -333,6 +334,8 @@ def _train_held(cfg: TrainConfig, run_dir: Path, *, resume: bool,
     from stable_baselines3.common.utils import set_random_seed
 
     run_dir = Path(run_dir)
+    if resume:
+        _refuse_finetune_run(run_dir)
     latest = prepare_run_dir(cfg, run_dir, resume, init_from)
     if resume and latest is None:
         # A run started with init_from and stopped before its first checkpoint: it restarts
@@ -454,19 +457,43 @@ def prepare_run_dir(cfg: TrainConfig, run_dir: Path, resume: bool,
             raise ValueError(f"{run_dir} already holds a run; use --resume or another --out")
         return None
     if (run_dir / "config.json").exists():
-        saved = read_config(run_dir)
+        saved, source = read_config(run_dir), run_dir / "config.json"
+    else:
+        # Without config.json the newest checkpoint's meta.json says what the run is.
+        newest = find_latest(run_dir)
+        saved, source = (None, None) if newest is None else (newest.config, newest.path)
+    if saved is not None:
         keep = {"total_steps", "n_envs", "checkpoint_minutes", "keep_checkpoints", "version"}
         a = {k: v for k, v in saved.to_dict().items() if k not in keep}
         b = {k: v for k, v in cfg.to_dict().items() if k not in keep}
         if a != b:
             diff = sorted(k for k in a if a[k] != b.get(k))
-            raise ValueError(f"--resume: the config differs from {run_dir}/config.json in "
-                             f"{diff}; resume with the saved settings")
+            raise ValueError(f"--resume: the config differs from {source} in {diff}; resume "
+                             f"with the saved settings")
     clean_torn(run_dir)
     latest = find_latest(run_dir)
     if latest is None:
         log.warning("no checkpoint in %s: starting from scratch", run_dir)
     return latest
+
+
+def _saved_raw(run_dir: Path) -> dict[str, Any] | None:
+    """``run_dir/config.json`` as a dict (None: missing or not a JSON object)."""
+    try:
+        with open(run_dir / "config.json") as fh:
+            d = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    return d if isinstance(d, dict) else None
+
+
+def _refuse_finetune_run(run_dir: Path) -> None:
+    """A fine-tuning run trains on the rig's env with its own budget: resumed as a plain
+    run it would train in the sim env and lose its ``finetune`` block."""
+    raw = _saved_raw(run_dir)
+    if raw is not None and "finetune" in raw:
+        raise ValueError(f"{run_dir} is a fine-tuning run ('finetune' in its config.json); "
+                         f"use davs finetune --resume")
 
 
 def saved_init_from(run_dir: Path) -> str | None:

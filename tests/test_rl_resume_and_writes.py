@@ -1,6 +1,6 @@
 """What ``davs train --resume`` keeps of its run (the run's own settings, a fine-tuning
-run's kind), the range checks before anything is written, and full disks in ``train`` and
-``evaluate`` (one line, exit 4, the old files whole)."""
+run's kind), what ``--init-from`` and the range checks refuse before anything is written,
+and full disks in ``train`` and ``evaluate`` (one line, exit 4, the old files whole)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import pytest
 
 from davs.cli import main
 from davs.envs.config import CubeBagConfig
-from davs.experiments.checkpoint import read_checkpoint
+from davs.experiments.checkpoint import CheckpointError, read_checkpoint
 from davs.experiments.config import PPOConfig, TrainConfig
 from davs.experiments.train import train
 
@@ -102,6 +102,38 @@ def test_resume_refuses_run_settings_that_differ_and_takes_budget_workers_interv
 
 
 # ------------------------------------------------------------------------ refusals
+def test_init_from_a_checkpoint_of_another_method_is_refused_before_anything_is_written(
+        ppo_run, tmp_path, capsys):
+    out = tmp_path / "ft"
+    argv = ["train", "--method", "davs", "--init-from", str(ppo_run), "--steps", "32",
+            "--n-steps", "32", "--n-envs", "1", "--image-size", "36", "--out", str(out),
+            "--no-progress"]
+    assert _code(argv) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "observation space" in err[0] and "a ppo checkpoint" in err[0]
+    assert "training" not in captured.out and not out.exists()
+    # the library too: no config.json names the unusable source
+    with pytest.raises(CheckpointError, match="observation space"):
+        train(TrainConfig(env=TINY_ENV, method="davs", total_steps=32, n_envs=1, ppo=PPO32),
+              out, init_from=ppo_run)
+    assert not (out / "config.json").exists()
+
+
+def test_method_spaces_are_those_of_the_built_envs():
+    from davs.experiments.checkpoint import spaces_summary
+    from davs.methods.wrappers import make_env, method_spaces
+
+    for method in ("ppo", "davs", "vs", "static"):
+        env = make_env("CubeBagClean-v4", {"image_size": 36}, method, 1.0, stats=False)
+        try:
+            obs, act = method_spaces(method, 36)
+            assert spaces_summary(obs) == spaces_summary(env.observation_space), method
+            assert act.shape == env.action_space.shape, method
+        finally:
+            env.close()
+
+
 @pytest.mark.parametrize("argv,flag", [
     (["train", "--seed", "18446744073709551616"], "--seed: must be <= 4294967295"),
     (["train", "--seed", "4294967296"], "--seed: must be <= 4294967295"),

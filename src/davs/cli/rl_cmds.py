@@ -150,15 +150,15 @@ def _train(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from davs.experiments.checkpoint import CheckpointError, resolve_checkpoint
+    from davs.experiments.checkpoint import CheckpointError
     from davs.experiments.runlock import RunLock, RunLocked
-    from davs.experiments.train import train
+    from davs.experiments.train import check_init_from, train
 
     try:
         saved, source = _saved_run(args.out) if args.resume else (None, None)
         cfg = _new_config(args) if saved is None else _resumed_config(args, saved, source)
         if args.init_from is not None:  # before the run folder and the workers
-            resolve_checkpoint(args.init_from)
+            check_init_from(cfg, args.init_from)
         if early.requested:
             print(f"davs train: stopped by signal {early.signal} before training started; "
                   "nothing was written", file=sys.stderr)

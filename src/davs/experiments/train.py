@@ -75,8 +75,8 @@ from davs.experiments.monitor import (
 from davs.experiments.runlock import RunLock
 from davs.files import write_json_atomic, writing
 
-__all__ = ["SessionHooks", "TrainResult", "build_model", "make_vec_env", "prepare_run_dir",
-           "read_config", "run_session", "train", "write_run_config"]
+__all__ = ["SessionHooks", "TrainResult", "build_model", "check_init_from", "make_vec_env",
+           "prepare_run_dir", "read_config", "run_session", "train", "write_run_config"]
 
 #: keys of ``config.json`` besides the :class:`TrainConfig`'s (what a run was started from)
 EXTRA_CONFIG_KEYS = ("init_from", "finetune")
@@ -344,13 +344,8 @@ def _train_held(cfg: TrainConfig, run_dir: Path, *, resume: bool,
         if init_from is not None:
             log.warning("no checkpoint in %s: restarting from its --init-from %s", run_dir,
                         init_from)
-            resolve_checkpoint(init_from)  # CheckpointError before any worker starts
     if init_from is not None and latest is None:
-        # Its statistics unpickled and type-checked before config.json names it: a run
-        # whose saved init_from cannot load could never be resumed either.
-        src = resolve_checkpoint(init_from)
-        if src.vecnormalize_path.exists():
-            load_vecnormalize(src.vecnormalize_path)
+        check_init_from(cfg, init_from)  # before config.json names it and the workers start
     torch.set_num_threads(1)
     set_random_seed(cfg.seed)
     write_run_config(run_dir, cfg, init_from, latest)
@@ -494,6 +489,37 @@ def _refuse_finetune_run(run_dir: Path) -> None:
     if raw is not None and "finetune" in raw:
         raise ValueError(f"{run_dir} is a fine-tuning run ('finetune' in its config.json); "
                          f"use davs finetune --resume")
+
+
+def check_init_from(cfg: TrainConfig, init_from: str | Path) -> CheckpointInfo:
+    """Check that ``init_from`` can initialise a run of ``cfg``, before anything is written.
+
+    Its statistics are unpickled and type-checked (a run whose saved ``init_from`` cannot
+    load could never be resumed either), and the spaces of its method and image size must
+    be the run's, from the configs alone (no env is built):
+    :func:`davs.methods.wrappers.method_spaces`. Loading the weights checks the model's own
+    spaces again (:func:`check_compatible`).
+
+    Returns:
+        The source checkpoint.
+
+    Raises:
+        CheckpointError: the source is unusable or does not fit the run.
+    """
+    from types import SimpleNamespace
+
+    from davs.methods.wrappers import method_spaces
+
+    src = resolve_checkpoint(init_from)
+    if src.vecnormalize_path.exists():
+        load_vecnormalize(src.vecnormalize_path)
+    have = method_spaces(src.config.method, src.config.env.image_size)
+    want = method_spaces(cfg.method, cfg.env.image_size)
+    check_compatible(SimpleNamespace(observation_space=have[0], action_space=have[1]), *want,
+                     f"--init-from {init_from} (a {src.config.method} checkpoint, "
+                     f"{src.config.env.image_size} px; this run: {cfg.method}, "
+                     f"{cfg.env.image_size} px)")
+    return src
 
 
 def saved_init_from(run_dir: Path) -> str | None:

@@ -74,6 +74,7 @@ __all__ = [
     "EpisodeStatsWrapper",
     "StaticCameraWrapper",
     "make_env",
+    "method_spaces",
     "vector_keys",
 ]
 
@@ -366,6 +367,22 @@ def vector_keys(observation_space: spaces.Dict) -> list[str]:
 
 def _is_image(space: spaces.Space) -> bool:
     return isinstance(space, spaces.Box) and space.dtype == np.uint8 and len(space.shape) == 3
+
+
+def method_spaces(method: str, image_size: int) -> tuple[spaces.Dict, spaces.Box]:
+    """The observation and action spaces of :func:`make_env`'s env for ``method`` at
+    ``image_size``, without building it (a test pins them to the built envs'): to refuse a
+    checkpoint that cannot fit a run before anything of the run is written."""
+    from davs.envs.spaces import action_space, observation_space
+
+    check_method(method)
+    obs = observation_space(image_size)
+    if method == "davs":
+        obs = spaces.Dict({**obs.spaces, "davs": spaces.Box(-1.0, 1.0, (DAVS_OBS_DIM,),
+                                                            dtype=np.float32)})
+    act = action_space() if method in ("ppo", "davs") else spaces.Box(-1.0, 1.0, (3,),
+                                                                      dtype=np.float32)
+    return obs, act
 
 
 def make_env(

@@ -177,9 +177,9 @@ def test_init_from_other_env_config(davs_run, tmp_path):
 
 
 def test_resume_of_an_init_from_run_without_checkpoint_restarts_from_its_source(
-        davs_run, tmp_path):
+        davs_run, tmp_path, caplog):
     """A run started with init_from and stopped before its first checkpoint restarts from its
-    source's weights, not from fresh ones."""
+    source's weights, not from fresh ones, and says only that."""
     import shutil
 
     from davs.experiments.checkpoint import load_ppo, resolve_checkpoint
@@ -192,8 +192,11 @@ def test_resume_of_an_init_from_run_without_checkpoint_restarts_from_its_source(
     for p in out.iterdir():
         if p.name != "config.json":
             shutil.rmtree(p) if p.is_dir() else p.unlink()
-    res = train(cfg, out, resume=True)
+    with caplog.at_level("WARNING", logger="davs"):
+        res = train(cfg, out, resume=True)
     assert res.num_timesteps == 64
+    assert "restarting from its --init-from" in caplog.text
+    assert "starting from scratch" not in caplog.text  # what it does not do
     want = load_ppo(resolve_checkpoint(src).model_path).policy.state_dict()
     got = load_ppo(resolve_checkpoint(out).model_path).policy.state_dict()
     # one PPO update (2 Adam steps of ~3e-4 each) away from the source; fresh weights of

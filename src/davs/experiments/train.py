@@ -344,6 +344,8 @@ def _train_held(cfg: TrainConfig, run_dir: Path, *, resume: bool,
         if init_from is not None:
             log.warning("no checkpoint in %s: restarting from its --init-from %s", run_dir,
                         init_from)
+        else:
+            log.warning("no checkpoint in %s: starting from scratch", run_dir)
     if init_from is not None and latest is None:
         check_init_from(cfg, init_from)  # before config.json names it and the workers start
     torch.set_num_threads(1)
@@ -466,10 +468,7 @@ def prepare_run_dir(cfg: TrainConfig, run_dir: Path, resume: bool,
             raise ValueError(f"--resume: the config differs from {source} in {diff}; resume "
                              f"with the saved settings")
     clean_torn(run_dir)
-    latest = find_latest(run_dir)
-    if latest is None:
-        log.warning("no checkpoint in %s: starting from scratch", run_dir)
-    return latest
+    return find_latest(run_dir)
 
 
 def _saved_raw(run_dir: Path) -> dict[str, Any] | None:

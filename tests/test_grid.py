@@ -246,6 +246,22 @@ def test_conflicts_stop_the_grid_before_it_starts(tmp_path):
     assert grid_status(plan, tmp_path / "b").runs[0].state == "unfinished"
 
 
+def test_a_half_trained_run_resumed_under_a_newer_release_is_not_a_conflict(tmp_path):
+    plan = two_run_plan()
+    ppo = plan.runs[0]
+    d = write_run(tmp_path, ppo, checkpoints=(128,))
+    cfg = json.loads((d / "config.json").read_text())
+    # as a resume under another release writes it: its own version, and which release
+    # trained which steps
+    cfg["version"] = "0.0.1"
+    cfg["versions"] = [{"version": "0.0.1", "from_step": 0, "to_step": 64},
+                       {"version": "0.3.0", "from_step": 64, "to_step": 128}]
+    (d / "config.json").write_text(json.dumps(cfg))
+    rs = grid_status(plan, tmp_path).runs[0]
+    assert (rs.state, rs.steps) == ("unfinished", 128), rs.detail
+    assert [r.state for r in scan_status(tmp_path).runs] == ["unfinished"]
+
+
 def test_unreadable_evaluation_is_redone(tmp_path):
     plan = two_run_plan()
     d = write_run(tmp_path, plan.runs[0], final=256)

@@ -1,6 +1,7 @@
 """What ``davs train --resume`` keeps of its run (the run's own settings, a fine-tuning
-run's kind), what ``--init-from`` and the range checks refuse before anything is written,
-and full disks in ``train`` and ``evaluate`` (one line, exit 4, the old files whole)."""
+run's kind, the releases that trained it), what ``--init-from`` and the range checks refuse
+before anything is written, and full disks in ``train`` and ``evaluate`` (one line, exit 4,
+the old files whole)."""
 
 from __future__ import annotations
 
@@ -11,11 +12,12 @@ import shutil
 import numpy as np
 import pytest
 
+from davs import __version__
 from davs.cli import main
 from davs.envs.config import CubeBagConfig
 from davs.experiments.checkpoint import CheckpointError, read_checkpoint
 from davs.experiments.config import PPOConfig, TrainConfig
-from davs.experiments.train import train
+from davs.experiments.train import release_history, train
 
 TINY_ENV = CubeBagConfig(image_size=36, max_steps=30)
 PPO32 = PPOConfig(n_steps=32, batch_size=32, n_epochs=1)
@@ -99,6 +101,46 @@ def test_resume_refuses_run_settings_that_differ_and_takes_budget_workers_interv
                   "5", "--out", str(run_copy)]) == 0
     cfg = json.loads((run_copy / "config.json").read_text())
     assert (cfg["total_steps"], cfg["checkpoint_minutes"], cfg["method"]) == (64, 5.0, "ppo")
+
+
+def test_a_resume_under_a_newer_release_records_which_release_trained_which_steps(run_copy):
+    from davs.experiments.grid import scan_status
+
+    cfg = json.loads((run_copy / "config.json").read_text())
+    assert cfg["version"] == __version__
+    assert cfg["versions"] == [{"version": __version__, "from_step": 0, "to_step": 32}]
+    # as a run an older release trained (no history yet)
+    cfg["version"] = "0.0.1"
+    del cfg["versions"]
+    (run_copy / "config.json").write_text(json.dumps(cfg))
+    res = train(TrainConfig(env=TINY_ENV, method="ppo", total_steps=64, n_envs=1, ppo=PPO32,
+                            version="0.0.1"), run_copy, resume=True)
+    assert res.num_timesteps == 64
+    cfg = json.loads((run_copy / "config.json").read_text())
+    assert cfg["version"] == __version__
+    assert cfg["versions"] == [{"version": "0.0.1", "from_step": 0, "to_step": 32},
+                               {"version": __version__, "from_step": 32, "to_step": 64}]
+    # the grid reads the folder as the run it is, not as a conflict
+    st = scan_status(run_copy.parent)
+    assert [r.state for r in st.runs] == ["finished"]
+
+
+def test_release_history_is_cut_at_the_step_a_resume_starts_from():
+    old = [{"version": "0.0.1", "from_step": 0, "to_step": 100},
+           {"version": "0.0.2", "from_step": 100, "to_step": 180}]
+    # a resume from an older checkpoint drops the steps after it
+    assert release_history({"versions": old}, None, 150) == [
+        {"version": "0.0.1", "from_step": 0, "to_step": 100},
+        {"version": "0.0.2", "from_step": 100, "to_step": 150},
+        {"version": __version__, "from_step": 150, "to_step": 150}]
+    # a session killed before it recorded its end trained up to the checkpoint
+    assert release_history({"versions": old[:1]}, None, 120)[0]["to_step"] == 120
+    # the same release goes on in its own entry; a fresh start has one entry
+    same = [{"version": __version__, "from_step": 0, "to_step": 64}]
+    assert release_history({"versions": same}, None, 96) == [
+        {"version": __version__, "from_step": 0, "to_step": 96}]
+    assert release_history({"versions": old}, None, 0) == [
+        {"version": __version__, "from_step": 0, "to_step": 0}]
 
 
 # ------------------------------------------------------------------------ refusals

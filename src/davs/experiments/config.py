@@ -185,7 +185,9 @@ class TrainConfig:
         checkpoint_minutes: wall minutes between checkpoints.
         keep_checkpoints: how many periodic checkpoints to keep (the newest).
         ppo: the PPO hyperparameters.
-        version: ``davs.__version__`` that wrote the config.
+        version: ``davs.__version__`` that wrote the config last (a resume under a newer
+            release writes its own); ``config.json``'s ``versions`` says which release
+            trained which steps (:func:`davs.experiments.train.release_history`).
     """
 
     env_id: str = ENV_IDS[0]

@@ -131,9 +131,10 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: config keys a resumed run may change (as ``train(resume=True)`` allows)
+#: config keys a resumed run may change (as ``train(resume=True)`` allows; ``version`` and
+#: ``versions`` name the releases that trained it, which a resume under a newer one adds to)
 RESUMABLE_CHANGES = frozenset({"total_steps", "n_envs", "checkpoint_minutes",
-                               "keep_checkpoints", "version"})
+                               "keep_checkpoints", "version", "versions"})
 #: BLAS / OpenMP thread counts set to a trial's CPU share
 THREAD_ENV_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 ERROR_LOG = "grid_errors.log"
@@ -250,7 +251,8 @@ def _saved_config(run_dir: Path) -> dict[str, Any] | None:
         return None
     with open(p) as fh:
         d = json.load(fh)
-    d = {k: v for k, v in d.items() if k != "init_from"}
+    # What a run was started from and which releases trained it: not the plan's to set.
+    d = {k: v for k, v in d.items() if k not in ("init_from", "versions")}
     return TrainConfig.from_dict(d).to_dict()
 
 

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from davs import __version__
 from davs.experiments.checkpoint import (
     CheckpointError,
     CheckpointInfo,
@@ -76,10 +77,12 @@ from davs.experiments.runlock import RunLock
 from davs.files import write_json_atomic, writing
 
 __all__ = ["SessionHooks", "TrainResult", "build_model", "check_init_from", "make_vec_env",
-           "prepare_run_dir", "read_config", "run_session", "train", "write_run_config"]
+           "prepare_run_dir", "read_config", "release_history", "run_session", "train",
+           "write_run_config"]
 
-#: keys of ``config.json`` besides the :class:`TrainConfig`'s (what a run was started from)
-EXTRA_CONFIG_KEYS = ("init_from", "finetune")
+#: keys of ``config.json`` besides the :class:`TrainConfig`'s: what a run was started from,
+#: and the releases that trained it (:func:`release_history`)
+EXTRA_CONFIG_KEYS = ("init_from", "finetune", "versions")
 
 log = logging.getLogger(__name__)
 
@@ -350,7 +353,7 @@ def _train_held(cfg: TrainConfig, run_dir: Path, *, resume: bool,
         check_init_from(cfg, init_from)  # before config.json names it and the workers start
     torch.set_num_threads(1)
     set_random_seed(cfg.seed)
-    write_run_config(run_dir, cfg, init_from, latest)
+    cfg = write_run_config(run_dir, cfg, init_from, latest)
     # Installed before the workers start: a signal during set-up stops the run cleanly at
     # its first rollout boundary (exit 130) instead of killing it half-built.
     stop = StopFlag().install()
@@ -414,6 +417,7 @@ def run_session(cfg: TrainConfig, run_dir: Path, venv, *, latest: CheckpointInfo
         session = _learn(cfg, model, run_dir, wall_offset, episode_offset, progress,
                          resumed=latest is not None, stop=stop, hooks=hooks)
         final = _save_end_checkpoint(model, vn, run_dir, cfg, session)
+        _record_trained_to(run_dir, session.end_timesteps)
         env_timing = [] if session.interrupted else _env_timing(venv)
     finally:
         stop.uninstall()
@@ -521,29 +525,81 @@ def check_init_from(cfg: TrainConfig, init_from: str | Path) -> CheckpointInfo:
     return src
 
 
+def release_history(saved: dict[str, Any] | None, latest: CheckpointInfo | None,
+                    start: int) -> list[dict[str, Any]]:
+    """The ``versions`` of ``config.json`` for a session that starts at step ``start``: which
+    release trained which steps, ``[{"version", "from_step", "to_step"}, ...]``.
+
+    The saved history is cut at ``start`` (a resume from an older checkpoint drops the
+    steps after it) and its last entry reaches ``start`` (a session killed before it could
+    record its end trained up to there); then the running release's entry continues, or
+    starts at ``start``. A run from before the history was kept gets one entry for its past,
+    under the ``version`` its ``config.json`` (or checkpoint) names. The session's end step
+    is recorded when it ends (:func:`run_session`).
+    """
+    old = (saved or {}).get("versions")
+    if not _valid_history(old):
+        if old is not None:
+            log.warning("config.json: ignoring a malformed 'versions' list %r", old)
+        old = []
+        if start > 0:
+            past = (saved or {}).get("version") or (latest.config.version if latest else None)
+            old = [{"version": str(past or "unknown"), "from_step": 0, "to_step": start}]
+    kept = [{**e, "to_step": min(e["to_step"], start)} for e in old if e["from_step"] < start]
+    if kept:
+        kept[-1]["to_step"] = start
+    if not kept or kept[-1]["version"] != __version__:
+        kept.append({"version": __version__, "from_step": start, "to_step": start})
+    return kept
+
+
+def _valid_history(v: Any) -> bool:
+    def step(x: Any) -> bool:
+        return isinstance(x, int) and not isinstance(x, bool) and x >= 0
+
+    return isinstance(v, list) and all(
+        isinstance(e, dict) and isinstance(e.get("version"), str) and step(e.get("from_step"))
+        and step(e.get("to_step")) for e in v)
+
+
+def _record_trained_to(run_dir: Path, steps: int) -> None:
+    """End the running release's ``versions`` entry at the session's end step."""
+    d = _saved_raw(run_dir)
+    if d is None or not _valid_history(d.get("versions")) or not d["versions"]:
+        return
+    d["versions"][-1]["to_step"] = int(steps)
+    write_json_atomic(run_dir / "config.json", d)
+
+
 def saved_init_from(run_dir: Path) -> str | None:
     """The ``init_from`` that ``run_dir/config.json`` records, if any."""
-    try:
-        with open(run_dir / "config.json") as fh:
-            v = json.load(fh).get("init_from")
-    except (OSError, ValueError, AttributeError):
-        return None
+    v = (_saved_raw(run_dir) or {}).get("init_from")
     return str(v) if v else None
 
 
 def write_run_config(run_dir: Path, cfg: TrainConfig, init_from: str | Path | None,
                      latest: CheckpointInfo | None,
-                     extra: dict[str, Any] | None = None) -> None:
+                     extra: dict[str, Any] | None = None) -> TrainConfig:
     """Write ``config.json`` with ``extra`` keys (of :data:`EXTRA_CONFIG_KEYS`), keeping a
-    resumed run's ``init_from``."""
+    resumed run's ``init_from``, and the releases that trained it (:func:`release_history`).
+
+    Returns:
+        ``cfg`` with ``version`` the running release's (the one that writes the config now;
+        ``versions`` says which trained what), as written.
+    """
     extra = dict(extra or {})
+    saved = _saved_raw(run_dir)
     if init_from is not None:
         extra["init_from"] = str(init_from)
     if latest is not None:
-        saved = saved_init_from(run_dir)
-        if saved is not None:
-            extra["init_from"] = saved
-    write_config(run_dir, cfg, extra or None)
+        prev = saved_init_from(run_dir)
+        if prev is not None:
+            extra["init_from"] = prev
+    extra["versions"] = release_history(saved, latest,
+                                        latest.num_timesteps if latest is not None else 0)
+    cfg = cfg.replace(version=__version__)
+    write_config(run_dir, cfg, extra)
+    return cfg
 
 
 def _load_or_build(cfg: TrainConfig, venv, run_dir: Path, latest: CheckpointInfo | None,

@@ -449,7 +449,7 @@ def _finetune(checkpoint, run_dir: Path, stop: RigStopFlag, *, backend, config, 
         rig.close()
         raise
     base = env.unwrapped
-    write_run_config(run_dir, tc, init_from, latest, {"finetune": ft.to_dict()})
+    tc = write_run_config(run_dir, tc, init_from, latest, {"finetune": ft.to_dict()})
     rig_cb = _RigCallback(stop, base.safety.kick, on_episode, done)
 
     def prepare(model, vn) -> None:

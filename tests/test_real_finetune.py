@@ -355,6 +355,34 @@ def test_cli_sigint_exits_130_with_a_checkpoint_then_resume_finishes(source, tmp
     assert len(read_monitor(out / "monitor.csv")) >= 1
 
 
+def test_resume_with_its_budget_met_is_nothing_to_do_and_opens_no_rig(source, tmp_path,
+                                                                     monkeypatch, capsys):
+    import davs.real.deploy as deploy_mod
+
+    out = tmp_path / "done"
+    argv = ["finetune", "--backend", "sim", "--episodes", "1", "--n-steps", str(N_STEPS),
+            "--out", str(out)]
+    assert main(argv + ["--checkpoint", str(source)]) == 0
+    before = {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
+              if p.is_file() and "tb" not in p.parts}
+    opened = []
+
+    def open_rig(*a, **k):
+        opened.append(1)
+        raise AssertionError("the rig was opened")
+
+    monkeypatch.setattr(deploy_mod, "open_rig", open_rig)
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))  # nobody there to reset the bag
+    capsys.readouterr()
+    assert main(argv + ["--resume"]) == 0
+    captured = capsys.readouterr()
+    assert "nothing to do" in captured.out and captured.err == ""
+    assert not opened
+    after = {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
+             if p.is_file() and "tb" not in p.parts}
+    assert after == before  # no checkpoint, no config.json rewritten
+
+
 def test_a_sim_failure_ends_the_episode_and_training_goes_on(source, tmp_path, monkeypatch):
     from davs.real import sim
     from davs.sim.scene import SimFailure

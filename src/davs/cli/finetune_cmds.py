@@ -1,6 +1,7 @@
 """CLI command ``davs finetune``: PPO fine-tuning of a sim checkpoint on the rig.
 
-Exit codes (as ``davs train`` and ``davs deploy``): 0 the episode budget was reached, 2 bad
+Exit codes (as ``davs train`` and ``davs deploy``): 0 the episode budget was reached (on
+``--resume`` of a run that had reached it: nothing to do, the rig is not opened), 2 bad
 arguments, an unusable config or checkpoint, or no robot at a configured address (one line
 on stderr), 1 halted by a safety stop (both arms stopped, a checkpoint saved), 130
 interrupted by SIGINT/SIGTERM (both arms stopped, a checkpoint saved; ``--resume``; a signal
@@ -114,6 +115,11 @@ def _finetune(args: argparse.Namespace) -> int:
         print(f"halted: {exc}", file=sys.stderr)
         return 1
     t = res.train
+    if res.nothing_to_do:
+        print(f"nothing to do: {args.out} has finished {res.episodes} episode(s) of its budget "
+              f"of {res.config.episodes} (give a larger --episodes to go on); the rig was not "
+              f"opened")
+        return 0
     print(f"fine-tuned {res.config.source} on backend {res.config.backend} "
           f"({res.config.reset} reset): {res.episodes} episodes, {t.num_timesteps} steps "
           f"({t.session_steps} this session, {t.wall_seconds:.1f} s)")

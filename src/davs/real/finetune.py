@@ -46,7 +46,8 @@ An episode cut by an interrupt is not counted (its steps were trained on; ``--re
 starts a fresh episode on the same scene). The step budget of the session
 (``total_steps`` in ``config.json``) is only a cap that the episode budget always reaches
 first: the run's steps at the start plus ``(N - done + 1) * max_steps``, rounded up to a
-whole rollout.
+whole rollout. A resume of a run that has already finished N episodes does nothing: the
+budget is checked before the rig is opened, so nothing moves (``nothing_to_do``).
 
 **Scenes / resets** (``reset``): episode ``k`` of the run (its ``monitor.csv`` index) is
 reset with seed ``scene_seed_start + k`` (default 1 000 000, far from the 0-19 evaluation
@@ -116,12 +117,16 @@ class FinetuneResult:
         stopped: None (the budget was reached), ``"signal"`` (SIGINT/SIGTERM) or
             ``"safety"`` (a safety stop; :attr:`reason` says which).
         reason: the stop's message.
+        nothing_to_do: the run had already finished its episode budget: nothing was
+            trained, the rig was not opened and nothing moved (``train`` says where the run
+            stands).
     """
 
     train: Any
     config: FinetuneConfig
     stopped: str | None = None
     reason: str | None = None
+    nothing_to_do: bool = False
 
     @property
     def episodes(self) -> int:
@@ -423,6 +428,16 @@ def _finetune(checkpoint, run_dir: Path, stop: RigStopFlag, *, backend, config, 
     latest = prepare_run_dir(tc, run_dir, own, init_from)
     start = latest.num_timesteps if latest is not None else 0
     done = _episodes_done(run_dir, start) if latest is not None else 0
+    if latest is not None and done >= ft.episodes:
+        # Checked before the rig opens: a met budget must not move the arms (a reset, the
+        # operator's prompt) only to stop at the first rollout boundary.
+        from davs.experiments.train import TrainResult
+
+        log.info("%s has finished %d episodes of its budget of %d: nothing to do", run_dir,
+                 done, ft.episodes)
+        return FinetuneResult(TrainResult(run_dir, start, 0, 0.0, math.nan, 0.0, 0.0,
+                                          final_checkpoint=latest.path, total_episodes=done),
+                              ft, nothing_to_do=True)
     tc = tc.replace(total_steps=_step_cap(start, ft.episodes - done, tc.env.max_steps,
                                           tc.ppo.n_steps))
     torch.set_num_threads(1)

@@ -813,6 +813,66 @@ def test_the_processes_of_a_dead_grids_ray_are_ended_and_no_others(tmp_path):
             p.wait()
 
 
+_RAYLET = """
+import subprocess, sys, time
+agent = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+print(agent.pid, flush=True)
+time.sleep(120)
+"""
+
+
+class _StartingRay:
+    """A ``ray`` whose ``init`` starts a process that starts another (the raylet and an
+    agent) and then is interrupted (a Ctrl-C while Ray starts) or comes up with no CPU (a
+    failure after the start); its ``shutdown`` ends nothing, as Ray leaves its agents."""
+
+    def __init__(self, interrupt: bool) -> None:
+        self.interrupt, self.procs, self.pids = interrupt, [], []
+
+    def init(self, **kwargs):
+        p = subprocess.Popen([sys.executable, "-c", _RAYLET], stdout=subprocess.PIPE,
+                             text=True)
+        self.procs.append(p)
+        self.pids = [p.pid, int(p.stdout.readline())]
+        if self.interrupt:
+            raise KeyboardInterrupt
+
+    def cluster_resources(self):
+        return {"CPU": 0}
+
+    def shutdown(self):
+        pass
+
+
+@pytest.mark.parametrize("interrupt", [True, False])
+def test_every_exit_of_the_grid_ends_the_ray_processes_it_started(tmp_path, monkeypatch,
+                                                                  interrupt):
+    import time
+
+    import davs.experiments.grid as grid
+
+    fake = _StartingRay(interrupt)
+    monkeypatch.setattr(grid, "_import_ray", lambda local: fake)
+    monkeypatch.setattr(grid, "end_orphans", lambda: [])
+    st = grid_status(two_run_plan(), tmp_path)
+    try:
+        with pytest.raises(KeyboardInterrupt if interrupt else GridError):
+            run_grid(st)
+        assert len(fake.pids) == 2
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not all(grid._zombie(p) for p in fake.pids):
+            time.sleep(0.05)
+        assert all(grid._zombie(p) for p in fake.pids), "Ray's processes outlived the grid"
+    finally:
+        for pid in fake.pids:
+            try:
+                os.kill(pid, 9)
+            except OSError:
+                pass
+        for p in fake.procs:
+            p.wait()
+
+
 def test_grid_and_status_end_a_dead_grids_leftovers(tmp_path, capsys, monkeypatch):
     import davs.experiments.grid as grid
 

@@ -70,6 +70,10 @@ installed on every node. A ``HOST:PORT`` must accept a connection within
 :data:`CONNECT_TIMEOUT_S` (:func:`check_address`), and a loopback one stays on the loopback
 (Ray would otherwise connect to the host's external address instead).
 
+**Every exit ends what the grid started.** Whatever ends the grid (done, a failure, a
+signal while Ray starts or runs), Ray is shut down and the processes the driver started that
+are still there (Ray's two agents after an interrupted start) are ended.
+
 **A killed driver.** A SIGKILL of the grid's driver takes its trials with it, but Ray's two
 agents outlive it. The grid marks its Ray session with its driver (:data:`DRIVER_FILE`),
 so the next ``davs grid`` (or ``--status``) ends them (:func:`end_orphans`).
@@ -762,10 +766,21 @@ def end_orphans(grace_s: float = 3.0) -> list[int]:
     still there after ``grace_s`` (Ray's agents log that their raylet is dead and that they
     exit, then hang). Returns their PIDs."""
     found = {pid: _start_time(pid) for pid in orphans()}
+    _end_processes(found, grace_s)
+    if found:
+        log.info("ended %d process(es) left by a davs grid whose driver died: %s",
+                 len(found), sorted(found))
+    return sorted(found)
+
+
+def _end_processes(found: dict[int, str | None], grace_s: float = 3.0) -> list[int]:
+    """SIGTERM the processes ``found`` (pid to start time) that still run, then SIGKILL
+    those still there after ``grace_s``; returns the pids that were running."""
 
     def alive() -> list[int]:  # the same processes (a reused pid has another start time)
         return [p for p, t in found.items() if t is not None and not is_gone(p, t)]
 
+    running = alive()
     for sig in (signal.SIGTERM, signal.SIGKILL):
         for pid in alive():
             try:
@@ -775,10 +790,7 @@ def end_orphans(grace_s: float = 3.0) -> list[int]:
         deadline = time.monotonic() + grace_s
         while alive() and time.monotonic() < deadline:
             time.sleep(0.1)
-    if found:
-        log.info("ended %d process(es) left by a davs grid whose driver died: %s",
-                 len(found), sorted(found))
-    return sorted(found)
+    return sorted(running)
 
 
 def _mark_session(ray) -> None:
@@ -871,6 +883,7 @@ def run_grid(
     init: dict[str, Any] = {"include_dashboard": False, "log_to_driver": log_to_driver,
                             "logging_level": logging.WARNING,
                             "runtime_env": {"env_vars": thread_env(cpus)}}
+    before = _descendants()
     try:
         if local:
             end_orphans()
@@ -879,7 +892,12 @@ def run_grid(
             _mark_session(ray)
         else:
             ray.init(address=address, **init)
-    except Exception as exc:  # noqa: BLE001 - connection, version and config errors alike
+    except BaseException as exc:
+        # A failed or interrupted start (Ctrl-C while Ray starts) leaves what it started.
+        _shutdown(ray, before)
+        if not isinstance(exc, Exception):
+            raise
+        # connection, version and config errors alike
         raise GridError(f"cannot start Ray ({address or 'local'}): {_one_line(exc)}") from None
     stop = _DriverStop().install()
     try:
@@ -896,8 +914,52 @@ def run_grid(
     finally:
         stop.uninstall()
         result.wall_seconds = time.perf_counter() - t0
-        ray.shutdown()
+        _shutdown(ray, before)
     return result
+
+
+def _shutdown(ray, before: dict[int, str | None]) -> None:
+    """Shut Ray down, then end the processes this driver started since ``before``
+    (:func:`_descendants`) that outlive it: Ray's two agents stay after a start that a
+    signal interrupted, and no later grid would know them as a dead driver's
+    (:func:`end_orphans` needs the session's :data:`DRIVER_FILE`)."""
+    # Listed before the shutdown: the agents are the raylet's children until it ends.
+    started = {p: t for p, t in _descendants().items() if before.get(p) != t}
+    try:
+        ray.shutdown()
+    except Exception as exc:  # noqa: BLE001 - the processes are ended below all the same
+        log.warning("ray.shutdown failed: %s", _one_line(exc))
+    left = _end_processes(started)
+    if left:
+        log.info("ended %d process(es) that Ray left: %s", len(left), left)
+
+
+def _descendants(root: int | None = None) -> dict[int, str | None]:
+    """The processes below ``root`` (default: this one), pid to start time (``/proc``;
+    nothing without it)."""
+    root = os.getpid() if root is None else root
+    kids: dict[int, list[int]] = {}
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return {}
+    for name in entries:
+        if not name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{name}/stat") as fh:
+                ppid = int(fh.read().rpartition(")")[2].split()[1])
+        except (OSError, IndexError, ValueError):  # gone meanwhile
+            continue
+        kids.setdefault(ppid, []).append(int(name))
+    out: dict[int, str | None] = {}
+    todo_ = list(kids.get(root, []))
+    while todo_:
+        pid = todo_.pop()
+        if pid not in out:
+            out[pid] = _start_time(pid)
+            todo_ += kids.get(pid, [])
+    return out
 
 
 def drive(ray, jobs: list[Job], out: Path, cpus: int, k: int, retries: int,

@@ -56,3 +56,21 @@ def test_video_frame_has_the_filmstrips_layout_step_success_and_legend():
     assert green(done[: rows_top[0]]) and not green(header)
     # the step count is text, so another step draws another header
     assert not np.array_equal(video_frame(top, bottom, 8, False)[: rows_top[0]], header)
+
+
+def test_a_second_demo_into_one_folder_warns_that_it_replaces_the_first(tmp_path, caplog):
+    from davs.demo import run_demo
+
+    out = tmp_path / "demo"
+    kw = {"policy": "random", "episodes": 1, "out_dir": str(out), "video": False,
+          "env_kwargs": {"max_steps": 2, "image_size": 36}}
+    with caplog.at_level("WARNING", logger="davs"):
+        run_demo(**kw)
+        assert not caplog.records  # nothing replaced yet
+        run_demo(**{**kw, "seed": 3})
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warnings) == 1, warnings
+    assert f"replaced {out / 'episodes.json'}, which held 1 episode(s) of random on" in \
+        warnings[0]
+    assert json.loads((out / "episodes.json").read_text())["episodes"][0]["seed"] == 3
+    assert sorted(p.name for p in out.iterdir()) == ["episodes.json"]

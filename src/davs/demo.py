@@ -21,6 +21,7 @@ import numpy as np
 import davs  # noqa: F401 - registers the envs
 from davs.env_specs import ENV_IDS
 from davs.experiments.evaluate import Agent, EvalEpisode, run_episode, summarize
+from davs.files import write_json_atomic
 from davs.methods.scripted import make_scripted
 from davs.viz.media import LEGEND, legend_handles, video_frame, write_video
 
@@ -133,17 +134,30 @@ def run_demo(
                                              os.path.join(out_dir, "episode0_camera.mp4"), fps))
             files["filmstrip"] = _write_filmstrip(strip, out_dir)
         path = os.path.join(out_dir, "episodes.json")
-        with open(path, "w") as fh:
-            json.dump(
-                {
-                    "env": env_id,
-                    "policy": policy,
-                    "env_kwargs": env_kwargs or {},
-                    "summary": summarize(results),
-                    "episodes": [asdict(e) for e in results],
-                },
-                fh,
-                indent=1,
-            )
+        old = _described(path)
+        write_json_atomic(path, {
+            "env": env_id,
+            "policy": policy,
+            "env_kwargs": env_kwargs or {},
+            "summary": summarize(results),
+            "episodes": [asdict(e) for e in results],
+        })
+        if old is not None:
+            # A second demo into one folder replaces the first one's results (and media).
+            log.warning("replaced %s, which held %s, by this demo of %d episode(s) of %s on "
+                        "%s", path, old, len(results), policy, env_id)
         files["episodes"] = path
     return DemoResult(results, files)
+
+
+def _described(path: str) -> str | None:
+    """What the ``episodes.json`` at ``path`` holds, for the warning that replaces it (None:
+    no file there)."""
+    if not os.path.exists(path):
+        return None
+    try:
+        with open(path) as fh:
+            d = json.load(fh)
+        return f"{len(d['episodes'])} episode(s) of {d['policy']} on {d['env']}"
+    except (OSError, ValueError, RecursionError, KeyError, TypeError):
+        return "a file that is not a demo's results"

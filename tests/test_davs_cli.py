@@ -48,6 +48,22 @@ def test_plot_davs_bad_input_is_an_error(tmp_path, capsys):
     assert not (tmp_path / "y.png").exists()
 
 
+@pytest.mark.parametrize("content", [b"soi_world 0 0 0\n", b"", b"PK\x03\x04 torn"])
+def test_plot_davs_input_that_is_not_an_npz_archive_is_one_line_naming_it(tmp_path, capsys,
+                                                                           content):
+    npz = tmp_path / "text.npz"
+    npz.write_bytes(content)
+    assert run(["plot-davs", "--input", str(npz), "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"davs plot-davs: error: {npz} is not an .npz archive"], err
+    one = tmp_path / "one.npz"  # a single .npy array under an .npz name
+    with open(one, "wb") as fh:
+        np.save(fh, np.zeros(3))
+    assert run(["plot-davs", "--input", str(one), "--out", str(tmp_path / "x.png")]) == 2
+    assert f"{one} is not an .npz archive" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()
+
+
 def test_bench_davs_prints_medians(capsys):
     assert run(["bench", "davs", "--repeats", "3", "--pymanopt-repeats", "1"]) == 0
     out = capsys.readouterr().out

@@ -53,7 +53,15 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
 
 
 def _load_npz(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    with np.load(path) as data:
+    import zipfile
+
+    try:
+        data = np.load(path)  # allow_pickle=False: a text file is refused as a pickle
+    except (ValueError, EOFError, zipfile.BadZipFile):
+        raise ValueError(f"{path} is not an .npz archive") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):  # a single .npy array
+        raise ValueError(f"{path} is not an .npz archive (it holds one array)")
+    with data:
         missing = [k for k in _NPZ_KEYS if k not in data.files]
         if missing:
             raise ValueError(f"{path}: missing arrays {missing} (need {list(_NPZ_KEYS)})")

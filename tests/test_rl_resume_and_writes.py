@@ -14,6 +14,7 @@ import pytest
 
 from davs import __version__
 from davs.cli import main
+from davs.env_specs import ENV_IDS
 from davs.envs.config import CubeBagConfig
 from davs.experiments.checkpoint import CheckpointError, read_checkpoint
 from davs.experiments.config import PPOConfig, TrainConfig
@@ -90,11 +91,12 @@ def test_resume_without_config_json_takes_the_checkpoints_settings(run_copy, cap
 def test_resume_refuses_run_settings_that_differ_and_takes_budget_workers_interval(
         run_copy, capsys):
     final = (run_copy / "final" / "model.zip").read_bytes()
-    assert _code(["train", "--resume", "--method", "davs", "--env", "CubeBagObst-v4", "--out",
+    clean, obst = ENV_IDS  # the run's env is the newest clean one
+    assert _code(["train", "--resume", "--method", "davs", "--env", obst, "--out",
                   str(run_copy), "--no-progress"]) == 2
     err = _err_lines(capsys)
     assert len(err) == 1 and "--method davs (the run's: ppo)" in err[0], err
-    assert "--env CubeBagObst-v4 (the run's: CubeBagClean-v4)" in err[0]
+    assert f"--env {obst} (the run's: {clean})" in err[0]
     assert (run_copy / "final" / "model.zip").read_bytes() == final  # not rewritten
     # the run's own values given again, and what a resume may change (the grid's extension)
     assert _code(["train", "--resume", *TINY_ARGS, "--steps", "64", "--checkpoint-minutes",
@@ -167,7 +169,7 @@ def test_method_spaces_are_those_of_the_built_envs():
     from davs.methods.wrappers import make_env, method_spaces
 
     for method in ("ppo", "davs", "vs", "static"):
-        env = make_env("CubeBagClean-v4", {"image_size": 36}, method, 1.0, stats=False)
+        env = make_env(ENV_IDS[0], {"image_size": 36}, method, 1.0, stats=False)
         try:
             obs, act = method_spaces(method, 36)
             assert spaces_summary(obs) == spaces_summary(env.observation_space), method

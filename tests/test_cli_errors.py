@@ -206,9 +206,15 @@ def test_ctrl_c_anywhere_is_one_line_and_exit_130(tmp_path, argv, moment):
     import time
 
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
-    p = subprocess.Popen([sys.executable, "-m", "davs", *argv], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True,
-                         env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    # A handler of ours is reset to the default in the child, as in a terminal; an ignored
+    # SIGINT (the tests run as a background job of a script) would be inherited.
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        p = subprocess.Popen([sys.executable, "-m", "davs", *argv], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True,
+                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    finally:
+        signal.signal(signal.SIGINT, old)
     try:
         deadline = time.time() + 60
         if moment == "episode":

@@ -31,7 +31,7 @@ from davs.experiments.grid import (
     todo,
 )
 from davs.experiments.plan import load_plan, parse_plan
-from davs.experiments.runlock import LOCK_FILE
+from davs.experiments.runlock import LOCK_FILE, _zombie
 from davs.experiments.runlock import process_start_time as _start_time
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -860,9 +860,9 @@ def test_every_exit_of_the_grid_ends_the_ray_processes_it_started(tmp_path, monk
             run_grid(st)
         assert len(fake.pids) == 2
         deadline = time.monotonic() + 10
-        while time.monotonic() < deadline and not all(grid._zombie(p) for p in fake.pids):
+        while time.monotonic() < deadline and not all(_zombie(p) for p in fake.pids):
             time.sleep(0.05)
-        assert all(grid._zombie(p) for p in fake.pids), "Ray's processes outlived the grid"
+        assert all(_zombie(p) for p in fake.pids), "Ray's processes outlived the grid"
     finally:
         for pid in fake.pids:
             try:

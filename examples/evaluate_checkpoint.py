@@ -11,6 +11,9 @@ same scene (the run's ``eval.json``, 100 scenes, written by ``davs evaluate``)::
     python examples/evaluate_checkpoint.py --checkpoint results/v3/clean_fixcam_fixee/ppo_seed0
 
 The same as ``davs evaluate --checkpoint RUN --env CubeBagClean-v5 --episodes N --out FILE``.
+Each scene ends at the same step with the same success as in the committed file; the reward
+can differ in its shaping by up to a tenth (the policy's float arithmetic in another
+process), against some 18 100 for a success.
 Needs the learning stack (torch, stable-baselines3), as the whole package does.
 """
 

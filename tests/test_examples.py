@@ -20,6 +20,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
 RUN = ROOT / "results" / "v3" / "clean_fixcam_fixee" / "davs_seed1"
+#: The committed eval.json was written by the grid's evaluation process; re-run here (on v3
+#: or v5, with today's code or that of the commit that wrote it) the same episodes end at
+#: the same step, but the shaping differs by up to 0.08 of the some 18 100 (scene 1): the
+#: policy's float arithmetic, not the task.
+REWARD_TOL = 0.5
 
 
 def run_script(name: str, *args: str, timeout: float = 300) -> str:
@@ -83,7 +88,7 @@ def test_evaluate_checkpoint_on_one_scene(tmp_path, monkeypatch, capsys) -> None
     committed = json.loads((RUN / "eval.json").read_text())["episodes"][0]
     got = result["episodes"][0]
     assert (got["success"], got["length"]) == (committed["success"], committed["length"])
-    assert got["reward"] == pytest.approx(committed["reward"], rel=1e-6)
+    assert got["reward"] == pytest.approx(committed["reward"], abs=REWARD_TOL)
 
 
 @pytest.mark.slow
@@ -98,4 +103,4 @@ def test_evaluate_checkpoint_reproduces_the_committed_evaluation(tmp_path) -> No
     for got, want in zip(json.loads(out.read_text())["episodes"], committed, strict=True):
         assert (got["seed"], got["success"], got["length"]) == \
             (want["seed"], want["success"], want["length"])
-        assert got["reward"] == pytest.approx(want["reward"], rel=1e-6)
+        assert got["reward"] == pytest.approx(want["reward"], abs=REWARD_TOL)

@@ -187,6 +187,7 @@ def test_mesh_that_raised_runtime_error_now_raises_value_error(tmp_path):
     assert str(path) in str(err.value)
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_scene_build_failure_on_external_mesh_is_value_error(tmp_path, monkeypatch):
     from davs.sim.scene import BagScene, SimFailure
 

@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from davs.cli import main
 
 
@@ -21,6 +23,7 @@ def test_demo_writes_media_and_ends_with_json(tmp_path, capsys):
     assert rows[0]["seed"] == 0 and rows[0]["success"]
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_demo_random_no_video(tmp_path, capsys):
     out = tmp_path / "r"
     assert main(["demo", "--policy", "random", "--episodes", "1", "--no-video",

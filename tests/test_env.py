@@ -28,14 +28,20 @@ def _close_envs():
         _OPEN.pop().close()
 
 
-@pytest.mark.parametrize("env_id", ["CubeBagClean-v5", "CubeBagObst-v5"])
-@pytest.mark.parametrize("camera_birth,ee_birth", [("fixed", "fixed"), ("random", "random")])
+# One fast case (the obstacle and random births); the others are slow (the default run's
+# time budget: see README.md, Set-up).
+@pytest.mark.parametrize("camera_birth,ee_birth,env_id", [
+    pytest.param(*c.split("-", 2), id=c, marks=() if c == "random-random-CubeBagObst-v5"
+                 else pytest.mark.slow)
+    for c in ("fixed-fixed-CubeBagClean-v5", "random-random-CubeBagClean-v5",
+              "fixed-fixed-CubeBagObst-v5", "random-random-CubeBagObst-v5")])
 def test_check_env(env_id, camera_birth, ee_birth):
     env = gym.make(env_id, camera_birth=camera_birth, ee_birth=ee_birth)
     check_env(env.unwrapped, skip_render_check=True)
     env.close()
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_check_env_mixed_birth_modes():
     for cam, ee in (("fixed", "random"), ("random", "fixed")):
         env = make(camera_birth=cam, ee_birth=ee)
@@ -74,7 +80,9 @@ def _assert_same(a, b, path="info"):
     "env_id,kw",
     [
         ("CubeBagClean-v5", {"ee_birth": "random"}),
-        ("CubeBagClean-v5", {"camera_birth": "random", "dynamics": "new", "shape": "unseen"}),
+        pytest.param("CubeBagClean-v5",
+                     {"camera_birth": "random", "dynamics": "new", "shape": "unseen"},
+                     id="CubeBagClean-v5-kw1", marks=pytest.mark.slow),
         ("CubeBagObst-v5", {}),
     ],
 )

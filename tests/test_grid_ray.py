@@ -1,7 +1,8 @@
 """``davs grid`` on a real local Ray (loopback only): plans/smoke.toml killed with SIGKILL,
 resumed from its checkpoints to the same step count (taking over the locks its killed
-trials left), then nothing left to do; and (slow) a worker killed mid-run and retried, a
-SIGTERM that stops the grid at a checkpoint, and two grids on one folder."""
+trials left), then nothing left to do; a worker killed mid-run and retried, a SIGTERM that
+stops the grid at a checkpoint, and two grids on one folder. All slow: the first took
+200-235 s on the loaded 2-core machine, most of it in Ray's own processes."""
 
 from __future__ import annotations
 
@@ -123,6 +124,7 @@ def _check_finished(runs: list[Path], resumed_from: dict[Path, int]) -> None:
         assert sessions[-1]["session_steps"] == 512 - resumed_from.get(d, 0)
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_smoke_grid_killed_then_resumed_then_nothing_left(tmp_path):
     out = tmp_path / "grid"
     plan = load_plan(SMOKE)

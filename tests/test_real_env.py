@@ -194,6 +194,7 @@ def test_polyline_distance_golden():
     np.testing.assert_allclose(d, [0.5, 0.0, 0.3, 1.0])  # the closing edge counts too
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_the_next_reset_brings_the_camera_back_to_its_fixed_birth_from_the_pole():
     """A reset's camera path scaled down near the pole (the rotation limit) used to end
     short: the second episode started some 15 degrees from the fixed birth."""

@@ -219,6 +219,7 @@ def test_sigterm_mid_rollout_stops_the_arms_and_resume_ends_at_the_same_total(so
     assert [r["timesteps"] for r in rows] == [24, 48, 72]
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_episodes_finished_in_a_dropped_rollout_do_not_count(source, tmp_path):
     ctrls = _controllers()
     armed = {"on": False}
@@ -327,6 +328,7 @@ def test_cli_bad_input_exits_2_with_one_line_and_creates_nothing(source, tmp_pat
     assert "not a fine-tuning run" in _one_error_line(capsys)
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_cli_sigint_exits_130_with_a_checkpoint_then_resume_finishes(source, tmp_path,
                                                                      monkeypatch, capsys):
     from davs.real import sim
@@ -383,6 +385,7 @@ def test_resume_with_its_budget_met_is_nothing_to_do_and_opens_no_rig(source, tm
     assert after == before  # no checkpoint, no config.json rewritten
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_a_sim_failure_ends_the_episode_and_training_goes_on(source, tmp_path, monkeypatch):
     from davs.real import sim
     from davs.sim.scene import SimFailure
@@ -435,6 +438,7 @@ def _max_weight_change(a, b) -> float:
     return max(float((pa[k] - pb[k]).abs().max()) for k in pa)
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_resume_without_a_checkpoint_of_its_own_starts_again_from_the_source(source,
                                                                             tmp_path):
     out = tmp_path / "ft"
@@ -455,6 +459,7 @@ def test_resume_without_a_checkpoint_of_its_own_starts_again_from_the_source(sou
     assert [r["episode"] for r in rows] == list(range(len(rows)))
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_resume_of_a_run_whose_source_does_not_load_exits_2_and_changes_nothing(
         source, tmp_path, capsys):
     src = tmp_path / "src"
@@ -500,6 +505,7 @@ def _moves(monkeypatch):
     return n
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_operator_input_closed_in_the_first_reset_halts_with_one_line(source, tmp_path,
                                                                        monkeypatch, capsys,
                                                                        small_toml):
@@ -586,6 +592,7 @@ def _sigcgt(pid: int) -> int:
         return int(next(x for x in fh if x.startswith("SigCgt:")).split()[1], 16)
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_a_signal_during_the_set_up_or_the_imports_is_one_line_and_exit_130(source,
                                                                              tmp_path,
                                                                              small_toml):

@@ -191,6 +191,7 @@ def test_detection_refuses_mirrored_and_empty_images():
 
 
 # ---------------------------------------------------------------------- sim backend
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 @pytest.mark.parametrize("noise_px", [0.0, 0.5])
 def test_sim_backend_recovers_its_true_mount(noise_px):
     """The issue's requirement: 2 mm and 0.5 deg from noise-free and noisy images."""

@@ -67,7 +67,8 @@ def test_davs_run_layout(davs_run):
     assert timing["davs"] > 0 and timing["physics"] > 0
 
 
-@pytest.mark.parametrize("method", ["ppo", "vs", "static"])
+@pytest.mark.parametrize("method", ["ppo", pytest.param("vs", marks=pytest.mark.slow),
+                                    pytest.param("static", marks=pytest.mark.slow)])
 def test_smoke_methods_train_and_evaluate(tmp_path, method):
     out = tmp_path / method
     res = train(tiny_cfg(method), out)
@@ -96,6 +97,7 @@ def test_evaluate_davs_checkpoint_and_overrides(davs_run, tmp_path):
     assert ev2["episodes"][0] == ev["episodes"][0]
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_resume_continues_step_count(tmp_path):
     out = tmp_path / "run"
     train(tiny_cfg("davs", steps=64), out)
@@ -129,6 +131,7 @@ class _SigtermAtStep(gym.Wrapper):
         return self.env.step(action)
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_stop_mid_rollout_then_resume_ends_where_an_uninterrupted_run_does(tmp_path,
                                                                           monkeypatch):
     """Issue 9: a 3000 budget resumed after a SIGTERM ended at 3490 (uninterrupted 3072).
@@ -176,6 +179,7 @@ def test_init_from_other_env_config(davs_run, tmp_path):
         train(tiny_cfg("ppo", steps=64), tmp_path / "bad", init_from=src)
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_resume_of_an_init_from_run_without_checkpoint_restarts_from_its_source(
         davs_run, tmp_path, caplog):
     """A run started with init_from and stopped before its first checkpoint restarts from its
@@ -359,6 +363,7 @@ def test_subproc_training_sigterm_then_resume(tmp_path):
     assert read_checkpoint(out / "final").num_timesteps == ck.num_timesteps + 256
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_extending_a_finished_run_resumes_the_full_state(tmp_path, caplog):
     import zipfile
 
@@ -388,6 +393,7 @@ def test_extending_a_finished_run_resumes_the_full_state(tmp_path, caplog):
     assert "slim" in text  # it fell back to the slim final/, and says so
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_cli_resume_keeps_the_saved_workers_and_interval(tmp_path, capsys):
     out = tmp_path / "cli"
     base = ["train", "--method", "ppo", "--image-size", "36", "--n-steps", "32",
@@ -474,6 +480,7 @@ def _worker_setup(index: int):
     return sorted(os.sched_getaffinity(0)), blas, torch.get_num_threads()
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 @pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="Linux affinity API")
 def test_workers_are_pinned_round_robin_with_one_blas_and_one_torch_thread():
     import multiprocessing as mp

@@ -94,6 +94,7 @@ def _port_free(host: str, port: int) -> bool:
         return s.connect_ex((host, port)) != 0
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_ur_backend_without_a_robot_exits_2_naming_the_address(tmp_path):
     if not _port_free("127.0.0.1", 30004):
         pytest.skip("something listens on 127.0.0.1:30004")

@@ -524,6 +524,7 @@ def test_operator_input_closed_in_the_first_reset_halts_with_one_line(source, tm
     assert _max_weight_change(source / "final", out / "final") < 0.05
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_a_signal_while_the_model_is_built_stops_before_the_first_move(source, tmp_path,
                                                                         monkeypatch, capsys,
                                                                         small_toml):

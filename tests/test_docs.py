@@ -1,6 +1,8 @@
-"""The manual stays true to the code (issue 21): every fenced ``davs …`` command in README.md
-and docs/*.md parses with the real CLI parser, and every relative link in them and in
-CHANGELOG.md resolves.
+"""The manual stays true to the code: every fenced ``davs …`` command in README.md and
+docs/*.md parses with the real CLI parser, names no deprecated env id outside a section
+marked as history, and every relative link in them and in CHANGELOG.md resolves, anchor
+included. The README keeps its shape (length, line width, section order), and neither it nor
+docs/ cites an issue by number.
 
 Fast: nothing runs. The parser is built as ``davs.cli.main`` builds it and only
 ``parse_args`` is called, never the handler; building it imports neither torch nor pybullet.
@@ -21,6 +23,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import json
 import re
 import shlex
 from dataclasses import dataclass
@@ -338,3 +341,346 @@ def test_link_extraction() -> None:
     ])
     assert relative_links(md) == [(1, "docs/a.md#x"), (1, "images/b.png"),
                                   (2, "../c.md"), (6, "../results/v1/")]
+
+
+# ---- anchors
+
+_HEADING = re.compile(r"^ {0,3}(#{1,6})\s+(.*?)\s*#*\s*$")
+
+
+def headings(markdown: str) -> list[tuple[int, int, str]]:
+    """(line, level, text) of every ATX heading outside code fences."""
+    out, fence = [], None
+    for no, line in enumerate(markdown.splitlines(), 1):
+        m = _FENCE.match(line)
+        if fence is None and m:
+            fence = m.group(1)
+            continue
+        if fence is not None:
+            if m and m.group(1).startswith(fence) and not m.group(2):
+                fence = None
+            continue
+        h = _HEADING.match(line)
+        if h:
+            out.append((no, len(h.group(1)), h.group(2)))
+    return out
+
+
+def slug(heading: str) -> str:
+    """GitHub's anchor for a heading: link text kept, code marks and punctuation dropped,
+    lower case, spaces to hyphens."""
+    text = re.sub(r"\[([^\]]*)\]\([^)]*\)", r"\1", heading).replace("`", "").strip().lower()
+    return re.sub(r"[^\w\- ]", "", text).replace(" ", "-")
+
+
+def anchors(markdown: str) -> set[str]:
+    """Every heading anchor of a page (a repeated heading gets ``-1``, ``-2``, …)."""
+    seen: dict[str, int] = {}
+    out = set()
+    for _, _, text in headings(markdown):
+        s = slug(text)
+        n = seen.get(s, 0)
+        seen[s] = n + 1
+        out.add(s if n == 0 else f"{s}-{n}")
+    return out
+
+
+def test_slugs_follow_github() -> None:
+    assert slug("Task v5 (current): a CubeBagObst whose reward is a ladder") == \
+        "task-v5-current-a-cubebagobst-whose-reward-is-a-ladder"
+    assert slug("The geometry: `davs bench davs`") == "the-geometry-davs-bench-davs"
+    assert slug("The main job: the demo") == "the-main-job-the-demo"
+    assert slug("Reset (since v2: the cube laid in)") == "reset-since-v2-the-cube-laid-in"
+    assert anchors("# A\n## B\n```\n# not a heading\n```\n## B\n") == {"a", "b", "b-1"}
+
+
+def test_every_anchor_resolves() -> None:
+    """A link to ``page.md#anchor`` (or ``#anchor`` in the same page) names a heading there:
+    a renamed heading fails here, not in a reader's browser."""
+    pages: dict[Path, set[str]] = {}
+    broken, checked = [], 0
+    for path in LINK_FILES:
+        text = path.read_text(encoding="utf-8")
+        for line, target in [*relative_links(text), *_anchor_links(text)]:
+            if "#" not in target:
+                continue
+            file, anchor = target.split("#", 1)
+            page = (path.parent / unquote(file)).resolve() if file else path
+            if page.suffix != ".md" or not page.exists():
+                continue
+            if page not in pages:
+                pages[page] = anchors(page.read_text(encoding="utf-8"))
+            checked += 1
+            if unquote(anchor) not in pages[page]:
+                broken.append(f"{path.relative_to(ROOT)}:{line}: {target}")
+    assert checked > 20
+    assert not broken, f"{len(broken)} anchors name no heading:\n" + "\n".join(broken)
+
+
+def _anchor_links(markdown: str) -> list[tuple[int, str]]:
+    """(line, target) of every same-page ``[x](#anchor)`` link."""
+    text = _without_code(markdown)
+    return [(text.count("\n", 0, m.start()) + 1, m.group(1)) for m in _INLINE_LINK.finditer(text)
+            if m.group(1).startswith("#")]
+
+
+# ---- deprecated env ids only in history
+
+#: a section is history when its heading, or a heading above it, has one of these words
+HISTORY_WORDS = ("history", "deprecated")
+
+
+def section_path(markdown: str, line: int) -> list[str]:
+    """The headings that contain ``line``, outermost first."""
+    stack: list[tuple[int, str]] = []
+    for no, level, text in headings(markdown):
+        if no > line:
+            break
+        while stack and stack[-1][0] >= level:
+            stack.pop()
+        stack.append((level, text))
+    return [text for _, text in stack]
+
+
+def in_history(markdown: str, line: int) -> bool:
+    return any(w in h.lower() for h in section_path(markdown, line) for w in HISTORY_WORDS)
+
+
+def deprecated_ids(command: Command) -> list[str]:
+    """The deprecated env ids a command names, as a flag's value or inside a path."""
+    from davs.env_specs import SPECS
+
+    found = re.findall(r"CubeBag\w+-v\d+", " ".join(command.argv))
+    return sorted({t for t in found if t in SPECS and SPECS[t].deprecated})
+
+
+def test_no_command_outside_history_names_a_deprecated_env_id() -> None:
+    """What a reader is told to run today runs the current task; a command on an older id
+    belongs under a heading that says history (or deprecated)."""
+    stale = []
+    for path in COMMAND_FILES:
+        text = path.read_text(encoding="utf-8")
+        for c in extract_commands(text, str(path.relative_to(ROOT))):
+            ids = deprecated_ids(c)
+            if ids and not in_history(text, c.line):
+                where = " > ".join(section_path(text, c.line)) or "(no heading)"
+                stale.append(f"{c.where()} [{where}]: {c.text}\n    -> names {ids}")
+    assert not stale, (f"{len(stale)} commands outside a history section name a deprecated "
+                       "env id:\n" + "\n".join(stale))
+
+
+def test_the_history_check_catches_what_it_should() -> None:
+    md = "\n".join([
+        "# Page",                                             # 1
+        "```bash",                                            # 2
+        "davs demo --env CubeBagClean-v2",                    # 3: stale
+        "davs demo --env CubeBagClean-v5",                    # 4: current
+        "```",                                                # 5
+        "## Task v2 (deprecated, history)",                   # 6
+        "### The demo on v2",                                 # 7
+        "```bash",                                            # 8
+        "davs probe-task --env ID --out docs/probe/CubeBagObst-v1.json",  # 9: history
+        "```",                                                # 10
+        "## The probe",                                       # 11
+        "```bash",                                            # 12
+        "davs probe-task --env ID --out docs/probe/CubeBagObst-v1.json",  # 13: stale
+        "```",                                                # 14
+    ])
+    cmds = {c.line: c for c in extract_commands(md, "x.md")}
+    assert deprecated_ids(cmds[3]) == ["CubeBagClean-v2"] and not in_history(md, 3)
+    assert deprecated_ids(cmds[4]) == []
+    assert deprecated_ids(cmds[9]) == ["CubeBagObst-v1"] and in_history(md, 9)
+    assert section_path(md, 9) == ["Page", "Task v2 (deprecated, history)", "The demo on v2"]
+    assert deprecated_ids(cmds[13]) == ["CubeBagObst-v1"] and not in_history(md, 13)
+
+
+# ---- no issue numbers
+
+_ISSUE_NUMBER = re.compile(r"\bissues?\s*[(#]?\s*\d+|\bissue-\d+|(?<![\w/&#])#\d+\b", re.I)
+
+
+def test_readme_and_docs_cite_no_issue_by_number() -> None:
+    """A reader of a clone cannot follow "issue 20": name the result, the file or the commit."""
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+    hits = [f"{p.relative_to(ROOT)}:{no}: {line.strip()}"
+            for p in pages
+            for no, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+            if _ISSUE_NUMBER.search(_CODE_SPAN.sub("", line))]
+    assert not hits, f"{len(hits)} lines cite an issue by number:\n" + "\n".join(hits)
+
+
+@pytest.mark.parametrize("line, hit", [
+    ("the first result (issue 20)", True), ("Issue 19's probe", True),
+    ("## The speed issue (11): before", True), ("see #12", True),
+    ("the task-v3 issue asks", False), ("[x](task.md#task-v5-current)", False),
+    ("docs/probe/v3-issue/", False), ("commit 13f6b0d", False),
+])
+def test_the_issue_number_check(line, hit) -> None:
+    assert bool(_ISSUE_NUMBER.search(line)) == hit
+
+
+# ---- the README's demo rows against the committed demo output
+
+README = ROOT / "README.md"
+DEMO_DIR = ROOT / "docs" / "demo"
+DEMO_SECTION = "The main job: the demo"
+
+
+def section_text(markdown: str, title: str) -> str:
+    """The text under heading ``title`` up to the next heading of the same or a higher
+    level (line numbers not kept)."""
+    lines = markdown.splitlines()
+    hs = headings(markdown)
+    start = next((no, level) for no, level, text in hs if text == title)
+    end = next((no for no, level, _ in hs if no > start[0] and level <= start[1]),
+               len(lines) + 1)
+    return "\n".join(lines[start[0]:end - 1])
+
+
+def _number(cell: str) -> float:
+    return float(cell.replace("−", "-").replace("*", "").replace("%", "").strip())
+
+
+def _decimals(cell: str) -> int:
+    cell = cell.strip()
+    return len(cell.split(".", 1)[1]) if "." in cell else 0
+
+
+def demo_rows(markdown: str) -> list[dict]:
+    """The demo table's rows: env, policy, success %, its interval, mean length and reward
+    as written."""
+    rows = []
+    for line in section_text(markdown, DEMO_SECTION).splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) != 5 or not cells[0].startswith("CubeBag"):
+            continue
+        m = re.fullmatch(r"\**(\d+) %\**\s*\[(\d+), (\d+)\]", cells[2])
+        assert m, f"cannot read the success cell {cells[2]!r}"
+        rows.append({"env": cells[0], "policy": cells[1], "success": int(m.group(1)),
+                     "ci": [int(m.group(2)), int(m.group(3))], "length": cells[3],
+                     "reward": cells[4]})
+    return rows
+
+
+def demo_file(env: str, policy: str) -> Path:
+    return DEMO_DIR / f"{env}_{policy}.json"
+
+
+def test_the_readme_demo_rows_match_the_committed_demo_output() -> None:
+    text = README.read_text(encoding="utf-8")
+    rows = demo_rows(text)
+    assert len(rows) >= 3
+    for row in rows:
+        path = demo_file(row["env"], row["policy"])
+        assert path.exists(), f"no committed demo output {path.relative_to(ROOT)} for {row}"
+        demo = json.loads(path.read_text(encoding="utf-8"))
+        s = demo["summary"]
+        assert (demo["env"], demo["policy"]) == (row["env"], row["policy"])
+        # the README's conditions: fixed camera and EE births, nothing else changed
+        assert demo["env_kwargs"] == {"camera_birth": "fixed", "ee_birth": "fixed"}
+        assert s["episodes"] == len(demo["episodes"]) == 20
+        assert [e["seed"] for e in demo["episodes"]] == list(range(20))
+        where = f"README demo row {row['env']} {row['policy']}"
+        assert round(100 * s["success_rate"]) == row["success"], where
+        assert [round(100 * v) for v in s["success_rate_ci95"]] == row["ci"], where
+        for key, cell in (("mean_length", row["length"]), ("mean_reward", row["reward"])):
+            assert f"{s[key]:.{_decimals(cell)}f}" == f"{_number(cell):.{_decimals(cell)}f}", \
+                f"{where}: {key} {s[key]} is not {cell}"
+    # Every committed output is in the table, and every row has its command in the section.
+    assert {p.name for p in DEMO_DIR.glob("*.json")} == \
+        {demo_file(r["env"], r["policy"]).name for r in rows}
+    cmds = extract_commands(section_text(text, DEMO_SECTION))
+    ran = set()
+    for c in cmds:
+        argv = list(c.argv)
+        if argv[:1] == ["demo"]:
+            opt = dict(zip(argv[1::2], argv[2::2], strict=False))
+            assert opt.get("--episodes") == "20" and opt.get("--seed") == "0", c.text
+            ran.add((opt.get("--env", "CubeBagClean-v5"), opt.get("--policy", "oracle")))
+    assert ran == {(r["env"], r["policy"]) for r in rows}
+
+
+def test_the_readme_demo_output_block_matches_the_committed_oracle_run() -> None:
+    text = section_text(README.read_text(encoding="utf-8"), DEMO_SECTION)
+    block = re.search(r"```text\n(.*?)```", text, re.S).group(1)
+    first = extract_commands(text)[0]
+    opt = dict(zip(first.argv[1::2], first.argv[2::2], strict=False))
+    demo = json.loads(demo_file(opt["--env"], opt.get("--policy", "oracle")).read_text())
+    by_seed = {e["seed"]: e for e in demo["episodes"]}
+    seeds = re.findall(r"^seed +(\d+) +success (\d) +length +(\d+) +reward +(\S+)$", block, re.M)
+    assert len(seeds) >= 2
+    for seed, success, length, reward in seeds:
+        e = by_seed[int(seed)]
+        assert (int(success), int(length), reward) == \
+            (int(e["success"]), e["length"], f"{e['reward']:.1f}"), f"seed {seed}"
+    summary = json.loads(re.search(r"^\{.*$", block, re.M).group(0).replace(", ...}", "}"))
+    assert summary and all(demo["summary"][k] == v for k, v in summary.items()), summary
+
+
+def test_demo_rows_are_read_as_written() -> None:
+    md = "\n".join(["## The main job: the demo", "| env | policy | s | l | r |",
+                    "| --- | --- | --- | --- | --- |",
+                    "| CubeBagClean-v5 | random | **0 %** [0, 16] | 200.0 | −0.25 |",
+                    "## Results", "| CubeBagClean-v5 | oracle | 1 % [0, 1] | 1 | 1 |"])
+    assert demo_rows(md) == [{"env": "CubeBagClean-v5", "policy": "random", "success": 0,
+                              "ci": [0, 16], "length": "200.0", "reward": "−0.25"}]
+    assert _number("−0.25") == -0.25 and _decimals("17546.7") == 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id, policy", [("CubeBagClean-v5", "oracle"),
+                                            ("CubeBagClean-v5", "random"),
+                                            ("CubeBagObst-v5", "oracle")])
+def test_the_committed_demo_output_is_what_the_demo_writes_today(env_id, policy,
+                                                                  tmp_path) -> None:
+    """Re-run one demo of the README (no video) and compare it with its committed output."""
+    from davs.demo import run_demo
+
+    run_demo(env_id, policy, episodes=20, seed=0, out_dir=str(tmp_path), video=False)
+    got = json.loads((tmp_path / "episodes.json").read_text())
+    want = json.loads(demo_file(env_id, policy).read_text())
+    assert [(e["seed"], e["success"], e["length"]) for e in got["episodes"]] == \
+        [(e["seed"], e["success"], e["length"]) for e in want["episodes"]]
+    for g, w in zip(got["episodes"], want["episodes"], strict=True):
+        assert g["reward"] == pytest.approx(w["reward"], rel=1e-9, abs=1e-9)
+    assert got["summary"]["success_rate"] == want["summary"]["success_rate"]
+
+
+# ---- the README's shape, the licence and the citation
+
+README_ORDER = ["Set-up", "The main job: the demo", "Results", "The manual",
+                "Citing and licence"]
+
+
+def test_the_readme_is_short_narrow_and_in_order() -> None:
+    text = README.read_text(encoding="utf-8")
+    lines = text.splitlines()
+    assert len(lines) <= 200, f"README.md has {len(lines)} lines (at most 200)"
+    wide = [f"{no}: {len(line)}" for no, line in enumerate(lines, 1) if len(line) > 100]
+    assert not wide, "README.md lines over 100 characters: " + ", ".join(wide)
+    hs = headings(text)
+    assert hs[0][1] == 1 and "![" in text[:text.index("## ")], "the title, then the picture"
+    assert [t for _, level, t in hs if level == 2] == README_ORDER
+    assert re.search(r"default test run .* takes", text, re.S), "say how long the tests take"
+
+
+def test_licence_citation_and_bibtex_agree_with_the_package() -> None:
+    import tomllib
+
+    yaml = pytest.importorskip("yaml")  # PyYAML comes with Ray (the dev extras)
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    assert project["license"]["text"] == "MIT"
+    licence = (ROOT / "LICENSE").read_text(encoding="utf-8")
+    assert licence.startswith("MIT License") and "Copyright (c) 2026 the davs authors" in licence
+    cff = yaml.safe_load((ROOT / "CITATION.cff").read_text(encoding="utf-8"))
+    assert cff["cff-version"] == "1.2.0" and cff["message"] and cff["title"]
+    assert str(cff["version"]) == project["version"], "CITATION.cff's version is stale"
+    assert cff["license"] == "MIT" and cff["authors"] == [{"name": "the davs authors"}]
+    (paper,) = cff["references"]
+    assert paper["title"] == "Interactive Perception for Deformable Object Manipulation"
+    assert paper["year"] == 2024 and "2403.05177" in paper["url"]
+    names = [f"{a['family-names']}, {a['given-names']}" for a in paper["authors"]]
+    bib = re.search(r"```bibtex\n(.*?)```", README.read_text(encoding="utf-8"), re.S).group(1)
+    assert "arXiv:2403.05177" in bib and "year    = {2024}" in bib and paper["title"] in bib
+    author = re.sub(r"\s+", " ", re.search(r"author\s*=\s*\{(.*?)\},", bib, re.S).group(1))
+    assert author.split(" and ") == names

@@ -23,6 +23,7 @@ import argparse
 import json
 from pathlib import Path
 
+from davs.experiments.checkpoint import resolve_checkpoint
 from davs.experiments.evaluate import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,12 +44,17 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"scene {ep.seed:3d}: success {int(ep.success)}  length {ep.length:3d}"
               f"  reward {ep.reward:9.1f}")
 
+    # The births the run was trained (and its eval.json evaluated) with: on another task
+    # version's id, evaluate() starts from that version's defaults (fixed births) otherwise.
+    trained = resolve_checkpoint(args.checkpoint).config.env
+    births = {"camera_birth": trained.camera_birth, "ee_birth": trained.ee_birth}
     result = evaluate(args.checkpoint, env_id=args.env, episodes=args.episodes,
-                      seed_start=0, out=args.out, on_episode=show)
+                      seed_start=0, overrides=births, out=args.out, on_episode=show)
     meta, summary = result["meta"], result["summary"]
     lo, hi = summary["success_rate_ci95"]
     print(f"{meta['method']} (seed {meta['train_seed']}, {meta['num_timesteps']} env steps,"
-          f" trained on {meta['train_env_id']}) on {meta['env_id']}:"
+          f" trained on {meta['train_env_id']}) on {meta['env_id']}, camera birth"
+          f" {meta['camera_birth']}, EE birth {meta['ee_birth']}:"
           f" success {summary['success_rate']:.0%} (95 % interval"
           f" {lo:.0%}-{hi:.0%}), mean length {summary['mean_length']:.1f}")
 

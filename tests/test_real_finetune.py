@@ -357,6 +357,7 @@ def test_cli_sigint_exits_130_with_a_checkpoint_then_resume_finishes(source, tmp
     assert len(read_monitor(out / "monitor.csv")) >= 1
 
 
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_resume_with_its_budget_met_is_nothing_to_do_and_opens_no_rig(source, tmp_path,
                                                                      monkeypatch, capsys):
     import davs.real.deploy as deploy_mod

@@ -67,8 +67,10 @@ def test_davs_run_layout(davs_run):
     assert timing["davs"] > 0 and timing["physics"] > 0
 
 
-@pytest.mark.parametrize("method", ["ppo", pytest.param("vs", marks=pytest.mark.slow),
-                                    pytest.param("static", marks=pytest.mark.slow)])
+# All slow (the default run's time budget: see README.md, Set-up): the davs_run fixture
+# trains and evaluates davs, test_cli_train_and_record static, test_grid's runs ppo.
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["ppo", "vs", "static"])
 def test_smoke_methods_train_and_evaluate(tmp_path, method):
     out = tmp_path / method
     res = train(tiny_cfg(method), out)

@@ -661,7 +661,8 @@ def test_the_readme_is_short_narrow_and_in_order() -> None:
     hs = headings(text)
     assert hs[0][1] == 1 and "![" in text[:text.index("## ")], "the title, then the picture"
     assert [t for _, level, t in hs if level == 2] == README_ORDER
-    assert re.search(r"default test run .* takes", text, re.S), "say how long the tests take"
+    setup = section_text(text, "Set-up")
+    assert re.search(r"default test run.*?\d+ min", setup, re.S), "say how long the tests take"
 
 
 def test_licence_citation_and_bibtex_agree_with_the_package() -> None:

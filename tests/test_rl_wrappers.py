@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import math
 
+import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium import spaces
 
 from davs.env_specs import ENV_IDS
 from davs.experiments.config import PPOConfig, TrainConfig, check_method, check_omega
@@ -136,6 +138,171 @@ def test_fallback_on_degenerate_ring(davs_env0):
     w._build(bad)
     _, _, _, _, info = env.step(np.zeros(5, dtype=np.float32))
     assert info["davs_fallback"] >= 2 and np.isfinite(info["davs_ms"])
+
+
+# ---------------------------------------------------------------- no SOI perceived
+V0 = np.zeros(3)
+R = 3.0
+STEP = math.radians(5.0)
+
+
+def _ring(cx: float, cy: float, z: float, r: float, n: int = 36) -> np.ndarray:
+    """``(n, 3)`` a horizontal ring about ``(cx, cy, z)`` (world frame, units)."""
+    a = np.linspace(0.0, 2 * math.pi, n, endpoint=False)
+    return np.stack([cx + r * np.cos(a), cy + 0.5 * r * np.sin(a), np.full(n, z)], axis=1)
+
+
+#: three SOIs far enough apart that their DAVSs' directions differ by degrees
+PRIOR = _ring(0.6, 0.0, 1.3, 0.4)
+SOI_1 = _ring(-0.5, 0.4, 1.0, 0.5)
+SOI_2 = _ring(0.2, -0.6, 1.2, 0.3)
+NONE = np.zeros((0, 3))
+
+
+class _ScriptedSoiEnv(gym.Env):
+    """A bag env stand-in: the camera on S²(3) about V0 = 0 moves as the sim's does; step
+    ``t``'s ``soi_world`` is ``sois[t]`` (an empty one: no SOI perceived), and every info has
+    ``soi_prior_world = prior`` unless it is None."""
+
+    def __init__(self, sois: list[np.ndarray], prior: np.ndarray | None) -> None:
+        self.sois, self.prior = sois, prior
+        self.observation_space = spaces.Dict(
+            {"camera": spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)})
+        self.action_space = spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
+        self.plim = (math.radians(-89), math.radians(-30))
+        self.ylim = (math.radians(45), math.radians(135))
+
+    def _info(self) -> dict:
+        info = {"soi_world": self.sois[self.t].copy(),
+                "camera_world": sphere.camera_position(V0, R, self.pitch, self.yaw),
+                "focus_world": V0.copy(), "sphere_radius": R,
+                "camera_pitch_yaw": np.array([self.pitch, self.yaw]),
+                "pitch_limits": np.array(self.plim), "yaw_limits": np.array(self.ylim),
+                "camera_max_step": STEP}
+        if self.prior is not None:
+            info["soi_prior_world"] = self.prior.copy()
+        return info
+
+    def reset(self, *, seed=None, options=None):
+        self.t, self.pitch, self.yaw = 0, math.radians(-35.0), math.radians(60.0)
+        return {"camera": np.zeros(2, np.float32)}, self._info()
+
+    def step(self, action):
+        self.t += 1
+        self.pitch, self.yaw = sphere.move_on_sphere(
+            self.pitch, self.yaw, float(action[3]) * STEP, float(action[4]) * STEP, self.plim,
+            self.ylim)
+        return {"camera": np.zeros(2, np.float32)}, 0.0, False, False, self._info()
+
+
+def _features(d, info) -> np.ndarray:
+    """The (9,) DAVS observation of ``d`` at ``info``'s camera (the wrapper's layout)."""
+    from davs.methods.wrappers import _unit_up_side
+
+    p, y = info["camera_pitch_yaw"]
+    return np.array([d.theta1 / math.pi, d.theta2 / math.pi, 1.0, *_unit_up_side(d.forward, p, y),
+                     *_unit_up_side(d.v1, p, y), *_unit_up_side(d.v2, p, y)], dtype=np.float32)
+
+
+def _angle_deg(a, b) -> float:
+    return math.degrees(float(sphere.angle_between(np.asarray(a), np.asarray(b))))
+
+
+def test_without_a_perceived_soi_the_davs_comes_from_the_prior_then_the_held_soi():
+    """Step 0 has no SOI (the lid at birth): the DAVS is the prior's; steps 1-2 perceive
+    SOI_1 then SOI_2; step 3 has none again: the DAVS is SOI_2's (the last perceived),
+    rebuilt at the camera's new pose - not the prior's (held before prior), not SOI_1's
+    (the last one), not step 2's DAVS object (its directions are at the old pose)."""
+    from davs.geometry.davs import build_davs
+
+    w = DavsActionWrapper(_ScriptedSoiEnv([NONE, SOI_1, SOI_2, NONE], PRIOR), omega=1.0)
+    act = np.array([0, 0, 0, 0.4, 1.0], dtype=np.float32)  # a full 5-degree step
+    obs, info = w.reset()
+    assert info["davs_soi_source"] == "prior" and w.soi_source == "prior"
+    assert (info["davs_prior"], info["davs_held"], info["davs_fallback"]) == (1, 0, 0)
+    want = build_davs(PRIOR, info["camera_world"], V0, R)
+    np.testing.assert_allclose(obs["davs"], _features(want, info), atol=1e-6)
+    # The camera moves at step 0, along the prior DAVS's direction.
+    a_up, a_side = w.camera_action(0.4, 1.0)
+    np.testing.assert_allclose((a_up, a_side), _unit_up_side_of(want.direction(0.4, 1.0), info),
+                               atol=1e-9)
+    assert math.hypot(a_up, a_side) == pytest.approx(1.0)
+    infos, davss = [info], [w.davs]
+    for _ in range(3):
+        obs, _, _, _, info = w.step(act)
+        infos.append(info)
+        davss.append(w.davs)
+    assert [i["davs_soi_source"] for i in infos] == ["prior", "perceived", "perceived", "held"]
+    assert np.linalg.norm(infos[3]["camera_world"] - infos[2]["camera_world"]) > 0.2  # moved
+    held = build_davs(SOI_2, info["camera_world"], V0, R)
+    np.testing.assert_allclose(obs["davs"], _features(held, info), atol=1e-6)
+    np.testing.assert_allclose(w.davs.forward, held.forward, atol=1e-12)
+    # Distinct from what each other choice would give, by degrees:
+    for other in (build_davs(PRIOR, info["camera_world"], V0, R),
+                  build_davs(SOI_1, info["camera_world"], V0, R)):
+        assert _angle_deg(other.forward, held.forward) > 3.0
+    # step 2's Davs object read at the new pose: tangents at the old P0
+    old = davss[2]
+    assert np.abs(_features(old, info) - obs["davs"]).max() > 0.02
+    assert (info["davs_prior"], info["davs_held"], info["davs_fallback"]) == (1, 1, 0)
+    assert info["davs_fallback_reason"] is None
+    # A reset clears the held SOI and the counts: no prior now, so nothing to build from.
+    w2 = DavsActionWrapper(_ScriptedSoiEnv([SOI_1, NONE], None))
+    w2.reset()
+    _, _, _, _, info = w2.step(act)
+    assert info["davs_soi_source"] == "held"
+    w2.env.sois = [NONE, NONE]
+    obs, info = w2.reset()
+    assert info["davs_soi_source"] == "none" and w2.davs is None
+    assert (info["davs_held"], info["davs_prior"], info["davs_fallback"]) == (0, 0, 1)
+    assert "no SOI perceived (0 points)" in info["davs_fallback_reason"]
+    assert w2.camera_action(0.4, 1.0) == (0.0, 0.0)  # today's behaviour: no move
+    assert np.all(obs["davs"][3:] == 0)
+
+
+def _unit_up_side_of(direction, info):
+    from davs.methods.wrappers import _unit_up_side
+
+    return _unit_up_side(direction, *info["camera_pitch_yaw"])
+
+
+def test_a_degenerate_ring_is_not_held_and_one_or_two_points_count_as_none_perceived():
+    from davs.geometry.davs import build_davs
+
+    flat = np.repeat(SOI_2[:1], 36, axis=0)  # enough points, no ring: today's fallback
+    w = DavsActionWrapper(_ScriptedSoiEnv([SOI_1, flat, SOI_2[:2], NONE], PRIOR))
+    _, info = w.reset()
+    act = np.array([0, 0, 0, 0.0, 1.0], dtype=np.float32)
+    _, _, _, _, info = w.step(act)
+    assert info["davs_soi_source"] == "perceived" and w.davs is None  # mean direction
+    assert info["davs_fallback"] == 1
+    for _ in range(2):  # 2 points, then none: SOI_1 held, rebuilt where the camera is
+        _, _, _, _, info = w.step(act)
+        assert info["davs_soi_source"] == "held"
+        want = build_davs(SOI_1, info["camera_world"], V0, R)
+        np.testing.assert_allclose(w.davs.forward, want.forward, atol=1e-12)
+    assert (info["davs_held"], info["davs_prior"], info["davs_fallback"]) == (2, 0, 1)
+
+
+def test_in_sim_the_privileged_soi_is_always_perceived():
+    """The sim's SOI is the 36 rim vertices at every step: the no-SOI rule never fires, so
+    training observations and actions are what they were."""
+    env = make_env("CubeBagClean-v5", SMALL, "davs", omega=1.0)
+    rng = np.random.default_rng(0)
+    try:
+        _, info = env.reset(seed=0)
+        infos = [info]
+        for _ in range(6):
+            _, _, term, trunc, info = env.step(rng.uniform(-1, 1, 5).astype(np.float32))
+            infos.append(info)
+            if term or trunc:
+                break
+        assert all(len(i["soi_world"]) == 36 for i in infos)
+        assert {i["davs_soi_source"] for i in infos} == {"perceived"}
+        assert infos[-1]["davs_held"] == infos[-1]["davs_prior"] == 0
+        assert "soi_prior_world" not in infos[-1]  # the sim env has none
+    finally:
+        env.close()
 
 
 def test_bad_actions_raise(davs_env0):

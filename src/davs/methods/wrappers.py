@@ -41,15 +41,53 @@ right is ``side``). At the centroid, v0's direction is the reference ``up`` (``D
 
 Fallback when the DAVS is undefined
 -----------------------------------
-``build_davs`` raises ``ValueError`` on a degenerate ring (e.g. a collapsed opening, V0 not
-below the ring). Then the wrapper uses the direction from P0 towards the mean direction of the
-SOI projected onto the sphere (``log_P0(mean_i unit(X_i - V0))``, normalised) for every
-``u_direction`` (the step still follows ``u_step``) and reports
-``theta1 = theta2 = 0`` and ``v0 = v1 = v2 =`` that direction in the observation. If even that
-is undefined (camera at the mean, non-finite input) the camera does not move and the
-directions are zero. Each fallback step is counted in ``info["davs_fallback"]`` (count in the
-current episode) and the reason is in ``info["davs_fallback_reason"]``. Nothing raises, nothing
-is NaN.
+Two cases, told apart by the number of finite SOI points in ``info["soi_world"]``.
+
+**No SOI perceived** (fewer than :data:`MIN_SOI_POINTS` = 3 points, the fewest that can form
+a ring). On the rig the SOI is perceived (the overhead camera or the perceiver's own), and at
+birth the closed lid hides the rim: ``soi_world`` is empty, no DAVS can be built and the
+mean-direction fallback below is undefined too, so until now the camera did not move at all
+(a v3 ``davs`` policy with the perceiver's own SOI failed 0/20 that way; the overhead
+deploy's first step was hit too). The policy was trained on the privileged SOI (all 36 rim
+vertices at every step, seen or not), for which this never happens. The wrapper then builds
+the DAVS, at the camera's *current* pose P0, from the first of
+
+1. **held**: the last perceived SOI of this episode from which it built a DAVS. The bag does not
+   vanish when the camera looks away, and within a few 16 ms actions the rim barely moves.
+   The SOI is held, not the :class:`~davs.geometry.davs.Davs` built from it: rebuilt at the
+   current P0, the DAVS's tangent directions (v0, v1, v2, the sector) are valid where the
+   camera now is, while the old object's are tangent vectors at an old P0;
+2. **prior**: before any SOI was perceived in the episode, the env's prior SOI
+   ``info["soi_prior_world"]`` (``(N, 3)``, world frame, units) if the env provides it.
+   :class:`~davs.real.env.RealCubeBagEnv` provides the closed bag's rim at rest, which is
+   what the privileged sim SOI is at birth (:mod:`davs.real.prior`), so at birth the policy
+   gets the DAVS it was trained with;
+3. **none**: otherwise the behaviour below for a degenerate ring, i.e. the direction
+   towards the mean of the (0-2) perceived points; with none the camera does not move and
+   the directions are zero.
+
+Alternatives rejected: "the method's own camera action" does not exist for ``davs``: its
+action is ``(u_direction, u_step)`` in DAVS coordinates, and read in the camera's tangent
+frame it would be an action the policy never trained on. "The last DAVS object" has its
+tangent directions at an old P0 (see 1).
+
+**A degenerate ring** (enough points, but ``build_davs`` raises ``ValueError``: e.g. a
+collapsed opening, V0 not below the ring). Then the wrapper uses the direction from P0
+towards the mean direction of the SOI projected onto the sphere (``log_P0(mean_i unit(X_i -
+V0))``, normalised) for every ``u_direction`` (the step still follows ``u_step``) and
+reports ``theta1 = theta2 = 0`` and ``v0 = v1 = v2 =`` that direction in the observation. If
+even that is undefined (camera at the mean, non-finite input) the camera does not move and
+the directions are zero. Such a ring is neither held nor replaced by the prior.
+
+**Counts** (in ``info`` after every reset and step; reset clears them and the held SOI):
+``davs_soi_source`` is where this observation's DAVS came from, ``"perceived"`` (the
+step's own SOI, also on a degenerate-ring fallback), ``"held"``, ``"prior"`` or ``"none"``;
+``davs_held`` and ``davs_prior`` count the held and prior builds of the episode so far;
+``davs_fallback`` counts the steps without any DAVS (mean direction or no move; a
+``"none"`` step is one), and ``davs_fallback_reason`` says why. Held and prior builds are
+not fallbacks. The reset's observation counts, as for ``davs_fallback``. In sim (the
+privileged SOI, always the 36 rim vertices) the no-SOI rule never fires, so training
+observations and actions are what they were (tested). Nothing raises, nothing is NaN.
 """
 
 from __future__ import annotations
@@ -70,6 +108,8 @@ from davs.methods.rules import check_method, check_omega
 
 __all__ = [
     "DAVS_OBS_DIM",
+    "MIN_SOI_POINTS",
+    "SOI_SOURCES",
     "DavsActionWrapper",
     "EpisodeStatsWrapper",
     "StaticCameraWrapper",
@@ -81,6 +121,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 DAVS_OBS_DIM = 9
+#: fewer finite SOI points than this is "no SOI perceived" (module docstring, "Fallback")
+MIN_SOI_POINTS = 3
+#: the values of ``info["davs_soi_source"]``
+SOI_SOURCES = ("perceived", "held", "prior", "none")
 
 
 def _unit_up_side(vec: np.ndarray, pitch: float, yaw: float) -> tuple[float, float]:
@@ -92,16 +136,37 @@ def _unit_up_side(vec: np.ndarray, pitch: float, yaw: float) -> tuple[float, flo
     return a_up / n, a_side / n
 
 
+def _finite_points(soi: Any) -> np.ndarray | None:
+    """The finite rows of ``soi`` as ``(M, 3)`` float (``M`` may be 0), or None if ``soi`` is
+    not an ``(N, 3)`` array (or empty) at all.
+
+    Args:
+        soi: the SOI, ``(N, 3)`` points (world frame, units), or something malformed.
+    """
+    try:
+        a = np.asarray(soi, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if a.size == 0:
+        return np.zeros((0, 3))
+    if a.ndim != 2 or a.shape[1] != 3:
+        return None
+    return a[np.isfinite(a).all(axis=1)]
+
+
 class DavsActionWrapper(gym.Wrapper):
     """Method ``davs``: the camera action lives in the DAVS sector (see module docstring).
 
     Action space: ``Box(-1, 1, (5,))`` = EE velocity (3) + ``(u_direction, u_step)``.
     Observation space: the env's ``Dict`` plus ``"davs"``: ``Box(-1, 1, (9,), float32)``.
 
-    Extra ``info`` keys on every reset/step: ``davs_fallback`` (fallback steps so far in the
-    episode), ``davs_fallback_reason`` (None or the ``ValueError`` text), ``davs_ms`` (wall
-    time of this step's DAVS build and mapping), ``camera_action_env`` (the ``(a_up,
-    a_side)`` written to the env, after a step).
+    Extra ``info`` keys on every reset/step: ``davs_soi_source`` (``"perceived"``,
+    ``"held"``, ``"prior"`` or ``"none"``: what this observation's DAVS was built from),
+    ``davs_held`` and ``davs_prior`` (held and prior builds so far in the episode),
+    ``davs_fallback`` (fallback steps so far in the episode), ``davs_fallback_reason`` (None
+    or why), ``davs_ms`` (wall time of this step's DAVS build and mapping),
+    ``camera_action_env`` (the ``(a_up, a_side)`` written to the env, after a step). See the
+    module docstring, "Fallback when the DAVS is undefined".
 
     Args:
         env: a bag env (or a wrapper of one) whose ``info`` has the keys of the task sheet.
@@ -125,11 +190,20 @@ class DavsActionWrapper(gym.Wrapper):
         self._fallback_dir: np.ndarray | None = None  # unit world tangent or None (no move)
         self._fallback_reason: str | None = None
         self._fallbacks = 0
+        self._source = "none"
+        #: the last perceived SOI of the episode that gave a DAVS: ``(N, 3)`` world, units
+        self._held_soi: np.ndarray | None = None
+        #: the env's prior SOI of the episode: ``(N, 3)`` world, units
+        self._prior_soi: np.ndarray | None = None
+        self._held = 0
+        self._prior = 0
         self._last_ms = 0.0
         #: cumulative wall time (s) and calls of DAVS builds + action mapping
         self.davs_seconds = 0.0
         self.davs_calls = 0
         self.fallback_total = 0
+        self.held_total = 0
+        self.prior_total = 0
 
     # ------------------------------------------------------------------ DAVS per step
     @property
@@ -137,23 +211,76 @@ class DavsActionWrapper(gym.Wrapper):
         """The DAVS of the last observation (None on a fallback step)."""
         return self._davs
 
+    @property
+    def soi_source(self) -> str:
+        """What the DAVS of the last observation was built from (:data:`SOI_SOURCES`)."""
+        return self._source
+
     def _build(self, info: dict[str, Any]) -> None:
-        """Alg. 1 line 3: build the DAVS (Alg. 2) from the observed SOI and camera."""
+        """Alg. 1 line 3: build the DAVS (Alg. 2) from the observed SOI and camera, or, when
+        no SOI was perceived, from the held or the prior SOI (module docstring)."""
         self._info = info
         self._davs = None
         self._fallback_dir = None
         self._fallback_reason = None
+        if "soi_prior_world" in info:
+            self._prior_soi = self._usable(info["soi_prior_world"])
+        pts = _finite_points(info["soi_world"])
+        if pts is not None and len(pts) < MIN_SOI_POINTS:
+            self._build_unperceived(info, len(pts))
+            return
+        self._source = "perceived"
         try:
-            self._davs = build_davs(
-                info["soi_world"], info["camera_world"], info["focus_world"],
-                info["sphere_radius"],
-            )
+            self._davs = self._build_from(info["soi_world"], info)
         except ValueError as exc:
-            self._fallback_reason = str(exc)
-            self._fallbacks += 1
-            self.fallback_total += 1
-            self._fallback_dir = self._mean_direction(info)
-            log.debug("DAVS fallback: %s", exc)
+            self._fallback(info, str(exc))
+            return
+        self._held_soi = np.array(pts, dtype=float)
+
+    @staticmethod
+    def _usable(soi: Any) -> np.ndarray | None:
+        """``soi``'s finite points ``(M, 3)`` if there are at least :data:`MIN_SOI_POINTS`."""
+        pts = _finite_points(soi)
+        return None if pts is None or len(pts) < MIN_SOI_POINTS else pts.copy()
+
+    @staticmethod
+    def _build_from(soi_world: np.ndarray, info: dict[str, Any]) -> Davs:
+        """The DAVS of ``soi_world`` ``(N, 3)`` (world frame, units) at the camera of
+        ``info``; ``ValueError`` if it is undefined."""
+        return build_davs(soi_world, info["camera_world"], info["focus_world"],
+                          info["sphere_radius"])
+
+    def _build_unperceived(self, info: dict[str, Any], n: int) -> None:
+        """No SOI perceived (``n < MIN_SOI_POINTS`` points): held, else prior, else none."""
+        why = f"no SOI perceived ({n} point{'' if n == 1 else 's'})"
+        source, soi = (("held", self._held_soi) if self._held_soi is not None
+                       else ("prior", self._prior_soi))
+        if soi is not None:
+            try:
+                self._davs = self._build_from(soi, info)
+            except ValueError as exc:
+                why += f"; the {source} SOI gives no DAVS either: {exc}"
+            else:
+                self._source = source
+                if source == "held":
+                    self._held += 1
+                    self.held_total += 1
+                else:
+                    self._prior += 1
+                    self.prior_total += 1
+                return
+        else:
+            why += "; no SOI held and no prior SOI"
+        self._source = "none"
+        self._fallback(info, why)
+
+    def _fallback(self, info: dict[str, Any], reason: str) -> None:
+        """A step without a DAVS: the mean-direction fallback (or no move)."""
+        self._fallback_reason = reason
+        self._fallbacks += 1
+        self.fallback_total += 1
+        self._fallback_dir = self._mean_direction(info)
+        log.debug("DAVS fallback: %s", reason)
 
     @staticmethod
     def _mean_direction(info: dict[str, Any]) -> np.ndarray | None:
@@ -232,12 +359,16 @@ class DavsActionWrapper(gym.Wrapper):
         obs["davs"] = self.davs_features()
         info["davs_fallback"] = self._fallbacks
         info["davs_fallback_reason"] = self._fallback_reason
+        info["davs_soi_source"] = self._source
+        info["davs_held"] = self._held
+        info["davs_prior"] = self._prior
         return obs
 
     # ------------------------------------------------------------------ gym API
     def reset(self, **kwargs: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
-        self._fallbacks = 0
+        self._fallbacks = self._held = self._prior = 0
+        self._held_soi = self._prior_soi = None
         t0 = time.perf_counter()
         self._build(info)
         obs = self._augment(obs, info)
@@ -287,7 +418,9 @@ class EpisodeStatsWrapper(gym.Wrapper):
     * ``"episode"``: ``{"r": return, "l": length, "t": seconds}`` (Stable-Baselines3's
       Monitor format, so SB3 logs ``rollout/ep_rew_mean`` and ``rollout/ep_len_mean``);
     * ``"episode_stats"``: ``return`` (undiscounted), ``discounted_return``
-      (``sum_t gamma^t r_t``), ``length``, ``success``, ``sim_failure``, ``davs_fallback``.
+      (``sum_t gamma^t r_t``), ``length``, ``success``, ``sim_failure``, ``davs_fallback``,
+      ``davs_held``, ``davs_prior`` (:class:`DavsActionWrapper`'s counts; 0 for other
+      methods).
 
     Args:
         env: the (method-wrapped) env.
@@ -337,6 +470,8 @@ class EpisodeStatsWrapper(gym.Wrapper):
                 "success": bool(info.get("success", False)) and bool(terminated),
                 "sim_failure": info.get("sim_failure"),
                 "davs_fallback": int(info.get("davs_fallback", 0)),
+                "davs_held": int(info.get("davs_held", 0)),
+                "davs_prior": int(info.get("davs_prior", 0)),
             }
         return obs, reward, terminated, truncated, info
 

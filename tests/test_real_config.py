@@ -87,3 +87,61 @@ def test_a_config_that_is_not_utf8_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="b.toml: not UTF-8 text") as info:
         load_config(bad)
     assert "\n" not in str(info.value)
+
+
+_PERCEPTION = "visibility_tolerance_units = 0.1"
+_RING = "[[0.1, -0.1, 0.26], [0.15, 0.0, 0.26], [0.1, 0.1, 0.26], [0.05, 0.0, 0.26]]"
+
+
+def test_the_prior_soi_is_optional_inline_or_a_file(tmp_path):
+    assert load_config().perception.prior_soi_world_m is None  # default: the sim tote's
+    cfg = parse_config(_edit(_PERCEPTION, f"{_PERCEPTION}\nprior_soi_world_m = {_RING}"))
+    assert cfg.perception.prior_soi_world_m[1] == (0.15, 0.0, 0.26)
+    json.dumps(cfg.to_dict())
+    # a file of x y z lines (commas allowed, # comments), relative to the config's folder
+    (tmp_path / "rim.txt").write_text("# rim at rest, m\n0.1 -0.1 0.26\n0.15, 0.0, 0.26\n"
+                                      "0.1 0.1 0.26  # third\n\n0.05 0 0.26\n")
+    toml = tmp_path / "rig.toml"
+    toml.write_text(example_text().replace(_PERCEPTION,
+                                           f'{_PERCEPTION}\nprior_soi_file = "rim.txt"'))
+    assert load_config(toml).perception.prior_soi_world_m == \
+        cfg.perception.prior_soi_world_m
+
+
+@pytest.mark.parametrize("line,message", [
+    ("prior_soi_world_m = [[0.1, 0.0, 0.26], [0.1, nan, 0.26], [0.0, 0.1, 0.26]]",
+     "[perception]: prior_soi_world_m: must be a list of at least 3 points [x, y, z] of "
+     "finite numbers (world frame, m); point 1 is [0.1, nan, 0.26]"),
+    ("prior_soi_world_m = [[0.1, 0.0, 0.26], [0.0, 0.1, 0.26]]",
+     "prior_soi_world_m: must be a list of at least 3 points [x, y, z] of finite numbers "
+     "(world frame, m), got 2 point(s)"),
+    ("prior_soi_world_m = [[0.1, 0.0], [0.0, 0.1, 0.2], [0.0, 0.0, 0.2]]", "point 0 is [0.1"),
+    ("prior_soi_world_m = 3", "got 3"),
+    (f'prior_soi_world_m = {_RING}\nprior_soi_file = "rim.txt"',
+     "prior_soi_file: give one of prior_soi_world_m and prior_soi_file, not both"),
+    ('prior_soi_file = "no_such_rim.txt"', "prior_soi_file: cannot read no_such_rim.txt"),
+    # collinear: no ring, so no DAVS
+    ("prior_soi_world_m = [[0.1, -0.1, 0.26], [0.1, 0.0, 0.26], [0.1, 0.1, 0.26]]",
+     "[perception]: the prior SOI gives no DAVS"),
+    # below V0: a ring the camera can never look into
+    ("prior_soi_world_m = [[0.1, 0, -0.2], [0, 0.1, -0.2], [-0.1, 0, -0.2], [0, -0.1, -0.2]]",
+     "[perception]: the prior SOI must lie above the sphere centre (z > 0 m); point 0 is "
+     "[0.1, 0.0, -0.2]"),
+])
+def test_a_bad_prior_soi_is_one_config_error_line(line, message):
+    try:
+        parse_config(_edit(_PERCEPTION, f"{_PERCEPTION}\n{line}"), "rig.toml")
+    except ConfigError as exc:
+        assert message in str(exc) and "\n" not in str(exc), str(exc)
+        assert str(exc).startswith("rig.toml: ")
+    else:
+        pytest.fail(f"accepted {line!r}")
+
+
+def test_a_bad_line_in_the_prior_soi_file_names_the_line(tmp_path):
+    (tmp_path / "rim.txt").write_text("0.1 0 0.26\n0.1 zero 0.26\n")
+    toml = tmp_path / "rig.toml"
+    toml.write_text(example_text().replace(_PERCEPTION,
+                                           f'{_PERCEPTION}\nprior_soi_file = "rim.txt"'))
+    with pytest.raises(ConfigError, match=r"rim.txt line 2: not numbers: '0.1 zero 0.26'"):
+        load_config(toml)

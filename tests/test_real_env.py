@@ -225,3 +225,88 @@ def test_the_rim_is_binned_about_v0_less_the_tasks_focus_offset(env_id, focus):
                                    CFG.centre_world_units - np.asarray(focus))
     finally:
         env.close()
+
+
+# ---------------------------------------------------------------- the prior SOI
+#: the prior (the tote's rim at rest) against the sim's SOI at reset, both from V0: measured
+#: on CubeBagClean-v5, scenes 0-19, at most 0.19 units per vertex with fixed births and 0.21
+#: with random ones (the settling the rest shape has not had), the DAVS centroid at the birth
+#: camera at most 2.1 and 4.3 deg off (davs.real.prior's header); pinned with some margin
+PRIOR_TOL_UNITS = 0.25
+PRIOR_TOL_CENTROID_DEG = 5.0
+
+
+@pytest.mark.parametrize("kw,seeds", [({}, (0, 1)),
+                                      ({"camera_birth": "random", "ee_birth": "random"}, (2,))])
+def test_the_prior_is_the_sim_env_soi_at_reset_within_the_measured_tolerance(kw, seeds):
+    from davs.geometry import sphere
+    from davs.geometry.davs import build_davs
+    from davs.real.prior import rest_rim_from_focus
+
+    sim = gym.make("CubeBagClean-v5", image_size=36, **kw)
+    try:
+        prior = rest_rim_from_focus(sim.unwrapped.config)
+        assert prior.shape == (36, 3) and np.isfinite(prior).all()
+        for seed in seeds:
+            _, info = sim.reset(seed=seed)
+            v0 = info["focus_world"]
+            d = np.linalg.norm(info["soi_world"] - v0 - prior, axis=1)  # vertex by vertex
+            assert d.max() < PRIOR_TOL_UNITS, (seed, d.max())
+            args = (info["camera_world"], v0, info["sphere_radius"])
+            a, b = build_davs(info["soi_world"], *args), build_davs(prior + v0, *args)
+            deg = math.degrees(float(sphere.angle_between(a.centroid - v0, b.centroid - v0)))
+            assert deg < PRIOR_TOL_CENTROID_DEG, (seed, deg)
+    finally:
+        sim.close()
+
+
+def test_the_real_env_hands_the_prior_and_the_davs_camera_moves_at_birth():
+    """With the perceiver's own SOI the lid hides the rim at birth: no SOI perceived, so the
+    DAVS is the prior's (the tote's rim at rest about the config's centre, where the lab's
+    true rim is) and the camera moves at the first step."""
+    from davs.methods.wrappers import make_env
+    from davs.real.env import ENV_ID
+    from davs.real.prior import rest_rim_from_focus
+
+    ec = CubeBagConfig.for_env("CubeBagClean-v5")
+    cfg = CFG.replace(soi_source="perceiver")
+    lab = SimLab(cfg, "CubeBagClean-v5", ec)
+    env = make_env(ENV_ID, {"rig": lab.rig("perceiver"), "config": cfg, "env_config": ec,
+                            "scene_reset": SimSceneReset(lab)}, "davs", stats=False)
+    try:
+        _, info = env.reset(seed=0)
+        prior = info["soi_prior_world"]
+        np.testing.assert_allclose(prior, rest_rim_from_focus(ec) + CFG.centre_world_units)
+        rim = lab.ground_truth()["rim_world"]
+        assert np.linalg.norm(rim - prior, axis=1).max() < PRIOR_TOL_UNITS
+        assert len(info["soi_world"]) == 0
+        assert info["davs_soi_source"] == "prior" and info["davs_fallback"] == 0
+        _, _, _, _, info1 = env.step(np.array([0, 0, 0, 0.0, 1.0], np.float32))
+        assert math.hypot(*info1["camera_action_env"]) == pytest.approx(1.0)
+        moved = np.degrees(np.abs(info1["camera_pitch_yaw"] - info["camera_pitch_yaw"]))
+        assert moved.max() > 1.0
+        np.testing.assert_array_equal(info1["soi_prior_world"], prior)
+    finally:
+        env.close()
+
+
+def test_the_configs_prior_overrides_the_sim_totes():
+    import dataclasses
+
+    pts = ((0.1, -0.1, 0.26), (0.15, 0.0, 0.26), (0.1, 0.1, 0.26), (0.05, 0.0, 0.26))
+    cfg = CFG.replace(perception=dataclasses.replace(CFG.perception, prior_soi_world_m=pts))
+    lab, env = _env("CubeBagClean-v5")
+    try:
+        env2 = RealCubeBagEnv(lab.rig("overhead"), cfg, env.env_config, SimSceneReset(lab))
+        np.testing.assert_allclose(env2.soi_prior_world, np.asarray(pts) / 0.2)
+    finally:
+        env.close()
+
+
+def test_the_real_env_and_its_prior_import_no_pybullet():
+    import subprocess
+    import sys
+
+    code = ("import sys, davs.real.env, davs.real.prior; "
+            "sys.exit('pybullet' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0

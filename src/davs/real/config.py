@@ -104,10 +104,21 @@ class ColourConfig:
 
 @dataclass(frozen=True)
 class PerceptionConfig:
+    """The ``[perception]`` table.
+
+    Attributes:
+        prior_soi_world_m: the closed bag's rim at rest, ``(N, 3)`` points (world frame,
+            metres, ``N >= 3``), that the DAVS wrapper builds its DAVS from before any SOI
+            is perceived (:mod:`davs.real.prior`); from ``prior_soi_world_m`` or the file
+            ``prior_soi_file``. None: the sim tote's rim (the default of
+            :func:`davs.real.prior.prior_soi_world`).
+    """
+
     soi_points: int
     min_rim_pixels: int
     max_rim_points: int
     visibility_tolerance_units: float
+    prior_soi_world_m: tuple[tuple[float, float, float], ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -368,6 +379,9 @@ def parse_config(data: dict[str, Any], source: str = "<dict>") -> RealConfig:
         per.fail(f"must be at least 3 x soi_points = {3 * perception.soi_points} (each SOI "
                  f"point is the median of at least 3 rim points), got "
                  f"{perception.max_rim_points}", "max_rim_points")
+    prior = _prior_soi(per, source)
+    if prior is not None:
+        perception = dataclasses.replace(perception, prior_soi_world_m=prior)
     per.done()
     rt = top.table("rtde")
     rtde = RtdeConfig(
@@ -398,6 +412,64 @@ def parse_config(data: dict[str, Any], source: str = "<dict>") -> RealConfig:
     return cfg
 
 
+_PRIOR_WHAT = "a list of at least 3 points [x, y, z] of finite numbers (world frame, m)"
+
+
+def _prior_points(t: _Table, key: str, v: Any) -> tuple[tuple[float, float, float], ...]:
+    """``v`` as at least 3 points of 3 finite numbers, or a :class:`ConfigError`."""
+    if not isinstance(v, list) or len(v) < 3:
+        n = len(v) if isinstance(v, list) else None
+        t.fail(f"must be {_PRIOR_WHAT}, got " + (f"{n} point(s)" if n is not None
+                                                   else repr(v)), key)
+    out = []
+    for i, p in enumerate(v):
+        ok = (isinstance(p, list | tuple) and len(p) == 3
+              and all(isinstance(x, int | float) and not isinstance(x, bool)
+                      and math.isfinite(x) for x in p))
+        if not ok:
+            t.fail(f"must be {_PRIOR_WHAT}; point {i} is {p!r}", key)
+        out.append((float(p[0]), float(p[1]), float(p[2])))
+    return tuple(out)
+
+
+def _read_points(t: _Table, key: str, path: Path) -> list[list[float]]:
+    """The rows of a text file of points: ``x y z`` or ``x, y, z`` per line, ``#``
+    comments."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        t.fail(f"cannot read {path}: {exc.strerror or exc}", key)
+    except UnicodeDecodeError:
+        t.fail(f"{path} is not UTF-8 text", key)
+    rows = []
+    for n, line in enumerate(text.splitlines(), 1):
+        line = line.split("#", 1)[0].replace(",", " ").strip()
+        if not line:
+            continue
+        try:
+            rows.append([float(x) for x in line.split()])
+        except ValueError:
+            t.fail(f"{path} line {n}: not numbers: {line!r}", key)
+    return rows
+
+
+def _prior_soi(t: _Table, source: str) -> tuple[tuple[float, float, float], ...] | None:
+    """The ``[perception]`` table's optional prior SOI (:class:`PerceptionConfig`)."""
+    has_list, has_file = "prior_soi_world_m" in t.data, "prior_soi_file" in t.data
+    if has_list and has_file:
+        t.fail("give one of prior_soi_world_m and prior_soi_file, not both",
+               "prior_soi_file")
+    if has_list:
+        return _prior_points(t, "prior_soi_world_m", t.raw("prior_soi_world_m"))
+    if has_file:
+        name = t.string("prior_soi_file")
+        path = Path(name)
+        if not path.is_absolute() and source != "<dict>":
+            path = Path(source).parent / path  # relative to the config file
+        return _prior_points(t, "prior_soi_file", _read_points(t, "prior_soi_file", path))
+    return None
+
+
 def _inside(p: np.ndarray, lo: tuple, hi: tuple) -> bool:
     return bool(np.all(p >= np.asarray(lo)) and np.all(p <= np.asarray(hi)))
 
@@ -422,6 +494,29 @@ def _check_geometry(cfg: RealConfig) -> None:
             if _inside(t[:3, 3], cfg.keep_out_low_world_m, cfg.keep_out_high_world_m):
                 raise ConfigError(f"{cfg.source}: [keep_out] contains the camera pose at pitch "
                                   f"{p:g}, yaw {y:g} deg")
+    prior = cfg.perception.prior_soi_world_m
+    if prior is not None:
+        # The prior must give a DAVS (a ring about V0's vertical, V0 below it): tried at the
+        # middle of the camera's limits.
+        from davs.geometry import sphere
+        from davs.geometry.davs import build_davs
+
+        pitch, yaw = (math.radians(sum(lim) / 2)
+                      for lim in (cfg.pitch_limits_deg, cfg.yaw_limits_deg))
+        centre = np.asarray(cfg.centre_world_m)
+        low = int(np.argmin(np.asarray(prior)[:, 2]))
+        if prior[low][2] <= centre[2]:
+            # V0 lies inside the bag, below its rim; a ring below V0 would lead the camera
+            # below the horizon, where it cannot go.
+            raise ConfigError(f"{cfg.source}: [perception]: the prior SOI must lie above the "
+                              f"sphere centre (z > {centre[2]:g} m); point {low} is "
+                              f"{list(prior[low])}")
+        try:
+            build_davs(np.asarray(prior), sphere.camera_position(centre, cfg.radius_m, pitch,
+                                                                 yaw), centre, cfg.radius_m)
+        except ValueError as exc:
+            raise ConfigError(f"{cfg.source}: [perception]: the prior SOI gives no DAVS (at "
+                              f"the middle of the camera's limits): {exc}") from None
 
 
 def load_config(path: str | Path | None = None) -> RealConfig:

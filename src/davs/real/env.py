@@ -22,7 +22,10 @@ to the sim's limits).
 
 **info** has the keys the method wrappers read (``soi_world``, ``camera_world``,
 ``focus_world``, ``sphere_radius``, ``camera_pitch_yaw``, ``pitch_limits``, ``yaw_limits``,
-``camera_max_step``, ``ring_pixels``, ``ring_visible_mask``), all perceived; the perceived
+``camera_max_step``, ``ring_pixels``, ``ring_visible_mask``), all perceived, and
+``soi_prior_world`` (``(N, 3)``, world frame, units: the closed bag's rim at rest, from the
+config or the sim tote's, :mod:`davs.real.prior`), which the DAVS wrapper builds from before
+any SOI is perceived (the lid hides the rim at birth); the perceived
 visibility (``cube_pixels``, ``cube_fraction``, ``ring_fraction``, ``success``), the
 commands sent (``commands``: each arm's UR pose ``[x, y, z, rx, ry, rz]`` in its base
 frame, or None), the safety events (``safety``) and ``reward_terms``.
@@ -55,6 +58,7 @@ from davs.geometry import sphere
 from davs.real.config import RealConfig
 from davs.real.interfaces import Rig
 from davs.real.perception import Perceiver
+from davs.real.prior import prior_soi_world
 from davs.real.safety import Command, SafetyLayer, SafetyStop
 from davs.real.transforms import pitch_yaw_of_camera
 
@@ -152,6 +156,8 @@ class RealCubeBagEnv(gym.Env):
         self.t_world_abase = config.actor.T_world_base.matrix()
         self.t_world_overhead = config.overhead.T_world_camera.matrix()
         self._rest_world_m = np.asarray(config.actor.rest_world_m, dtype=float)
+        #: ``(N, 3)`` the prior SOI (world frame, units; :mod:`davs.real.prior`)
+        self.soi_prior_world = prior_soi_world(config, env_config)
         self._t = 0
         self._done = True
         self._last: dict[str, Any] | None = None
@@ -209,6 +215,7 @@ class RealCubeBagEnv(gym.Env):
             "ring_visible_mask": per.ring_visible_mask.copy(),
             "ring_pixels": np.nan_to_num(per.ring_pixels, nan=-1.0),
             "soi_world": per.soi_world.copy(),
+            "soi_prior_world": self.soi_prior_world.copy(),
             "rim_pixels": per.rim_pixels,
             "camera_world": cam_units,
             "focus_world": centre_units.copy(),

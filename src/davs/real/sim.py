@@ -18,7 +18,10 @@ interfaces only:
 
 Reachability is a reach sphere about each base (no IK model). No rim vertex, cube pose or
 success flag crosses these interfaces; :meth:`SimLab.ground_truth` gives them to the
-deploy's scorer only.
+deploy's scorer only. So the prior SOI (the DAVS's rim before any is perceived) is not the
+lab's settled rim either: :class:`~davs.real.env.RealCubeBagEnv` takes the same default as on
+hardware, the tote's rim at rest rebuilt from the env config (:mod:`davs.real.prior`), or
+the config's ``prior_soi_world_m``.
 """
 
 from __future__ import annotations

@@ -148,6 +148,22 @@ def test_a_run_that_never_perceived_the_rim_prints_its_summary_and_exits_0(tmp_p
             in capsys.readouterr().out)
 
 
+def test_a_davs_deploys_summary_line_counts_its_fallback_held_and_prior_steps(
+        tmp_path, monkeypatch, capsys):
+    import davs.real.deploy as dep
+
+    summary = {"episodes": 2, "success_rate": 0.5, "mean_length": 30.0,
+               "gt_success_rate": 0.5, "soi_error_mean": 0.05, "soi_error_max": 0.1,
+               "davs_fallback_steps": 0, "davs_held_steps": 12, "davs_prior_steps": 3}
+    meta = {"method": "davs", "env_id": "CubeBagClean-v5", "backend": "sim",
+            "dry_run": False, "soi_source": "perceiver", "halted": None}
+    monkeypatch.setattr(dep, "deploy", lambda *a, **k: {"meta": meta, "summary": summary,
+                                                        "episodes": []})
+    assert _run(["deploy", "--checkpoint", CK, "--out", str(tmp_path / "d.json")]) == 0
+    assert ("SOI error mean 0.0500 max 0.1000 units; DAVS steps: fallback 0, held 12, "
+            "prior 3" in capsys.readouterr().out)
+
+
 def test_deploy_onto_a_full_disk_prints_the_summary_then_one_line_exit_4(tmp_path, capsys,
                                                                        full_disk):
     out = tmp_path / "real.json"

@@ -120,6 +120,9 @@ def test_sim_backend_finetune_is_a_train_run(source, tmp_path):
     out = tmp_path / "ft"
     res = finetune(source, out, backend="sim", config=CFG, episodes=1, n_steps=N_STEPS)
     assert res.stopped is None and res.episodes >= 1
+    # The small overhead sees no rim at birth: the first DAVS is the prior's, and counted.
+    assert res.method == "davs" and res.davs_steps["prior"] >= 1
+    assert set(res.davs_steps) == {"fallback", "held", "prior"}
     final = read_checkpoint(out / "final")
     # the first rollout boundary at or after the first episode's end
     rows = read_monitor(out / "monitor.csv")
@@ -151,6 +154,48 @@ def test_sim_backend_finetune_is_a_train_run(source, tmp_path):
     ev = evaluate(out, episodes=1, seed_start=3)
     assert ev["meta"]["checkpoint"] == str(out / "final")
     assert ev["meta"]["env_id"] == src.config.env_id
+
+
+def test_a_deploy_with_the_perceivers_own_soi_moves_the_camera_at_birth(source, tmp_path):
+    """The lid hides the rim at birth, so the perceiver sees no SOI: the camera used not to
+    move at all (v3's davs: 0/20). Now the DAVS is the prior's at step 0, the held SOI's
+    later, and the deploy counts both."""
+    from davs.real.deploy import deploy
+
+    infos = []
+    res = deploy(source, backend="sim", config=CFG.replace(soi_source="perceiver"),
+                 episodes=1, seed_start=0, out=tmp_path / "d.json",
+                 on_step=lambda seed, info: infos.append(info))
+    row, s = res["episodes"][0], res["summary"]
+    assert len(infos[0]["soi_world"]) == 0 and infos[0]["davs_soi_source"] == "prior"
+    assert math.hypot(*infos[1]["camera_action_env"]) > 0
+    moved = np.degrees(np.abs(infos[1]["camera_pitch_yaw"] - infos[0]["camera_pitch_yaw"]))
+    assert moved.max() > 0.1
+    last = infos[-1]
+    assert (row["davs_held"], row["davs_prior"], row["davs_fallback"]) == (
+        last["davs_held"], last["davs_prior"], last["davs_fallback"])
+    assert row["davs_prior"] >= 1
+    sources = [i["davs_soi_source"] for i in infos]
+    assert sources.count("prior") == row["davs_prior"]
+    assert sources.count("held") == row["davs_held"]
+    assert (s["davs_prior_steps"], s["davs_held_steps"], s["davs_fallback_steps"]) == (
+        row["davs_prior"], row["davs_held"], row["davs_fallback"])
+    assert json.loads((tmp_path / "d.json").read_text())["summary"]["davs_prior_steps"] >= 1
+
+
+def test_the_finetune_cli_prints_the_davs_step_counts(monkeypatch, tmp_path, capsys, source):
+    import types
+
+    import davs.real.finetune as ft
+
+    train = types.SimpleNamespace(run_dir=tmp_path, num_timesteps=32, session_steps=32,
+                                  wall_seconds=1.0, final_checkpoint=tmp_path / "final")
+    done = ft.FinetuneResult(train, ft.FinetuneConfig(source=str(source),
+                                                      source_num_timesteps=32),
+                             method="davs", davs_steps={"fallback": 1, "held": 5, "prior": 2})
+    monkeypatch.setattr(ft, "finetune", lambda *a, **k: done)
+    assert main(["finetune", "--checkpoint", str(source), "--out", str(tmp_path / "o")]) == 0
+    assert "DAVS steps this session: fallback 1, held 5, prior 2" in capsys.readouterr().out
 
 
 def test_fake_ur_finetune_goes_through_the_safety_layer(source, tmp_path):

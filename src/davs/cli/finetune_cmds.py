@@ -95,8 +95,10 @@ def _finetune(args: argparse.Namespace) -> int:
 
     def show(k: int, st: dict) -> None:
         print(f"episode {k:5d}  success {int(st['success'])}  length {st['length']:3d}  "
-              f"return {st['return']:9.1f}" + (f"  failure: {st['sim_failure']}"
-                                               if st.get("sim_failure") else ""), flush=True)
+              f"return {st['return']:9.1f}  DAVS fallback {st.get('davs_fallback', 0)} held "
+              f"{st.get('davs_held', 0)} prior {st.get('davs_prior', 0)}"
+              + (f"  failure: {st['sim_failure']}" if st.get("sim_failure") else ""),
+              flush=True)
 
     try:
         res = finetune(args.checkpoint, args.out, backend=args.backend, config=cfg,
@@ -123,6 +125,10 @@ def _finetune(args: argparse.Namespace) -> int:
     print(f"fine-tuned {res.config.source} on backend {res.config.backend} "
           f"({res.config.reset} reset): {res.episodes} episodes, {t.num_timesteps} steps "
           f"({t.session_steps} this session, {t.wall_seconds:.1f} s)")
+    dv = res.davs_steps
+    if res.method == "davs":
+        print(f"DAVS steps this session: fallback {dv['fallback']}, held {dv['held']}, "
+              f"prior {dv['prior']}")
     print(f"checkpoint: {t.final_checkpoint}")
     print(f"TensorBoard: tensorboard --logdir {os.path.join(args.out, 'tb')}")
     if res.stopped is not None:

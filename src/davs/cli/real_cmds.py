@@ -105,6 +105,9 @@ def _deploy(args: argparse.Namespace) -> int:
                 line += ("SOI never perceived" if s["soi_error_mean"] is None else
                          f"SOI error mean {s['soi_error_mean']:.4f} max "
                          f"{s['soi_error_max']:.4f} units")
+            if m["method"] == "davs":
+                line += (f"; DAVS steps: fallback {s.get('davs_fallback_steps', 0)}, held "
+                         f"{s.get('davs_held_steps', 0)}, prior {s.get('davs_prior_steps', 0)}")
             print(line)
 
     write_error = None

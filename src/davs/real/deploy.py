@@ -26,6 +26,14 @@ and ``davs_direction_error_deg`` the angle between their ``v0`` directions at th
 (steps where either build fails are left out). The scorer reads the truth from the lab;
 the policy's path never sees it. ``safety_event_counts`` counts the safety layer's events by
 kind (:func:`event_counts`), per episode and in the summary.
+
+Where the policy's DAVS came from (method ``davs``; see
+:mod:`davs.methods.wrappers`, "Fallback when the DAVS is undefined"): per episode
+``davs_fallback`` (steps without a DAVS), ``davs_held`` (steps with no SOI perceived whose
+DAVS was built from the episode's last perceived SOI) and ``davs_prior`` (built from the
+env's prior SOI, before any was perceived); in the summary their totals
+``davs_fallback_steps``, ``davs_held_steps`` and ``davs_prior_steps``. As
+``davs_fallback``, they count the reset's observation too. 0 for other methods.
 """
 
 from __future__ import annotations
@@ -89,6 +97,8 @@ class _Scorer:
         self.gt_last: dict[str, Any] | None = None
         self.centroid_deg: list[float] = []
         self.direction_deg: list[float] = []
+        self.held = 0
+        self.prior = 0
 
     def _davs(self, soi: np.ndarray, rim: np.ndarray, info: dict[str, Any]) -> None:
         from davs.geometry import sphere
@@ -109,6 +119,8 @@ class _Scorer:
         soi = np.asarray(info["soi_world"], dtype=float).reshape(-1, 3)
         self.points.append(len(soi))
         self.events += list(info.get("safety", []))
+        self.held = int(info.get("davs_held", 0))  # the episode's counts so far
+        self.prior = int(info.get("davs_prior", 0))
         if self.lab is None:
             return
         gt = self.lab.ground_truth()
@@ -138,6 +150,8 @@ class _Scorer:
             "davs_direction_error_deg": (float(np.mean(self.direction_deg))
                                          if self.direction_deg else None),
             "steps_without_soi": int(sum(k == 0 for k in self.points)),
+            "davs_held": self.held,
+            "davs_prior": self.prior,
             "safety_events": len(self.events),
             "safety_event_counts": event_counts(self.events),
         }
@@ -321,6 +335,8 @@ def deploy(
                               if rows and lab is not None else None),
         "davs_centroid_error_deg": _mean_of(rows, "davs_centroid_error_deg"),
         "davs_direction_error_deg": _mean_of(rows, "davs_direction_error_deg"),
+        "davs_held_steps": int(sum(r["davs_held"] for r in rows)),
+        "davs_prior_steps": int(sum(r["davs_prior"] for r in rows)),
         "gt_success_rate": float(np.mean(gts)) if gts else None,
         "gt_success_reached_rate": (float(np.mean([r["gt_first_success_step"] is not None
                                                    for r in rows])) if gts else None),

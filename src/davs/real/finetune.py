@@ -120,6 +120,12 @@ class FinetuneResult:
         nothing_to_do: the run had already finished its episode budget: nothing was
             trained, the rig was not opened and nothing moved (``train`` says where the run
             stands).
+        method: the fine-tuned policy's method (None when nothing was done).
+        davs_steps: over this session's finished episodes, the DAVS wrapper's per-episode
+            counts summed (method ``davs``; 0 otherwise; :mod:`davs.methods.wrappers`,
+            "Fallback when the DAVS is undefined"): ``fallback`` (steps without a DAVS),
+            ``held`` (no SOI perceived, the DAVS built from the episode's last perceived SOI)
+            and ``prior`` (from the env's prior SOI, before any was perceived).
     """
 
     train: Any
@@ -127,6 +133,9 @@ class FinetuneResult:
     stopped: str | None = None
     reason: str | None = None
     nothing_to_do: bool = False
+    method: str | None = None
+    davs_steps: dict[str, int] = dataclasses.field(
+        default_factory=lambda: {"fallback": 0, "held": 0, "prior": 0})
 
     @property
     def episodes(self) -> int:
@@ -223,6 +232,8 @@ class _RigCallback(BaseCallback):
         self.boundary = 0
         self.collecting = True
         self.episode = int(first_episode)
+        #: the DAVS wrapper's counts summed over the session's finished episodes
+        self.davs_steps = {"fallback": 0, "held": 0, "prior": 0}
 
     def _on_rollout_start(self) -> None:
         self.boundary = int(self.model.num_timesteps)
@@ -239,6 +250,8 @@ class _RigCallback(BaseCallback):
         for info in self.locals.get("infos", ()):
             st = info.get("episode_stats")
             if st is not None:
+                for k in self.davs_steps:
+                    self.davs_steps[k] += int(st.get(f"davs_{k}", 0))
                 if self.on_episode is not None:
                     self.on_episode(self.episode, st)
                 self.episode += 1
@@ -263,6 +276,10 @@ def _step_cap(start_steps: int, episodes_left: int, max_steps: int, n_steps: int
 def _rig_dict(cfg: RealConfig) -> dict[str, Any]:
     d = json.loads(json.dumps(cfg.to_dict(), default=list))
     d.pop("source", None)
+    if d["perception"].get("prior_soi_world_m") is None:
+        # Not given (the default prior): left out, as in the runs written before the key
+        # existed, so that their --resume still finds the same rig.
+        d["perception"].pop("prior_soi_world_m", None)
     return d
 
 
@@ -503,7 +520,7 @@ def _finetune(checkpoint, run_dir: Path, stop: RigStopFlag, *, backend, config, 
     with base.safety.guard(signals=False):
         res = run_session(tc, run_dir, venv, latest=latest, init_from=init_from,
                           stop=stop, hooks=hooks)
-    out_res = FinetuneResult(res, ft)
+    out_res = FinetuneResult(res, ft, method=tc.method, davs_steps=dict(rig_cb.davs_steps))
     if isinstance(res.error, Interrupted) or (res.interrupted and res.error is None) or \
             isinstance(res.error, KeyboardInterrupt):
         out_res.stopped = "signal"

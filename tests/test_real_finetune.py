@@ -666,3 +666,14 @@ def test_a_signal_during_the_set_up_or_the_imports_is_one_line_and_exit_130(sour
     assert q.returncode == 130, err
     assert "interrupted:" in err and "Traceback" not in err
     assert find_latest(out) is None if out.exists() else True
+
+
+def test_a_default_prior_is_left_out_of_the_saved_rig_so_older_runs_resume():
+    from davs.real.finetune import _rig_dict
+
+    d = _rig_dict(CFG)
+    assert "prior_soi_world_m" not in d["perception"]  # as written before the key existed
+    pts = ((0.1, -0.1, 0.26), (0.15, 0.0, 0.26), (0.1, 0.1, 0.26))
+    given = CFG.replace(perception=dataclasses.replace(CFG.perception, prior_soi_world_m=pts))
+    assert _rig_dict(given)["perception"]["prior_soi_world_m"] == [list(p) for p in pts]
+    assert _rig_dict(given) != d  # a changed prior is a changed rig on --resume

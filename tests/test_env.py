@@ -49,6 +49,55 @@ def test_check_env_mixed_birth_modes():
         env.close()
 
 
+def _wrappers(env) -> list[str]:
+    names = []
+    while isinstance(env, gym.Wrapper):
+        names.append(type(env).__name__)
+        env = env.env
+    return names
+
+
+@pytest.mark.parametrize("env_id", ["CubeBagClean-v5", "CubeBagObst-v5", "CubeBagClean-v3"])
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # v3
+def test_the_spec_says_the_200_step_horizon_and_no_time_limit_wraps_the_env(env_id):
+    env = gym.make(env_id, image_size=36)
+    _OPEN.append(env.unwrapped)
+    assert env.spec.max_episode_steps == 200 == env.unwrapped.spec.max_episode_steps
+    assert env.spec.id == env_id
+    # the env truncates itself: a TimeLimit would cut a longer max_steps at 200
+    assert "TimeLimit" not in _wrappers(env)
+    # gym.make(id, max_episode_steps=N) is still Gymnasium's TimeLimit, and its spec says N
+    short = gym.make(env_id, image_size=36, max_episode_steps=20)
+    _OPEN.append(short.unwrapped)
+    assert short.spec.max_episode_steps == 20 and "TimeLimit" in _wrappers(short)
+    # a class built directly has no spec, as Gymnasium has it
+    direct = type(env.unwrapped)(image_size=36)
+    _OPEN.append(direct)
+    assert direct.spec is None
+
+
+# One physics substep per action: the horizon is counted in actions, not in physics.
+@pytest.mark.parametrize("max_steps", [50, 200, 300])
+def test_max_steps_is_the_horizon_shorter_or_longer_than_200(max_steps):
+    from davs.methods.wrappers import make_env
+
+    kw = {"image_size": 36, "physics_substeps": 1}
+    if max_steps != 200:
+        kw["max_steps"] = max_steps
+    # through the wrappers of a training run, the outermost spec says the horizon too
+    env = make_env("CubeBagClean-v5", kw, method="davs")
+    _OPEN.append(env.unwrapped)
+    assert env.spec.max_episode_steps == max_steps
+    env.reset(seed=0)
+    zero = np.zeros(env.action_space.shape, dtype=np.float32)
+    flags = [env.step(zero)[2:4] for _ in range(max_steps)]
+    # the bag is never opened: no success, one truncation, at the last step only
+    assert flags[:-1] == [(False, False)] * (max_steps - 1)
+    assert flags[-1] == (False, True)
+    with pytest.raises(RuntimeError, match="the episode has ended"):
+        env.step(zero)
+
+
 def rollout(env, seed, actions):
     obs, info = env.reset(seed=seed)
     out = [obs]

@@ -17,6 +17,8 @@ from davs.env_specs import ALL_ENV_IDS, ENV_IDS, SPECS  # noqa: E402
 
 __version__ = "0.3.0"
 
+# No TimeLimit: the env truncates at its own max_steps, which gym.make(id, max_steps=N) may
+# set above or below 200; its spec says that horizon (CubeBagEnv.spec).
 for _spec in SPECS.values():
     if _spec.env_id not in registry:
         register(id=_spec.env_id, entry_point=_spec.entry_point, max_episode_steps=None)

@@ -18,6 +18,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
 
 from davs import perception
 from davs.env_specs import DEPRECATION_REASONS, env_id_for, env_spec
@@ -87,6 +88,8 @@ class CubeBagEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     #: the registered id this class implements (:mod:`davs.env_specs`)
     ENV_ID = "CubeBagClean-v5"
+    #: what ``gym.make`` set as :attr:`spec` (None: the class was built directly)
+    _made_spec: EnvSpec | None = None
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode not in (None, "rgb_array"):
@@ -118,6 +121,28 @@ class CubeBagEnv(gym.Env):
         #: deterministic)
         self.last_reset_seconds = 0.0
         self.last_step_seconds = 0.0
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The spec ``gym.make`` gave this env, with ``max_episode_steps`` its horizon: its
+        ``max_steps`` (200 by default; ``gym.make(id, max_steps=300)`` says 300).
+
+        The env truncates its episodes itself, so the ids are registered without a
+        ``TimeLimit`` (which would cut a longer ``max_steps`` at the registered horizon and
+        set ``truncated`` on a success at the last step); this is where the tools that read
+        ``env.spec.max_episode_steps`` find the horizon. ``gym.make(env.spec)`` (as
+        ``check_env`` does) adds a ``TimeLimit`` at that same horizon: the same episodes, but
+        for a success at the last step, which then reads ``truncated`` too. None when the
+        class was built directly, as Gymnasium has it.
+        """
+        s = self._made_spec
+        if s is None or s.max_episode_steps == self.config.max_steps:
+            return s
+        return dataclasses.replace(s, max_episode_steps=self.config.max_steps)
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        self._made_spec = value
 
     # ------------------------------------------------------------------ scene draws
     def _draw_scene(self, rng: np.random.Generator) -> tuple[BagMesh, SceneParams, dict]:
@@ -698,9 +723,12 @@ class CubeBagCleanEnv(CubeBagEnv):
     **Success / termination.** Success when the cube covers at least
     ``success_cube_fraction`` (2 %, 82 of 64 x 64 pixels) of the image and at least
     ``success_ring_fraction`` (50 %) of the rim vertices are visible: ``terminated=True``.
-    ``T_max = max_steps`` (200) steps: ``truncated=True``. A simulation failure (edge
-    stretch above ``max_stretch``, cube out of the bag, runaway step time) ends the episode
-    with ``truncated=True``, reward 0 and ``info["sim_failure"]`` naming the cause.
+    ``T_max = max_steps`` (200) steps: ``truncated=True``. The env counts them itself, longer
+    or shorter than 200 (``gym.make(id, max_steps=300)``), with no ``TimeLimit`` wrapper,
+    and ``env.spec.max_episode_steps`` is ``T_max`` (:attr:`CubeBagEnv.spec`). A simulation
+    failure (edge stretch above ``max_stretch``, cube out of the bag, runaway step time)
+    ends the episode with ``truncated=True``, reward 0 and ``info["sim_failure"]`` naming
+    the cause.
 
     **Version history.**
 

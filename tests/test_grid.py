@@ -901,7 +901,8 @@ def _run(argv, capsys):
     (["grid", "--plan", str(SMOKE), "--address", "host:99999"], "is not 'auto', HOST:PORT"),
     (["grid", "--plan", str(SMOKE), "--cpus-per-trial", "0"], "must be >= 1, got 0"),
     (["grid", "--plan", str(SMOKE), "--max-concurrent", "-1"], "must be >= 1, got -1"),
-    (["grid", "--status", "--address", "auto"], "--status takes --plan and --out only"),
+    (["grid", "--status", "--address", "auto"],
+     "--status takes --plan, --out and --only, not --address"),
     (["grid", "--status", "--out", "/nonexistent/grid"], "is not a folder"),
 ])
 def test_cli_errors_are_one_line_exit_2(argv, needle, capsys):
@@ -1017,3 +1018,96 @@ def test_a_run_with_a_torn_final_is_retrained_from_its_checkpoint_and_then_evalu
     assert grid_status(plan, tmp_path).runs[0].state == "finished"
     ev = eval_trial(str(d), run.evaluations[0].to_dict(), 1)
     assert ev["num_timesteps"] == 64
+
+
+# ------------------------------------------------------------------------ --only
+PAPER = ROOT / "plans" / "paper.toml"
+
+
+def test_cli_status_only_lists_one_cell_with_its_evaluations(tmp_path, capsys):
+    rc, text, err = _run(["grid", "--status", "--plan", str(PAPER), "--out", str(tmp_path),
+                          "--only", "clean_fixcam_fixee"], capsys)
+    assert rc == 0 and err == ""
+    lines = text.splitlines()
+    assert lines[0].endswith("(--only clean_fixcam_fixee)")
+    assert "runs: 0 finished, 0 unfinished, 6 not started, 0 conflict(s)" in lines
+    assert "evaluations: 0 finished, 0 stale, 18 to run, 0 conflict(s)" in lines
+    listed = [x.split()[2] for x in lines if x.startswith("  not started")]
+    assert listed == [f"clean_fixcam_fixee/{m}_seed{k}" for m in ("ppo", "davs")
+                      for k in (0, 1, 2)]
+    # repeatable, in the plan's order
+    rc, text, _ = _run(["grid", "--status", "--plan", str(PAPER), "--out", str(tmp_path),
+                        "--only", "obst_randcam_randee/ppo_seed0", "--only",
+                        "clean_fixcam_fixee/davs_seed2"], capsys)
+    assert rc == 0
+    assert [x.split()[2] for x in text.splitlines() if x.startswith("  not started")] == [
+        "clean_fixcam_fixee/davs_seed2", "obst_randcam_randee/ppo_seed0"]
+    assert "evaluations: 0 finished, 0 stale, 4 to run" in text
+
+
+def test_cli_status_only_without_a_plan_selects_the_runs_found(tmp_path, capsys):
+    plan = load_plan(SMOKE)
+    for run in plan.runs:
+        write_run(tmp_path, run, checkpoints=(64,))
+    rc, text, _ = _run(["grid", "--status", "--out", str(tmp_path), "--only",
+                        "smoke/davs"], capsys)
+    assert rc == 0 and "runs: 0 finished, 1 unfinished" in text
+    assert "smoke/davs_seed0" in text and "smoke/ppo_seed0" not in text
+    assert "smoke/ppo_seed0/" not in text  # nor among the files to commit
+    rc, _, err = _run(["grid", "--status", "--out", str(tmp_path), "--only", "smok/"], capsys)
+    assert rc == 2 and err == (f"davs grid: error: --only: 'smok/' matches no run of folder "
+                               f"{tmp_path}; its cells: smoke\n")
+
+
+@pytest.mark.parametrize("status", [True, False])
+def test_cli_only_a_key_that_matches_nothing_exits_2_naming_it(tmp_path, capsys, status):
+    argv = ["grid", "--plan", str(PAPER), "--out", str(tmp_path), "--only",
+            "clean_fixcam_fixee", "--only", "clean_fixcam_fixe/ppo_seed0"]
+    rc, out, err = _run(argv + (["--status"] if status else []), capsys)
+    assert rc == 2 and out == "" and err.count("\n") == 1
+    assert err.startswith("davs grid: error: --only: 'clean_fixcam_fixe/ppo_seed0' matches "
+                          f"no run of plan {PAPER}; its cells: clean_fixcam_fixee, "
+                          "clean_randcam_fixee, ")
+    assert not any(tmp_path.iterdir())
+
+
+def test_cli_grid_only_runs_the_selected_trainings_and_their_evaluations(tmp_path, capsys,
+                                                                          monkeypatch):
+    import davs.experiments.grid as grid
+
+    plan = load_plan(PAPER)
+    # another cell's run is unfinished and one of its evaluations missing: not this grid's
+    other = plan.runs[6]
+    assert other.cell == "clean_randcam_fixee"
+    write_run(tmp_path, other, checkpoints=(2048,))
+    given = []
+
+    def fake_grid(st, **kw):
+        given.append([j.key for j in todo(st)])
+        return GridResult(trained=["train x"])
+
+    monkeypatch.setattr(grid, "run_grid", fake_grid)
+    rc, out, _ = _run(["grid", "--plan", str(PAPER), "--out", str(tmp_path), "--no-progress",
+                       "--only", "obst_randcam_randee/ppo_seed0", "--only",
+                       "clean_fixcam_fixee/davs_seed1"], capsys)
+    assert rc == 0
+    assert out.splitlines()[0] == (
+        f"plan {PAPER} (--only obst_randcam_randee/ppo_seed0, clean_fixcam_fixee/davs_seed1): "
+        f"2 runs, 4 evaluations -> {tmp_path}")
+    assert "resuming 0 unfinished run(s)" in out and "starting 2 run(s)" in out
+    d = "clean_fixcam_fixee/davs_seed1"
+    assert given == [[f"train {d}", f"eval  {d}/eval.json", f"eval  {d}/eval_newdyn.json",
+                      f"eval  {d}/eval_unseen.json", "train obst_randcam_randee/ppo_seed0",
+                      "eval  obst_randcam_randee/ppo_seed0/eval.json"]]
+
+
+def test_cli_grid_only_a_finished_selection_is_nothing_to_do(tmp_path, capsys):
+    plan = load_plan(SMOKE)
+    ppo = plan.runs[0]
+    d = write_run(tmp_path, ppo, final=512)
+    write_eval(d / "eval.json", steps=512, env_id=ppo.config.env_id)
+    rc, out, _ = _run(["grid", "--plan", str(SMOKE), "--out", str(tmp_path), "--only",
+                       "smoke/ppo_seed0"], capsys)  # davs_seed0 is not started: not asked
+    assert rc == 0 and "Ray" not in out
+    assert out.splitlines()[-1] == ("nothing left to do: every run and evaluation of the "
+                                    "selected runs is finished")

@@ -306,3 +306,64 @@ def test_unreadable_and_malformed_files(tmp_path):
     assert "\n" not in str(info.value)
     with pytest.raises(PlanError, match="cannot read it"):
         load_plan(tmp_path)  # a folder
+
+
+# ------------------------------------------------------------------------ --only
+def test_only_selects_runs_and_their_evaluations_by_key_prefix_in_the_plans_order():
+    plan = load_plan(PLANS / "paper.toml")
+    cell = plan.select(["clean_fixcam_fixee"])
+    assert [r.key for r in cell.runs] == [f"clean_fixcam_fixee/{m}_seed{k}"
+                                          for m in ("ppo", "davs") for k in (0, 1, 2)]
+    assert cell.n_evaluations == 18 and cell.only == ("clean_fixcam_fixee",)
+    assert cell.runs == plan.runs[:6]  # the same runs, evaluations and all
+    one = plan.select(["obst_randcam_randee/ppo_seed0"])
+    assert [r.key for r in one.runs] == ["obst_randcam_randee/ppo_seed0"]
+    assert [e.file for e in one.runs[0].evaluations] == ["eval.json"]
+    # repeatable: the plan's order, not the KEYs', and a run selected twice counts once
+    two = plan.select(["obst_randcam_randee/ppo_seed0", "clean_fixcam_fixee/davs_seed2",
+                       "clean_fixcam_fixee/davs"])
+    assert [r.key for r in two.runs] == [
+        "clean_fixcam_fixee/davs_seed0", "clean_fixcam_fixee/davs_seed1",
+        "clean_fixcam_fixee/davs_seed2", "obst_randcam_randee/ppo_seed0"]
+    # a prefix is a prefix of the key's text: davs_w0 is also davs_w0.5
+    names = {r.name for r in plan.select(["clean_randcam_randee/davs_w0"]).runs}
+    assert names == {"davs_w0", "davs_w0.5"}
+    names = {r.name for r in plan.select(["clean_randcam_randee/davs_w0_"]).runs}
+    assert names == {"davs_w0"}
+    assert {r.cell for r in plan.select(["obst"]).runs} == {"obst_randcam_randee",
+                                                           "obst_fixcam_randee"}
+    assert len(plan.select(["obst"]).runs) == 42 - 30
+
+
+def test_a_whole_run_key_selects_that_run_only():
+    d = _set(base_plan(), "defaults.seeds", [1, 10, 11])
+    plan = parse_plan(d, "p.toml")
+    assert [r.key for r in plan.select(["c/ppo_seed1"]).runs] == ["c/ppo_seed1"]
+    assert [r.key for r in plan.select(["c/ppo_seed1", "c/ppo_seed11"]).runs] == [
+        "c/ppo_seed1", "c/ppo_seed11"]
+    assert [r.key for r in plan.select(["c/ppo_seed"]).runs] == [
+        "c/ppo_seed1", "c/ppo_seed10", "c/ppo_seed11"]
+
+
+@pytest.mark.parametrize("key,needle", [
+    ("nope", "'nope' matches no run of plan p.toml; its cells: c, o"),
+    ("c/ppo_seed7", "'c/ppo_seed7' matches no run of plan p.toml; cell c's runs: ppo_seed0, "
+                    "ppo_seed1, davs_w0.5_seed0, davs_w0.5_seed1"),
+    ("C", "'C' matches no run of plan p.toml; its cells: c, o"),  # case counts
+    ("", "an empty KEY; give a cell, a run key <cell>/<run>_seed<k> or a prefix of one"),
+])
+def test_a_key_that_selects_no_run_is_one_line_naming_it(key, needle):
+    d = base_plan()
+    d["cell"].append({"name": "o", "methods": ["vs"]})
+    plan = parse_plan(d, "p.toml")
+    with pytest.raises(PlanError) as info:
+        plan.select(["c", key])  # one good KEY does not excuse a bad one
+    assert str(info.value) == needle
+
+
+def test_select_keys_of_no_runs():
+    from davs.experiments.plan import select_keys
+
+    with pytest.raises(PlanError, match="^'x' matches no run of folder f; it has no runs$"):
+        select_keys([], ["x"], "folder f")
+    assert select_keys(["a/b_seed0", "a/c_seed0"], ["a/c"], "f") == [1]

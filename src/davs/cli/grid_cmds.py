@@ -1,11 +1,15 @@
 """``davs grid``: a plan's training runs and evaluations on Ray, resumable; ``--status``.
 
+``--only KEY`` (repeatable) keeps the runs whose key ``<cell>/<run>_seed<k>`` starts with
+KEY, with their evaluations (:func:`davs.experiments.plan.select_keys`), for the grid and for
+``--status`` alike.
+
 Exit codes: 0 everything done, 1 some trials failed after their retries (the others ran),
-2 bad input (plan, output folder, address, a conflict in the folder, no Ray) with a
-one-line message, or, once the other trials ran, a run folder that another process holds
-(its trials refused, one line naming that process's host and PID), 130 stopped by a signal
-(running trials saved a checkpoint; run the same command to continue). A stop outranks a
-failure, and a failure a refusal.
+2 bad input (plan, a KEY that selects no run, output folder, address, a conflict in the
+folder, no Ray) with a one-line message, or, once the other trials ran, a run folder that
+another process holds (its trials refused, one line naming that process's host and PID),
+130 stopped by a signal (running trials saved a checkpoint; run the same command to
+continue). A stop outranks a failure, and a failure a refusal.
 """
 
 from __future__ import annotations
@@ -43,9 +47,14 @@ def _show(p: Path) -> str:
         return str(p)
 
 
+def _only(keys) -> str:
+    """How a header line names a selection: `` (--only a, b)``, or nothing."""
+    return f" (--only {', '.join(keys)})" if keys else ""
+
+
 def _print_status(st) -> None:
     where = f"plan {st.plan.path}, " if st.plan is not None else ""
-    print(f"{where}output {_show(st.out)}")
+    print(f"{where}output {_show(st.out)}{_only(st.only)}")
     print(f"runs: {st.count('finished')} finished, {st.count('unfinished')} unfinished, "
           f"{st.count('pending')} not started, {st.count('conflict')} conflict(s)")
     print(f"evaluations: {st.count('finished', True)} finished, {st.count('stale', True)} "
@@ -149,6 +158,11 @@ def _grid(args: argparse.Namespace) -> int:
         plan = load_plan(args.plan) if args.plan else None
     except PlanError as exc:
         return fail(args, str(exc))
+    if plan is not None and args.only:
+        try:
+            plan = plan.select(args.only)
+        except PlanError as exc:
+            return fail(args, f"--only: {exc}")
     left = end_orphans()  # a grid killed with SIGKILL leaves two Ray agents behind
     if left:
         print(f"ended {len(left)} process(es) that a killed davs grid left behind "
@@ -158,18 +172,20 @@ def _grid(args: argparse.Namespace) -> int:
                                 ("--cpus-per-trial", args.cpus_per_trial),
                                 ("--max-concurrent", args.max_concurrent)) if v is not None]
         if given:
-            return fail(args, f"--status takes --plan and --out only, not {given[0]}")
+            return fail(args, f"--status takes --plan, --out and --only, not {given[0]}")
         try:
-            st = grid_status(plan, args.out) if plan else scan_status(args.out)
+            st = grid_status(plan, args.out) if plan else scan_status(args.out, args.only or ())
         except GridError as exc:
             return fail(args, str(exc))
+        except PlanError as exc:
+            return fail(args, f"--only: {exc}")
         _print_status(st)
         return 0
     if plan is None:
         return fail(args, "give --plan PLAN.toml (or --status)")
     st = grid_status(plan, args.out)
-    print(f"plan {plan.path}: {len(plan.runs)} runs, {plan.n_evaluations} evaluations -> "
-          f"{_show(st.out)}")
+    print(f"plan {plan.path}{_only(plan.only)}: {len(plan.runs)} runs, {plan.n_evaluations} "
+          f"evaluations -> {_show(st.out)}")
     if st.conflicts:
         c = st.conflicts[0]
         return fail(args, f"{_show(c.path)} {c.detail}; move it away or change the plan"
@@ -187,7 +203,8 @@ def _grid(args: argparse.Namespace) -> int:
         if rs.holder is not None:
             print(f"  in use: {rs.run.key} by {rs.holder}: refused unless it ends first")
     if st.nothing_to_do:
-        print("nothing left to do: every run and evaluation of the plan is finished")
+        print("nothing left to do: every run and evaluation of the "
+              + ("selected runs" if plan.only else "plan") + " is finished")
         return 0
     if args.address is not None:
         print(f"joining the Ray cluster at {args.address}: {_show(st.out)} must be on storage "
@@ -236,6 +253,11 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     g.add_argument("--plan", help="plan file (plans/paper.toml, plans/smoke.toml)")
     g.add_argument("--out", type=out_dir, default="results",
                    help="output folder: <cell>/<run>_seed<k>/ (default results)")
+    g.add_argument("--only", action="append", metavar="KEY",
+                   help="only the runs whose key <cell>/<run>_seed<k> (as --status lists "
+                        "them) starts with KEY, and their evaluations; a whole run key is "
+                        "that run only; repeatable (clean_fixcam_fixee, "
+                        "obst_randcam_randee/ppo_seed0); with --status too")
     g.add_argument("--status", action="store_true",
                    help="list finished and unfinished runs and the files to commit; starts "
                         "nothing (without --plan: the runs found under --out)")

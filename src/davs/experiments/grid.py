@@ -91,14 +91,14 @@ import socket
 import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from davs.experiments.checkpoint import CheckpointError, find_latest, read_checkpoint
 from davs.experiments.config import TrainConfig
-from davs.experiments.plan import EvalSpec, Plan, RunSpec
+from davs.experiments.plan import EvalSpec, Plan, RunSpec, select_keys
 from davs.experiments.runlock import (
     LOCK_FILE,
     RunLock,
@@ -206,12 +206,22 @@ class EvalStatus:
 
 @dataclass
 class GridStatus:
-    """The state of every run and evaluation of a plan (or of a folder) under ``out``."""
+    """The state of every run and evaluation of a plan (or of a folder) under ``out``.
+
+    Attributes:
+        out: the output folder.
+        plan: the plan (None: the runs found under ``out``).
+        runs: each run's state, in the plan's order.
+        evals: each evaluation's state, run by run.
+        only: the KEYs that selected these runs (:func:`davs.experiments.plan.select_keys`);
+            empty: every run of the plan or folder.
+    """
 
     out: Path
     plan: Plan | None
     runs: list[RunStatus]
     evals: list[EvalStatus]
+    only: tuple[str, ...] = ()
 
     def count(self, state: str, evals: bool = False) -> int:
         return sum(s.state == state for s in (self.evals if evals else self.runs))
@@ -347,20 +357,27 @@ def eval_status(run: RunSpec, spec: EvalSpec, out: str | Path,
 
 
 def grid_status(plan: Plan, out: str | Path) -> GridStatus:
-    """The state of every run and evaluation of ``plan`` under ``out``."""
+    """The state of every run and evaluation of ``plan`` under ``out`` (of a plan's part:
+    :meth:`Plan.select <davs.experiments.plan.Plan.select>`)."""
     out = Path(out)
     runs = [run_status(r, out) for r in plan.runs]
     evals = [eval_status(rs.run, spec, out, rs.steps if rs.state == "finished" else None)
              for rs in runs for spec in rs.run.evaluations]
-    return GridStatus(out, plan, runs, evals)
+    return GridStatus(out, plan, runs, evals, plan.only)
 
 
-def scan_status(out: str | Path) -> GridStatus:
+def scan_status(out: str | Path, only: Sequence[str] = ()) -> GridStatus:
     """The state of every run folder (``config.json``) under ``out``, without a plan: each
     run's own config is its plan, and its ``eval*.json`` files are its evaluations.
 
+    Args:
+        out: the output folder.
+        only: KEYs that select some of the runs by their keys (``<cell>/<run>_seed<k>``),
+            as :meth:`Plan.select <davs.experiments.plan.Plan.select>` does; empty: all.
+
     Raises:
         GridError: ``out`` is not a folder.
+        PlanError: a KEY of ``only`` selects none of its runs.
     """
     out = Path(out)
     if not out.is_dir():
@@ -385,12 +402,13 @@ def scan_status(out: str | Path) -> GridStatus:
             except (OSError, ValueError, KeyError, TypeError):
                 specs.append(EvalSpec(p.stem, p.name))
         rel = d.relative_to(out)
-        run = RunSpec(str(rel.parent), d.name, cfg, tuple(specs), str(rel))
-        rs = run_status(run, out)
-        runs.append(rs)
-        evals += [eval_status(run, s, out, rs.steps if rs.state == "finished" else None)
-                  for s in specs]
-    return GridStatus(out, None, runs, evals)
+        runs.append(RunSpec(str(rel.parent), d.name, cfg, tuple(specs), str(rel)))
+    if only:
+        runs = [runs[i] for i in select_keys([r.key for r in runs], only, f"folder {out}")]
+    states = [run_status(run, out) for run in runs]
+    evals = [eval_status(rs.run, s, out, rs.steps if rs.state == "finished" else None)
+             for rs in states for s in rs.run.evaluations]
+    return GridStatus(out, None, states, evals, tuple(only))
 
 
 # ------------------------------------------------------------------------ jobs

@@ -41,6 +41,10 @@ cell < method (``ppo`` and ``env_options`` key by key). The plan's order is the 
 work (see :mod:`davs.experiments.grid`): cell by cell, method by method, seed by seed. A
 cell may appear in several ``[[cell]]`` tables (to order its runs among other cells'), all
 with the same env and births; its runs must still have distinct folders.
+
+**A part of a plan** (``davs grid --only KEY``): :meth:`Plan.select` keeps the runs that
+some KEYs select, with their evaluations, in the plan's order; :func:`select_keys` is the
+rule, by the run keys ``<cell>/<run>_seed<k>`` that ``davs grid --status`` prints.
 """
 
 from __future__ import annotations
@@ -48,6 +52,7 @@ from __future__ import annotations
 import dataclasses
 import re
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -64,7 +69,8 @@ from davs.experiments.config import (
     check_omega,
 )
 
-__all__ = ["EvalSpec", "Plan", "PlanError", "RunSpec", "load_plan", "parse_plan"]
+__all__ = ["EvalSpec", "Plan", "PlanError", "RunSpec", "load_plan", "parse_plan",
+           "select_keys"]
 
 #: run settings, allowed in [defaults], a [[cell]] and a method entry
 RUN_KEYS = ("steps", "seeds", "n_envs", "checkpoint_minutes", "keep_checkpoints", "ppo",
@@ -162,16 +168,78 @@ class Plan:
         description: free text.
         retries: re-runs of a failed trial before it counts as failed.
         runs: the training runs, in the plan's order.
+        only: the KEYs that selected ``runs`` from the file's (:meth:`select`); empty: all
+            of them.
     """
 
     path: str
     description: str
     retries: int
     runs: tuple[RunSpec, ...]
+    only: tuple[str, ...] = ()
 
     @property
     def n_evaluations(self) -> int:
         return sum(len(r.evaluations) for r in self.runs)
+
+    def select(self, only: Sequence[str]) -> Plan:
+        """The plan with only the runs that the KEYs ``only`` select (:func:`select_keys`),
+        each with all its evaluations, in the plan's order.
+
+        Raises:
+            PlanError: a KEY that selects no run (one line naming it; see
+                :func:`select_keys`).
+        """
+        where = f"plan {self.path}" if self.path else "the plan"
+        keep = select_keys([r.key for r in self.runs], only, where)
+        return dataclasses.replace(self, runs=tuple(self.runs[i] for i in keep),
+                                   only=tuple(only))
+
+
+def select_keys(keys: Sequence[str], only: Sequence[str], where: str) -> list[int]:
+    """Which run keys ``<cell>/<run>_seed<k>`` the KEYs ``only`` select: the rule of
+    ``davs grid --only``.
+
+    A KEY selects every key that starts with it: ``clean_fixcam_fixee`` that cell's runs,
+    ``clean`` every cell whose name starts with ``clean``, ``clean_randcam_randee/davs_seed``
+    the runs named ``davs`` (``.../davs`` also ``davs_w0`` and ``davs_w0.5``). A KEY that is
+    a whole key selects that run only: ``c/ppo_seed1`` is not also ``c/ppo_seed10``.
+
+    Args:
+        keys: the run keys, in the plan's order.
+        only: the KEYs (any run they select counts once).
+        where: what holds the keys, for the error (``plan plans/paper.toml``).
+
+    Returns:
+        The indices of the selected keys, ascending: the order of ``keys``.
+
+    Raises:
+        PlanError: an empty KEY, or a KEY that selects nothing: one line naming it and the
+            cells, or, when the KEY's part before a ``/`` names a cell, that cell's runs.
+    """
+    chosen: set[int] = set()
+    for key in only:
+        if not key:
+            raise PlanError("an empty KEY; give a cell, a run key <cell>/<run>_seed<k> or a "
+                            "prefix of one")
+        hit = ([keys.index(key)] if key in keys else
+               [i for i, k in enumerate(keys) if k.startswith(key)])
+        if not hit:
+            raise PlanError(f"{key!r} matches no run of {where}; {_suggest(keys, key)}")
+        chosen.update(hit)
+    return sorted(chosen)
+
+
+def _suggest(keys: Sequence[str], key: str) -> str:
+    """What a KEY that selects nothing could have been: its cell's runs, or the cells."""
+    cells = list(dict.fromkeys(k.split("/", 1)[0] for k in keys))
+    if not cells:
+        return "it has no runs"
+    cell = key.split("/", 1)[0]
+    if "/" in key and cell in cells:
+        runs = [k.split("/", 1)[1] for k in keys if k.startswith(cell + "/")]
+        return f"cell {cell}'s runs: {', '.join(runs)}"
+    return f"its cells: {', '.join(cells)}"
 
 
 def load_plan(path: str | Path) -> Plan:

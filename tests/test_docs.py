@@ -226,6 +226,27 @@ def test_every_fenced_davs_command_parses(parser, tmp_path, monkeypatch) -> None
                           + "\n".join(failures))
 
 
+def test_learning_md_chain_evaluates_into_the_run_folder_that_the_report_reads(
+        parser, tmp_path, monkeypatch) -> None:
+    """docs/learning.md's opening block, train -> evaluate -> report, works as written: the
+    evaluation goes into the folder that ``davs train`` trained, under the folder that
+    ``davs report --runs`` searches, and the run trains ``davs train``'s default budget."""
+    monkeypatch.chdir(tmp_path)
+    page = ROOT / "docs" / "learning.md"
+    text = page.read_text(encoding="utf-8")
+    first_section = next(i for i, x in enumerate(text.splitlines(), 1) if x.startswith("## "))
+    block = [c for c in extract_commands(text, "docs/learning.md") if c.line < first_section]
+    train, = (parser.parse_args(c.argv) for c in block if c.argv[0] == "train")
+    report, = (parser.parse_args(c.argv) for c in block if c.argv[0] == "report")
+    run = Path(train.out)
+    evals = [a for a in (parser.parse_args(c.argv) for c in block if c.argv[0] == "evaluate")
+             if a.checkpoint is not None]
+    assert [Path(a.checkpoint) for a in evals] == [run]
+    assert Path(evals[0].out).parent == run and Path(evals[0].out).suffix == ".json"
+    assert run.is_relative_to(Path(report.runs)) and run != Path(report.runs)
+    assert train.steps is None  # the default: the paper plan's budget
+
+
 @pytest.mark.parametrize("argv, fails", [
     (["demo", "--episodes", "3", "--out", "runs/demo"], False),
     (["demo", "--episode-count", "3"], True),          # a renamed flag

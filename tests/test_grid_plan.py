@@ -71,6 +71,24 @@ def test_paper_plan_is_tables_1_and_2_on_the_newest_task():
     assert len({r.rel_dir for r in plan.runs}) == 42
 
 
+def test_davs_train_defaults_to_the_paper_plans_budget(capsys):
+    """One run of ``davs train`` without --steps is one run of the paper plan, and the CLI
+    takes that default from TrainConfig (its --steps default is None: no copy)."""
+    from davs.cli import build_parser
+    from davs.cli.rl_cmds import _new_config
+    from davs.experiments.config import TrainConfig
+
+    budgets = {r.config.total_steps for r in load_plan(PLANS / "paper.toml").runs}
+    assert budgets == {TrainConfig().total_steps} == {50_000}
+    parser = build_parser()
+    args = parser.parse_args(["train", "--out", "runs/x"])
+    assert args.steps is None and _new_config(args).total_steps == 50_000
+    assert _new_config(parser.parse_args(["train", "--steps", "7", "--out", "x"])).total_steps == 7
+    with pytest.raises(SystemExit):
+        parser.parse_args(["train", "--help"])
+    assert "(default 50000;" in " ".join(capsys.readouterr().out.split())
+
+
 def test_smoke_plan_is_two_tiny_runs():
     plan = load_plan(PLANS / "smoke.toml")
     assert [r.key for r in plan.runs] == ["smoke/ppo_seed0", "smoke/davs_seed0"]

@@ -179,7 +179,9 @@ class TrainConfig:
         omega: DAVS sector parameter in [0, 1] (used by ``davs`` only; None otherwise).
         seed: training seed (torch, PPO and the workers' first scene seeds), in
             [0, :data:`MAX_SEED`].
-        total_steps: env-step budget of the run (``--steps``).
+        total_steps: env-step budget of the run (``--steps``); by default the paper
+            plan's (``plans/paper.toml``), so that one run of ``davs train`` is one of
+            its runs.
         n_envs: ``SubprocVecEnv`` workers (1: a ``DummyVecEnv`` in-process), at most
             :data:`MAX_N_ENVS`.
         checkpoint_minutes: wall minutes between checkpoints.
@@ -195,7 +197,7 @@ class TrainConfig:
     method: str = "davs"
     omega: float | None = 1.0
     seed: int = 0
-    total_steps: int = 300_000
+    total_steps: int = 50_000
     n_envs: int = 2
     checkpoint_minutes: float = 3.0
     keep_checkpoints: int = 3

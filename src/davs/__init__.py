@@ -1,7 +1,7 @@
 """davs: interactive perception with deformable objects (Dynamic Active Vision Space).
 
-Importing the package registers the Gymnasium environments ``CubeBagClean-v4`` and
-``CubeBagObst-v4``, and the deprecated v3, v2, v1 and v0 of both (:mod:`davs.env_specs`).
+Importing the package registers the Gymnasium environments ``CubeBagClean-v5`` and
+``CubeBagObst-v5``, and the deprecated v4, v3, v2, v1 and v0 of both (:mod:`davs.env_specs`).
 """
 
 from __future__ import annotations

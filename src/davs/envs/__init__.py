@@ -1,4 +1,4 @@
-"""Gymnasium environments of the bag task: CubeBagClean-v4, CubeBagObst-v4 (v0-v3 deprecated)."""
+"""Gymnasium environments of the bag task: CubeBagClean-v5, CubeBagObst-v5 (v0-v4 deprecated)."""
 
 from davs.envs.config import ALLOWED, CubeBagConfig
 

@@ -1,7 +1,7 @@
 """davs: interactive perception with deformable objects (Dynamic Active Vision Space).
 
-Importing the package registers the Gymnasium environments ``CubeBagClean-v4`` and
-``CubeBagObst-v4``, and the deprecated v3, v2, v1 and v0 of both (:mod:`davs.env_specs`).
+Importing the package registers the Gymnasium environments ``CubeBagClean-v5`` and
+``CubeBagObst-v5``, and the deprecated v4, v3, v2, v1 and v0 of both (:mod:`davs.env_specs`).
 """
 
 from __future__ import annotations
@@ -17,6 +17,8 @@ from davs.env_specs import ALL_ENV_IDS, ENV_IDS, SPECS  # noqa: E402
 
 __version__ = "0.3.0"
 
+# No TimeLimit: the env truncates at its own max_steps, which gym.make(id, max_steps=N) may
+# set above or below 200; its spec says that horizon (CubeBagEnv.spec).
 for _spec in SPECS.values():
     if _spec.env_id not in registry:
         register(id=_spec.env_id, entry_point=_spec.entry_point, max_episode_steps=None)

@@ -23,9 +23,10 @@ from davs import perception
 from davs.env_specs import DEPRECATION_REASONS, env_id_for, env_spec
 from davs.envs import spaces as env_spaces
 from davs.envs.action import check_action
-from davs.envs.camera import SphereCamera
+from davs.envs.camera import SphereCamera, fit_view
 from davs.envs.config import CubeBagConfig
 from davs.envs.reward import Visibility, is_success, potential, reward
+from davs.geometry import sphere
 from davs.sim.bag_mesh import (
     BagMesh,
     generate_bag,
@@ -60,6 +61,11 @@ _CUBE_GAP = -0.02
 _SETTLED: dict[tuple, np.ndarray] = {}
 _SETTLED_MAX = 64
 _MAX_BIRTH_TRIES = 50
+#: the third-person view: the direction it looks from (beside, a little in front and above:
+#: the perceiver's poses are on the +x side, the lid folds back towards -x) and its vertical
+#: field of view (deg; narrow, so that the near side of the framed box is not magnified)
+_THIRD_PERSON_FROM = (1.4, -2.6, 1.3)
+_THIRD_PERSON_FOV_DEG = 15.0
 
 
 def _settle_key(mesh: BagMesh, params: SceneParams, low: np.ndarray, high: np.ndarray) -> tuple:
@@ -109,6 +115,8 @@ class CubeBagEnv(gym.Env):
         self._scene = BagScene()
         self._camera: SphereCamera | None = None
         self._frame: _Frame | None = None
+        #: the third-person framing (camera it was computed for, view, proj, near, far)
+        self._third_person: tuple | None = None
         self._t = 0
         self._done = True
         self._ee_rest = np.zeros(3)
@@ -590,14 +598,66 @@ class CubeBagEnv(gym.Env):
         )
         return rgb
 
+    def third_person_camera(self) -> tuple[np.ndarray, np.ndarray]:
+        """The third-person view's ``(view, projection)`` matrices (square image), fixed for
+        the episode.
+
+        It looks from beside (-y), a little in front (+x) and above, framed by
+        :func:`~davs.envs.camera.fit_view` on a box that holds the EE's whole box, every
+        pose the perceiver can take, the bag as it hangs at the first call after the reset
+        (and its unsettled rest shape), and the disc, each with a margin: the EE, kept in
+        its box, and the perceiver never leave the picture, nor does the bag while it
+        hangs between the EE and its pinned handle. Nothing is stepped or moved.
+        """
+        if self._camera is None:
+            raise RuntimeError("call reset() before third_person_camera()")
+        cached = self._third_person
+        # A reset makes a new SphereCamera: the framing is computed once per episode.
+        if cached is not None and cached[0] is self._camera:
+            return cached[1], cached[2]
+        sc, cam = self._scene, self._camera
+
+        def box(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+            return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                             for z in (lo[2], hi[2])])
+
+        # The EE: its box, with room for the sphere and for the cloth pulling it past a face.
+        pts = [box(sc.ee_low - 0.15, sc.ee_high + 0.15)]
+        nodes = sc.bag_nodes_world()
+        rest = sc.mesh.vertices + np.array([0.0, 0.0, sc.params.bag_base_z])
+        pts.append(box(np.minimum(nodes.min(0), rest.min(0)) - 0.15,
+                       np.maximum(nodes.max(0), rest.max(0)) + 0.15))
+        if sc.params.obstacle:
+            rim_z = sc.params.bag_base_z + float(sc.mesh.vertices[sc.mesh.rim, 2].mean())
+            c = np.asarray(sc.params.obstacle_offset, dtype=float) + [0.0, 0.0, rim_z]
+            pts.append(box(c - sc.params.obstacle_radius, c + sc.params.obstacle_radius))
+        grid = np.meshgrid(np.linspace(*cam.pitch_limits_rad, 25),
+                           np.linspace(*cam.yaw_limits_rad, 25))
+        poses = np.array([sphere.camera_position(cam.focus_world, cam.radius, p, y)
+                          for p, y in zip(grid[0].ravel(), grid[1].ravel(), strict=True)])
+        # 0.25: the perceiver's drawn view cone reaches that far beside its position.
+        pts += [poses + d for d in box(np.full(3, -0.25), np.full(3, 0.25))]
+        corners = np.vstack(pts)
+        view = fit_view(corners, -np.asarray(_THIRD_PERSON_FROM), np.array([0.0, 0.0, 1.0]),
+                        _THIRD_PERSON_FOV_DEG, fill=0.95)
+        depth = -(np.c_[corners, np.ones(len(corners))] @ view.T)[:, 2]
+        near, far = 0.5 * float(depth.min()), 2.0 * float(depth.max())
+        proj = perception.perspective(_THIRD_PERSON_FOV_DEG, 1.0, near, far)
+        self._third_person = (cam, view, proj, near, far)
+        return view, proj
+
     def third_person_rgb(self, size: int = 160) -> np.ndarray:
-        """``(size, size, 3)`` uint8 view of the whole scene from a fixed pose (+x, above)."""
-        focus = self._camera.focus_world + np.array([0.0, 0.3, 0.6])
-        eye = focus + np.array([3.2, -1.9, 2.0])
-        view = perception.look_at(eye, focus, np.array([0.0, 0.0, 1.0]))
-        proj = perception.perspective(50.0, 1.0, 0.1, 20.0)
-        _, _, rgb = self._scene.render(view, proj, size, size, 0.1, 20.0, rgb=True)
-        return rgb
+        """``(size, size, 3)`` uint8 view of the whole scene (:meth:`third_person_camera`)."""
+        return self.third_person_render(size)[2]
+
+    def third_person_render(self, size: int = 160
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(depth, seg, rgb)`` of the third-person view (:meth:`third_person_camera`), as
+        :meth:`~davs.sim.scene.BagScene.render` returns them."""
+        view, proj = self.third_person_camera()
+        _, _, _, near, far = self._third_person
+        depth, seg, rgb = self._scene.render(view, proj, size, size, near, far, rgb=True)
+        return depth, seg, rgb
 
     def timing(self) -> dict[str, float]:
         """Cumulative wall time (s) by part: physics, render, perception, reward."""

@@ -1,9 +1,16 @@
 """Run scripted episodes in a bag env and write what a person would look at.
 
 :func:`run_demo` rolls out a scripted policy (``oracle`` or ``random``) on seeds
-``seed .. seed + episodes - 1``, records the first episode as a video of the camera view
-(MP4 through imageio-ffmpeg, GIF if that fails) and a third-person filmstrip PNG, and
-returns per-episode results. It never prints; the CLI does.
+``seed .. seed + episodes - 1``, records the first episode as a video and a filmstrip PNG,
+both showing the annotated third-person view beside (in the filmstrip: over) the
+perceiver's camera view (:mod:`davs.viz.scene_view`), and returns per-episode results. It
+never prints; the CLI does.
+
+The third-person view is rendered from the env's fixed framing and cropped, once for the
+episode, to what the episode used (:func:`~davs.viz.scene_view.crop_to_content`). The
+video (``episode0_camera.mp4``; a GIF if no ffmpeg backend works) is H.264 with
+``VIDEO_PX`` px views, 12 frames per second, each step shown for a quarter of a second and
+the last one held for two.
 """
 
 from __future__ import annotations
@@ -23,9 +30,24 @@ from davs.env_specs import ENV_IDS
 from davs.experiments.evaluate import Agent, EvalEpisode, run_episode, summarize
 from davs.files import write_json_atomic
 from davs.methods.scripted import make_scripted
-from davs.viz.media import LEGEND, legend_handles, video_frame, write_video
+from davs.viz.media import LazyFrames, legend_handles, video_frame, write_video
+from davs.viz.scene_view import (
+    LegendEntry,
+    ViewPicture,
+    camera_view,
+    crop_to_content,
+    scene_legend,
+    third_person_view,
+)
 
-__all__ = ["DemoResult", "run_demo"]
+__all__ = ["VIDEO_PX", "DemoResult", "run_demo"]
+
+#: side (px) of each view in the video and the filmstrip
+VIDEO_PX = 480
+#: side (px) the third-person view is rendered at before its crop to the episode's content
+_RENDER_PX = 720
+#: the video's frame rate, video frames per step, and video frames the last step is held
+_FPS, _REPEAT, _HOLD = 12, 3, 24
 
 log = logging.getLogger(__name__)
 
@@ -41,30 +63,32 @@ class DemoResult:
         return summarize(self.episodes)
 
 
-def _write_filmstrip(frames: list[tuple[np.ndarray, np.ndarray, int, bool]], out_dir: str,
-                     n: int = 6) -> str:
-    """Third-person view over the camera view at ``n`` steps, with the step count, a success
-    marker and a colour legend (the layout of ``davs record``'s filmstrip)."""
+def _write_filmstrip(frames: list[tuple[np.ndarray, np.ndarray, int, bool]],
+                     legend: list[LegendEntry], title: str, out_dir: str, n: int = 6) -> str:
+    """The third-person view over the camera view at ``n`` steps, with the step count, a
+    success marker, a title and the scene's legend (the layout of ``davs record``'s
+    filmstrip)."""
     # A bare Figure (no pyplot): library code must not switch the global backend.
     from matplotlib.figure import Figure
 
     idx = np.unique(np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int))
-    fig = Figure(figsize=(2.2 * len(idx), 4.9))
+    fig = Figure(figsize=(2.6 * len(idx), 6.3))
     axes = fig.subplots(2, len(idx), squeeze=False)
     for j, i in enumerate(idx):
-        cam, third, t, success = frames[i]
+        third, cam, t, success = frames[i]
         axes[0, j].imshow(third)
         axes[1, j].imshow(cam)
-        axes[0, j].set_title(f"t = {t}" + ("  ✓ success" if success else ""), fontsize=9,
+        axes[0, j].set_title(f"t = {t}" + ("  ✓ success" if success else ""), fontsize=10,
                              color="green" if success else "black")
         for ax in axes[:, j]:
             ax.set_xticks([])
             ax.set_yticks([])
-    axes[0, 0].set_ylabel("third person")
-    axes[1, 0].set_ylabel("camera")
-    fig.legend(handles=legend_handles(), loc="lower center", ncol=len(LEGEND), fontsize=8,
-               frameon=False)
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    axes[0, 0].set_ylabel("third person", fontsize=10)
+    axes[1, 0].set_ylabel("perceiver's camera", fontsize=10)
+    fig.suptitle(title, fontsize=11)
+    fig.legend(handles=legend_handles(legend), loc="lower center", ncol=min(len(legend), 4),
+               fontsize=9, frameon=False)
+    fig.tight_layout(rect=(0, 0.09, 1, 1), h_pad=0.4, w_pad=0.4)
     path = os.path.join(out_dir, "episode0_filmstrip.png")
     fig.savefig(path, dpi=100)
     return path
@@ -78,7 +102,6 @@ def run_demo(
     out_dir: str | None = "runs/demo",
     video: bool = True,
     env_kwargs: dict[str, Any] | None = None,
-    fps: int = 10,
     on_episode: Callable[[EvalEpisode], None] | None = None,
 ) -> DemoResult:
     """Roll out ``policy`` for ``episodes`` episodes; see the module docstring.
@@ -89,7 +112,7 @@ def run_demo(
         episodes: number of episodes (seeds ``seed .. seed + episodes - 1``).
         seed: first scene seed (the random policy's own generator is seeded with it too).
         out_dir: where to write ``episodes.json`` and media (None: write nothing).
-        video: record episode 0 (camera video and filmstrip).
+        video: record episode 0 (video and filmstrip).
         env_kwargs: passed to ``gym.make``.
         on_episode: called with each episode as it ends.
 
@@ -102,8 +125,10 @@ def run_demo(
     make_scripted(policy)  # validate the name before building a world
     env = gym.make(env_id, **(env_kwargs or {})).unwrapped
     results: list[EvalEpisode] = []
-    cam_frames: list[np.ndarray] = []
-    strip: list[tuple[np.ndarray, np.ndarray, int, bool]] = []
+    thirds: list[ViewPicture] = []
+    cams: list[np.ndarray] = []
+    stamps: list[tuple[int, bool]] = []
+    legend: list[LegendEntry] = []
     try:
         pol = make_scripted(policy, seed=seed, obstacle=bool(env.config.obstacle),
                             task_version=env.config.task_version)
@@ -115,8 +140,11 @@ def run_demo(
                         record: bool = record) -> None:
                 if record:
                     t, ok = int(info["t"]), bool(info["success"])
-                    strip.append((env.camera_rgb(160), env.third_person_rgb(160), t, ok))
-                    cam_frames.append(video_frame(strip[-1][1], strip[-1][0], t, ok))
+                    if not legend:
+                        legend.extend(scene_legend(env))
+                    thirds.append(third_person_view(env, _RENDER_PX))
+                    cams.append(camera_view(env, VIDEO_PX))
+                    stamps.append((t, ok))
 
             ep = run_episode(agent, env, seed + k, on_step=on_step)
             results.append(ep)
@@ -129,10 +157,21 @@ def run_demo(
     files: dict[str, str] = {}
     if out_dir is not None:
         os.makedirs(out_dir, exist_ok=True)
-        if cam_frames:
-            files["video"] = str(write_video(cam_frames,
-                                             os.path.join(out_dir, "episode0_camera.mp4"), fps))
-            files["filmstrip"] = _write_filmstrip(strip, out_dir)
+        if thirds:
+            # One crop for the episode: the view keeps still and holds all that happened.
+            crops, _ = crop_to_content(thirds, VIDEO_PX)
+            strip = [(th, c, t, ok) for th, c, (t, ok) in zip(crops, cams, stamps, strict=True)]
+            first = results[0]
+            scene = f"{policy} on {env_id}, scene {first.seed}"
+            video_frames = LazyFrames(len(strip), lambda i: video_frame(
+                [("third person", strip[i][0]), ("perceiver's camera", strip[i][1])],
+                strip[i][2], strip[i][3], legend, caption=scene))
+            files["video"] = str(write_video(video_frames,
+                                             os.path.join(out_dir, "episode0_camera.mp4"),
+                                             _FPS, repeat=_REPEAT, hold=_HOLD))
+            title = f"{scene}: " + ("success" if first.success else "no success") + \
+                f" in {first.length} steps"
+            files["filmstrip"] = _write_filmstrip(strip, legend, title, out_dir)
         path = os.path.join(out_dir, "episodes.json")
         old = _described(path)
         write_json_atomic(path, {

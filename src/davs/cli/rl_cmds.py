@@ -395,7 +395,8 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     c.add_argument("--out", type=out_dir, required=True, help="output folder")
     c.add_argument("--davs-view", action="store_true", help="add the DAVS 3-D view per frame")
     c.add_argument("--frames", type=int_at_least(1), default=6, help="filmstrip frames")
-    c.add_argument("--size", type=int_at_least(16), default=160, help="video frame size (px)")
+    c.add_argument("--size", type=int_at_least(16), default=480,
+                   help="side of each view in the video and filmstrip (px)")
     add_verbose(c)
     c.set_defaults(func=_record)
 

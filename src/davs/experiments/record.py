@@ -4,8 +4,10 @@
 ``out_dir``:
 
 * ``<policy>_episode_seed<S>.mp4`` (GIF if no ffmpeg backend works): the camera's colour
-  view above a third-person view, one frame per step, with the step count, a success marker
-  and the colour legend (:func:`davs.viz.media.video_frame`);
+  view beside the third-person view (both annotated, :mod:`davs.viz.scene_view`; the
+  third-person view cropped once for the episode to what it used), each step shown for a
+  quarter of a second at 12 frames per second, with the step count, a success marker and
+  the scene's legend (:func:`davs.viz.media.video_frame`);
 * ``<policy>_filmstrip_seed<S>.png``: ``frames`` intermediate frames (camera view above a
   third-person view) with an arrow under each showing how the camera moves next, drawn in the
   camera's own image frame (up = the sphere's local ``up`` tangent = image up, right = the
@@ -31,7 +33,15 @@ from typing import Any
 import numpy as np
 
 from davs.experiments.evaluate import load_agent, run_episode
-from davs.viz.media import LEGEND, legend_handles, video_frame, write_video
+from davs.viz.media import LazyFrames, legend_handles, video_frame, write_video
+from davs.viz.scene_view import (
+    LegendEntry,
+    ViewPicture,
+    camera_view,
+    crop_to_content,
+    scene_legend,
+    third_person_view,
+)
 
 __all__ = ["policy_label", "record_episode"]
 
@@ -53,7 +63,7 @@ def _moves(poses: np.ndarray, max_step: float) -> np.ndarray:
 
 
 def _filmstrip(cams, thirds, moves, idx, davs_list, soi_list, omega, path: Path,
-               title: str) -> Path:
+               title: str, legend: list[LegendEntry]) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -106,8 +116,8 @@ def _filmstrip(cams, thirds, moves, idx, davs_list, soi_list, omega, path: Path,
     for r, lab in enumerate(["camera view", "third person", "camera move"]):
         fig.axes[r].set_ylabel(lab, fontsize=8)
     fig.suptitle(title, fontsize=9)
-    fig.legend(handles=legend_handles(), loc="lower center", ncol=len(LEGEND), fontsize=8,
-               frameon=False, bbox_to_anchor=(0.5, -0.02))
+    fig.legend(handles=legend_handles(legend), loc="upper center", ncol=min(len(legend), 4),
+               fontsize=8, frameon=False, bbox_to_anchor=(0.5, 0.0))
     fig.savefig(path, dpi=100, bbox_inches="tight")
     return path
 
@@ -133,10 +143,21 @@ def record_episode(
     overrides: dict[str, Any] | None = None,
     davs_view: bool = False,
     frames: int = 6,
-    size: int = 160,
-    fps: int = 10,
+    size: int = 480,
+    fps: int = 12,
+    repeat: int = 3,
 ) -> dict[str, Any]:
     """Record one episode (module docstring); returns ``{"episode", "files"}``.
+
+    Args:
+        checkpoint, policy, env_id, seed, overrides: what to run, as for
+            :func:`davs.experiments.evaluate.load_agent`.
+        out_dir: where to write.
+        davs_view: add a row of DAVS pictures to the filmstrip.
+        frames: the filmstrip's frames.
+        size: each view's side in the video and filmstrip (px).
+        fps: the video's frame rate.
+        repeat: video frames per step (the last step is held four times as long).
 
     Raises:
         CheckpointError: unusable checkpoint.
@@ -152,15 +173,19 @@ def record_episode(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cams: list[np.ndarray] = []
-    thirds: list[np.ndarray] = []
+    thirds: list[ViewPicture] = []
+    legend: list[LegendEntry] = []
     poses: list[np.ndarray] = []
     stamps: list[tuple[int, bool]] = []
     infos: list[dict[str, Any]] = []
     max_step = [math.radians(agent.env_config.camera_max_step_deg)]
 
     def on_step(obs, info, action) -> None:
-        cams.append(base.camera_rgb(size))
-        thirds.append(base.third_person_rgb(size))
+        if not legend:
+            legend.extend(scene_legend(base))
+        cams.append(camera_view(base, size))
+        # Rendered larger than shown: the crop to the episode's content keeps it sharp.
+        thirds.append(third_person_view(base, round(1.5 * size)))
         poses.append(np.asarray(info["camera_pitch_yaw"], dtype=float).copy())
         stamps.append((int(info["t"]), bool(info["success"])))
         max_step[0] = float(info.get("camera_max_step", max_step[0]))
@@ -174,9 +199,15 @@ def record_episode(
         env.close()
     files: dict[str, str] = {}
     label, stem = policy_label(agent), f"seed{seed}"
-    video = [video_frame(c, th, t, ok)  # the filmstrip's order: camera over third person
-             for c, th, (t, ok) in zip(cams, thirds, stamps, strict=True)]
-    files["video"] = str(write_video(video, out / f"{label}_episode_{stem}.mp4", fps))
+    crops, _ = crop_to_content(thirds, size)
+    name = agent.name + (f" (ω={agent.omega:g})" if agent.omega is not None else "")
+    scene = f"{name} on {agent.env_id}, scene {seed}"
+    # The filmstrip's order: the camera first.
+    video = LazyFrames(len(cams), lambda i: video_frame(
+        [("perceiver's camera", cams[i]), ("third person", crops[i])], *stamps[i], legend,
+        caption=scene))
+    files["video"] = str(write_video(video, out / f"{label}_episode_{stem}.mp4", fps,
+                                     repeat=repeat, hold=4 * repeat))
     pose_arr = np.array(poses)
     moves = _moves(pose_arr, max_step[0])
     idx = np.unique(np.linspace(0, len(cams) - 1, min(frames, len(cams))).round().astype(int))
@@ -192,12 +223,10 @@ def record_episode(
             except ValueError:
                 davs_list.append(None)
             soi_list.append(inf["soi_world"])
-    name = agent.name + (f" (ω={agent.omega:g})" if agent.omega is not None else "")
-    title = (f"{name} on {agent.env_id}, seed {seed}: "
-             f"{'success' if ep.success else 'no success'} in {ep.length} steps")
-    files["filmstrip"] = str(_filmstrip(cams, thirds, moves, list(idx), davs_list, soi_list,
+    title = f"{scene}: {'success' if ep.success else 'no success'} in {ep.length} steps"
+    files["filmstrip"] = str(_filmstrip(cams, crops, moves, list(idx), davs_list, soi_list,
                                         agent.omega if agent.omega is not None else 1.0,
-                                        out / f"{label}_filmstrip_{stem}.png", title))
+                                        out / f"{label}_filmstrip_{stem}.png", title, legend))
     js = out / f"{label}_episode_{stem}.json"
     with open(js, "w") as fh:
         json.dump({"episode": asdict(ep), "method": agent.name, "omega": agent.omega,

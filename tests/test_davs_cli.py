@@ -85,3 +85,89 @@ def test_plot_handles_edge_cases(tmp_path):
     assert path.read_bytes().startswith(PNG_MAGIC)
     with pytest.raises(ValueError):
         plot_davs(d0, omega=1.5)
+
+
+#: a bag's rim as CubeBagClean-v5 holds it (V0 under the bag, r = 3, the camera near its
+#: fixed birth): the DAVS is small on its sphere, and its labels crowd together
+CROWDED_SOI = np.array([
+    [-0.31, 0.58, 1.47], [-0.28, 0.29, 1.47], [-0.28, 0.0, 1.47], [-0.28, -0.29, 1.47],
+    [-0.31, -0.58, 1.48], [-0.21, -0.54, 1.47], [-0.1, -0.51, 1.47], [0.1, -0.3, 1.6],
+    [0.1, 0.0, 1.6], [0.1, 0.3, 1.6], [-0.1, 0.51, 1.46], [-0.21, 0.54, 1.46]])
+CROWDED_V0 = np.array([-0.66, 0.0, 0.13])
+LABELS = {"P0", "O0", "P1", "P2", "V0", "v0", "v1", "v2"}
+
+
+def _crowded():
+    cam = np.array([1.04, -0.71, 2.5])
+    cam = CROWDED_V0 + 3.0 * (cam - CROWDED_V0) / np.linalg.norm(cam - CROWDED_V0)
+    return build_davs(CROWDED_SOI, cam, CROWDED_V0, 3.0), CROWDED_SOI
+
+
+def _labels(fig) -> dict:
+    """The point and direction labels' boxes in display pixels, and their points'."""
+    from matplotlib.text import Annotation
+    from mpl_toolkits.mplot3d import proj3d
+
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    ax = fig.axes[0]
+    out = {}
+    for t in ax.texts:
+        name = t.get_text().strip()
+        if name not in LABELS:
+            continue
+        if isinstance(t, Annotation):
+            out[name] = (t.get_window_extent(renderer), ax.transData.transform(t.xy))
+        else:  # a 3-D text: its box where it is drawn, at its projected position
+            x, y, _ = proj3d.proj_transform(t._x, t._y, t._z, ax.get_proj())
+            pos = t.get_position()
+            t.set_position((x, y))
+            out[name] = (t.get_window_extent(renderer), ax.transData.transform((x, y)))
+            t.set_position(pos)
+    return out
+
+
+@pytest.mark.parametrize("case", ["example", "example_omega0", "crowded", "crowded_omega05",
+                                  "at_centroid"])
+def test_davs_picture_labels_cover_neither_each_other_nor_the_points(case):
+    from davs.viz import plot_davs
+
+    scene = example_ring()
+    if case.startswith("example"):
+        d, soi = build_davs(*scene), scene.soi_world
+    elif case.startswith("crowded"):
+        d, soi = _crowded()
+    else:
+        d0 = build_davs(*scene)
+        d, soi = build_davs(scene.soi_world, d0.centroid, scene.center, scene.radius), None
+    omega = {"example_omega0": 0.0, "crowded_omega05": 0.5}.get(case, 1.0)
+    labels = _labels(plot_davs(d, soi, omega=omega))
+    assert {"P0", "O0", "P1", "P2", "V0", "v0"} <= set(labels), sorted(labels)
+    names = sorted(labels)
+    for i, a in enumerate(names):
+        box = labels[a][0]
+        for b in names[i + 1:]:
+            assert not box.overlaps(labels[b][0]), (a, b)
+        for b in names:
+            x, y = labels[b][1]
+            # another point's label may not sit on this point (a label on its own is fine)
+            if b != a and not (case == "at_centroid" and {a, b} <= {"P0", "O0"}):
+                assert not (box.x0 <= x <= box.x1 and box.y0 <= y <= box.y1), (a, b)
+
+
+def test_davs_picture_legend_names_every_element():
+    from davs.viz import plot_davs
+
+    scene = example_ring()
+    fig = plot_davs(build_davs(*scene), scene.soi_world, omega=0.5)
+    legends = list(fig.legends) + [a.get_legend() for a in fig.axes if a.get_legend()]
+    texts = [t.get_text() for lg in legends for t in lg.get_texts()]
+    for needle in ("hemisphere", "V0", "SOI key-points", "SOI projected", "projection rays",
+                   "polygon", "∂M'", "triangle P0–P1–P2", "geodesic P0 → O0", "camera P0",
+                   "O0:", "P1, P2", "ω-sector", "ω = 0.5", "v0", "v1, v2"):
+        assert any(needle in t for t in texts), (needle, texts)
+    # without the raw SOI, none of its entries (it is not drawn)
+    fig = plot_davs(build_davs(*scene))
+    texts = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert not any("SOI key-points" in t or "rays" in t for t in texts)
+    assert any("ω-sector" in t for t in texts)

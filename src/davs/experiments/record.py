@@ -107,14 +107,21 @@ def _filmstrip(cams, thirds, moves, idx, davs_list, soi_list, omega, path: Path,
             else:
                 from davs.viz.davs_plot import plot_davs
 
-                plot_davs(d, soi_list[k], ax=ax4, omega=omega, title="")
-                if j > 0 and ax4.get_legend() is not None:
-                    ax4.get_legend().remove()
+                plot_davs(d, soi_list[k], ax=ax4, omega=omega, title="", legend=False)
                 ax4.set_xticks([])
                 ax4.set_yticks([])
                 ax4.set_zticks([])
+                ax4.set_xlabel("")
+                ax4.set_ylabel("")
+                ax4.set_zlabel("")
     for r, lab in enumerate(["camera view", "third person", "camera move"]):
         fig.axes[r].set_ylabel(lab, fontsize=8)
+    if davs_list is not None:
+        from davs.viz.davs_plot import davs_legend_handles
+
+        # The DAVS row's own legend, beside it: every element its pictures draw.
+        fig.legend(handles=davs_legend_handles(omega, True), loc="center left", fontsize=6,
+                   frameon=False, bbox_to_anchor=(0.91, 0.14))
     fig.suptitle(title, fontsize=9)
     fig.legend(handles=legend_handles(legend), loc="upper center", ncol=min(len(legend), 4),
                fontsize=8, frameon=False, bbox_to_anchor=(0.5, 0.0))

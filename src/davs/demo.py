@@ -46,8 +46,8 @@ __all__ = ["VIDEO_PX", "DemoResult", "run_demo"]
 VIDEO_PX = 480
 #: side (px) the third-person view is rendered at before its crop to the episode's content
 _RENDER_PX = 720
-#: the video's frame rate, video frames per step, and video frames the last step is held
-_FPS, _REPEAT, _HOLD = 12, 3, 24
+#: video frames per step, and video frames the last step is held
+_REPEAT, _HOLD = 3, 24
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +102,7 @@ def run_demo(
     out_dir: str | None = "runs/demo",
     video: bool = True,
     env_kwargs: dict[str, Any] | None = None,
+    fps: int = 12,
     on_episode: Callable[[EvalEpisode], None] | None = None,
 ) -> DemoResult:
     """Roll out ``policy`` for ``episodes`` episodes; see the module docstring.
@@ -114,6 +115,7 @@ def run_demo(
         out_dir: where to write ``episodes.json`` and media (None: write nothing).
         video: record episode 0 (video and filmstrip).
         env_kwargs: passed to ``gym.make``.
+        fps: the video's frame rate (each step is shown for 3 frames, the last for 27).
         on_episode: called with each episode as it ends.
 
     Episodes run through :func:`davs.experiments.evaluate.run_episode` and are summarised by
@@ -168,7 +170,7 @@ def run_demo(
                 strip[i][2], strip[i][3], legend, caption=scene))
             files["video"] = str(write_video(video_frames,
                                              os.path.join(out_dir, "episode0_camera.mp4"),
-                                             _FPS, repeat=_REPEAT, hold=_HOLD))
+                                             fps, repeat=_REPEAT, hold=_HOLD))
             title = f"{scene}: " + ("success" if first.success else "no success") + \
                 f" in {first.length} steps"
             files["filmstrip"] = _write_filmstrip(strip, legend, title, out_dir)

@@ -278,7 +278,7 @@ def plot_davs(
             f"ω={omega:g}" + (" (camera inside M')" if davs.inside else "")
         )
     if own:
-        fig.suptitle(title, fontsize=11, x=0.33, y=0.97)
+        fig.suptitle(title, fontsize=11, x=0.33, y=0.9)
     else:
         ax.set_title(title, fontsize=10)
     if labels:

@@ -76,13 +76,46 @@ def test_report_tables_and_curves(tmp_path, capsys):
     assert "wrote tables" in capsys.readouterr().out
 
 
-def test_report_errors(tmp_path):
+def test_report_errors(tmp_path, capsys):
+    from davs.experiments.report import NoEvaluations
+
     with pytest.raises(ValueError, match="not a directory"):
         build_report(tmp_path / "missing", tmp_path / "out")
+    assert main(["report", "--runs", str(tmp_path / "missing"), "--out",
+                 str(tmp_path / "out")]) == 2
     (tmp_path / "empty").mkdir()
-    with pytest.raises(ValueError, match="no evaluation"):
+    with pytest.raises(NoEvaluations, match="no evaluation"):
         build_report(tmp_path / "empty", tmp_path / "out")
-    assert main(["report", "--runs", str(tmp_path / "empty"), "--out", str(tmp_path)]) == 2
+    capsys.readouterr()
+    assert main(["report", "--runs", str(tmp_path / "empty"), "--out",
+                 str(tmp_path / "out")]) == 1
+    assert capsys.readouterr().err == (
+        f"davs report: error: no evaluation under {tmp_path / 'empty'} (searched 0 *.json "
+        f"file(s), found 0 run folder(s)): write one with `davs evaluate --checkpoint RUN "
+        f"--out RUN/eval.json`\n")
+    assert not (tmp_path / "out").exists()
+
+
+def test_run_folders_without_any_evaluation_exit_1_and_write_nothing(tmp_path, capsys):
+    """docs/learning.md's chain wrote its evaluation into the current folder: the report
+    over the runs found none, said "Built from 0 evaluation file(s)", wrote an empty table
+    and exited 0."""
+    runs = tmp_path / "runs"
+    _run(runs / "davs_seed0", "davs", 1.0, 0)
+    _run(runs / "ppo_seed0", "ppo", None, 0)
+    (runs / "notes.json").write_text("{}")  # a JSON that is not an evaluation
+    out = tmp_path / "report"
+    assert main(["report", "--runs", str(runs), "--out", str(out)]) == 1
+    captured = capsys.readouterr()
+    err = captured.err.splitlines()
+    assert err == [f"davs report: error: no evaluation under {runs} (searched 3 *.json "
+                   f"file(s), found 2 run folder(s)): write one with `davs evaluate "
+                   f"--checkpoint RUN --out RUN/eval.json`"]
+    assert captured.out == "" and not out.exists()
+    # a partial grid: one evaluation beside the runs still training reports, exit 0
+    _eval(runs / "davs_seed0" / "eval.json", "davs", 1.0, 0, 1.0, 40.0, 16000.0)
+    assert main(["report", "--runs", str(runs), "--out", str(out)]) == 0
+    assert "Built from 1 evaluation file(s) and 2 run(s)" in (out / "tables.md").read_text()
 
 
 def test_report_runs_without_torch_or_sb3(tmp_path):
@@ -153,7 +186,9 @@ def test_report_keeps_a_variant_apart_from_the_paper_cell(tmp_path):
 
 
 def test_curves_plot_success_length_and_return_in_that_order(tmp_path, monkeypatch):
-    """The three panels read the monitor's success, length and discounted return columns."""
+    """The three panels read the monitor's success, length and undiscounted return columns:
+    the reward the tables print (the curves plotted the discounted return, about 15 k,
+    beside tables of about 18 k)."""
     from matplotlib.axes import Axes
 
     from davs.experiments import report
@@ -174,7 +209,12 @@ def test_curves_plot_success_length_and_return_in_that_order(tmp_path, monkeypat
     # the fixture's davs run: length 200 - 3 i (floored at 20), success once length < 200
     assert success[0] == 0.0 and success[-1] == 1.0
     assert length[0] == 200.0 and length[-1] == 23.0
-    assert ret[0] == 0.0 and ret[-1] == pytest.approx(50.0 * 177)
+    # the fixture's return is 100 (200 - length), its discounted return half that
+    assert ret[0] == 0.0 and ret[-1] == pytest.approx(100.0 * 177)
+    monkeypatch.undo()
+    (_, fig), = report.curve_figures(report.find_runs(runs), smooth=1)
+    assert [ax.get_ylabel() for ax in fig.axes] == [
+        "success rate ↑", "episode length ↓", "episode reward ↑ (undiscounted)"]
 
 
 def _checkpoint(path, checkpoint):
@@ -248,7 +288,8 @@ def test_first_success_is_the_first_successful_episode(tmp_path):
     rows = [((i + 1) * 100, i in (7, 9), 1.0) for i in range(20)]
     st = _stats(_monitor(tmp_path / "a", rows))
     assert (st.first_success_step, st.first_success_episode) == (800, 7)
-    assert (st.final_steps, st.episodes, st.sim_failures) == (2000, 20, 0)
+    assert (st.last_episode_step, st.episodes, st.sim_failures) == (2000, 20, 0)
+    assert st.final_steps is None  # no final checkpoint given
     none = _stats(_monitor(tmp_path / "b", [((i + 1) * 100, False, 0.0, "nan") for i in
                                             range(5)]))
     assert (none.first_success_step, none.first_success_episode) == (None, None)
@@ -355,6 +396,7 @@ def test_learning_md_and_json(tmp_path, capsys):
              seed=1)
     _monitor(runs / "short", [((i + 1) * 1000, False, 0.0) for i in range(10)]
              + [(25_000, True, 5.0)], seed=2)
+    _eval(runs / "up" / "eval.json", "davs", 1.0, 3, 1.0, 40.0, 16000.0)  # one, to report
     out = tmp_path / "report"
     assert main(["report", "--runs", str(runs), "--out", str(out), "--smooth", "5"]) == 0
     printed = capsys.readouterr().out
@@ -364,13 +406,15 @@ def test_learning_md_and_json(tmp_path, capsys):
     md = (out / "learning.md").read_text()
     # ppo before davs; 50 % of the last 20 successes; --smooth 5 does not move the 50-episode
     # window (40 episodes: never full, so no "steps to 50 %")
-    assert ("| ppo (w/o DAVS) | 1 | 20000 | 40 | 0 | 500, 0 | – | – | 50.0 % vs 50.0 % (+0.0 "
-            in md)
-    assert "| ppo (w/o DAVS) | 2 | 25000 | 11 | 0 | 25000, 10 | – | – | – | – | – |" in md
-    assert ("| davs (ω=1) | 3 | 20000 | 40 | 0 | 10500, 20 | – | – | 100.0 % vs 0.0 % "
+    # no final/: final steps "–", the last episode's step beside it
+    assert ("| ppo (w/o DAVS) | 1 | – | 20000 | 40 | 0 | 500, 0 | – | – | 50.0 % vs 50.0 % "
+            "(+0.0 " in md)
+    assert "| ppo (w/o DAVS) | 2 | – | 25000 | 11 | 0 | 25000, 10 | – | – | – | – | – |" in md
+    assert ("| davs (ω=1) | 3 | – | 20000 | 40 | 0 | 10500, 20 | – | – | 100.0 % vs 0.0 % "
             "(+100.0 [" in md)
     assert md.index("| ppo (w/o DAVS) | 1 |") < md.index("| davs (ω=1) | 3 |")
-    lines = {ln.split(" | ")[1]: ln for ln in md.splitlines() if ln.startswith("| ")}
+    lines = {ln.split(" | ")[1]: ln for ln in md.splitlines()
+             if ln.startswith(("| ppo", "| davs"))}
     assert lines["1"].endswith("| no |") and lines["3"].endswith("| yes |")
     assert lines["2"].endswith("| – |")
     j = json.loads((out / "learning.json").read_text())
@@ -522,6 +566,9 @@ def test_finished_only_leaves_out_runs_still_training_and_torn_finals(tmp_path, 
         if final == "torn":
             model = d / "final" / "model.zip"
             model.write_bytes(model.read_bytes()[:1000])
+
+    _eval(runs / "davs_seed0" / "eval.json", "davs", 1.0, 0, 1.0, 40.0, 16000.0,
+          env="CubeBagClean-v1")
 
     def learning_runs(out, *flag):
         assert main(["report", "--runs", str(runs), "--out", str(out), *flag]) == 0
@@ -779,3 +826,79 @@ def test_a_cell_pooling_runs_of_different_budgets_is_marked_in_every_table(tmp_p
     assert "| davs (ω=1) | pooled | 2 run(s) | 256–640 † | 4 |" in runs_md
     assert "| davs (ω=1) | pooled | 2 run(s) | 512 | 2 |" in runs_md
     assert runs_md.count("† davs (ω=1): budgets differ: 256–640 steps.") == 2
+
+
+# ---------------------------------------------------------------------------- final steps, curves
+def test_final_steps_is_the_final_checkpoints_step_count_not_the_last_episodes(tmp_path):
+    """A 512-step run whose two workers each finished one 200-step episode (the episodes
+    end at step 400) said "final steps 400"."""
+    runs = tmp_path / "runs"
+    d = _monitor(runs / "ppo_seed0", [(400, False, 1.0), (400, False, 2.0)])
+    (d / "final").mkdir()
+    (d / "final" / "meta.json").write_text(json.dumps({"num_timesteps": 512,
+                                                       "kind": "final"}))
+    _monitor(runs / "ppo_seed1", [(400, False, 1.0)], seed=1)  # still training: no final/
+    _eval(runs / "ppo_seed0" / "eval.json", "ppo", None, 0, 0.0, 200.0, 1.0)
+    out = tmp_path / "out"
+    build_report(runs, out)
+    md = (out / "learning.md").read_text()
+    assert "| ppo (w/o DAVS) | 0 | 512 | 400 | 2 | 0 | – |" in md
+    assert "| ppo (w/o DAVS) | 1 | – | 400 | 1 | 0 | – |" in md
+    by_seed = {r["seed"]: r for r in json.loads((out / "learning.json").read_text())["runs"]}
+    assert (by_seed[0]["final_steps"], by_seed[0]["last_episode_step"]) == (512, 400)
+    assert (by_seed[1]["final_steps"], by_seed[1]["last_episode_step"]) == (None, 400)
+
+
+@pytest.mark.parametrize("x,label", [(0, "0"), (500, "500"), (1000, "1k"), (50_000, "50k"),
+                                     (125_000, "125k"), (12_500, "12.5k"),
+                                     (1_500_000, "1.5M")])
+def test_steps_label(x, label):
+    from davs.experiments.report import steps_label
+
+    assert steps_label(x) == label
+
+
+def _figure(runs, smooth):
+    from davs.experiments import report
+
+    (name, fig), = report.curve_figures(report.find_runs(runs), smooth)
+    return name, fig
+
+
+def test_curve_ticks_are_few_and_short_on_a_long_run(tmp_path):
+    """The x labels of a 150 k-step run ran together ("125000150000")."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    _monitor(tmp_path / "runs" / "a", [((i + 1) * 1500, i > 50, float(i)) for i in range(100)])
+    _, fig = _figure(tmp_path / "runs", 5)
+    FigureCanvasAgg(fig).draw()
+    for ax in fig.axes:
+        lo, hi = ax.get_xlim()
+        labels = [t.get_text() for t, x in zip(ax.get_xticklabels(), ax.get_xticks(),
+                                                strict=True) if lo <= x <= hi]
+        assert 2 <= len(labels) <= 7, labels
+        assert all(lab.endswith("k") or lab == "0" for lab in labels), labels
+        assert "150k" in labels or "140k" in labels, labels
+    assert not any(ax.texts for ax in fig.axes)  # enough episodes: no note
+
+
+def test_a_curve_from_too_few_episodes_says_so_on_the_figure(tmp_path):
+    # what docs/learning.md's 512-step chain leaves: 2 workers, one episode each, both
+    # ending at step 400
+    runs = tmp_path / "runs"
+    _monitor(runs / "a", [(400, False, 1.0), (400, False, 2.0)])
+    _, fig = _figure(runs, 50)
+    for ax in fig.axes:
+        (text,) = ax.texts
+        assert " ".join(text.get_text().split()) == (
+            "few episodes, fewer than the 50-episode moving average: ppo (w/o DAVS) seed 0: 2")
+        (line,) = ax.lines
+        assert line.get_marker() == "o"  # one step: a point, not an invisible line
+    # one episode: nothing to draw, and the figure says why instead of an empty plot
+    one = tmp_path / "one"
+    _monitor(one / "a", [(200, False, 1.0)], method="davs", omega=1.0, seed=4)
+    _, fig = _figure(one, 50)
+    for ax in fig.axes:
+        assert not ax.lines
+        assert [" ".join(t.get_text().split()) for t in ax.texts] == [
+            "too few episodes to draw a curve (each run needs 2): davs (ω=1) seed 4: 1"]

@@ -1,7 +1,9 @@
 """CLI commands of the learning agents: ``davs train``, ``evaluate``, ``report``, ``record``.
 
-Exit codes: 0 success, 2 bad arguments, an unusable checkpoint or (``train``) a run folder in
-use by another process (with a one-line message on stderr, no traceback), 4 an output that
+Exit codes: 0 success, 1 (``report``) no evaluation found under ``--runs`` (one line says
+where it looked; nothing is written), 2 bad arguments, an unusable checkpoint or
+(``train``) a run folder in use by another process (with a one-line message on stderr, no
+traceback), 4 an output that
 could not be written (a full disk: one line names the file; ``evaluate`` prints its summary
 first), 130 training interrupted (a checkpoint was saved; ``--resume``) or, for ``train``,
 stopped by a signal before training started (nothing was written); for the other commands
@@ -261,11 +263,13 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _report(args: argparse.Namespace) -> int:
     setup_logging(args.verbose)
-    from davs.experiments.report import build_report
+    from davs.experiments.report import NoEvaluations, build_report
 
     try:
         res = build_report(args.runs, args.out, smooth=args.smooth,
                            finished_only=args.finished_only)
+    except NoEvaluations as exc:  # found nothing to report: nothing written
+        return fail(args, str(exc), 1)
     except (ValueError, OSError) as exc:
         # ValueError: a malformed input file, named in the message; OSError: one that cannot
         # be read (2), or --out that cannot be written (the old report is then left whole;

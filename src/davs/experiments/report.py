@@ -9,9 +9,10 @@
   (below: a shorter extra evaluation of the same checkpoint, e.g. a ``--trace`` run, never
   counts as a second run);
 * run directories (``config.json`` + ``monitor.csv``), whose training episodes give the
-  learning curves (paper Fig. 4): success rate, episode length and total discounted reward
-  against env steps, each run smoothed by a moving average over episodes, then mean +- std
-  over runs.
+  learning curves (paper Fig. 4): success rate, episode length and the undiscounted
+  episode reward (the number the tables print; the paper's Fig. 4 plots the discounted
+  return, which ``monitor.csv`` also holds) against env steps, each run smoothed by a
+  moving average over episodes, then mean +- std over runs.
 
 **Runs and tasks** (:func:`_place`, once for every table):
 
@@ -81,8 +82,11 @@ summary, and its method's pooled row is ``–``.
 ``learning.md`` and ``learning.json`` (:func:`learning_stats`, one entry per run directory)
 read the training episodes of ``monitor.csv``:
 
-* ``final_steps``, ``episodes``, ``sim_failures``: the last episode's ``timesteps``, the
-  number of episodes and of episodes ended by a simulation failure;
+* ``final_steps``: the step count of the run's final checkpoint (``final/meta.json``; None
+  while it has none); ``last_episode_step``: the last finished episode's ``timesteps`` (the
+  steps of the episodes unfinished at the end are in the one, not the other);
+* ``episodes``, ``sim_failures``: the number of episodes and of episodes ended by a
+  simulation failure;
 * ``first_success_step`` / ``first_success_episode``: ``timesteps`` and monitor ``episode``
   index of the first successful episode (None if none);
 * ``steps_to_50`` / ``steps_to_90``: the first ``timesteps`` at which the trailing moving
@@ -109,6 +113,7 @@ import json
 import logging
 import math
 import os
+import textwrap
 from collections import defaultdict
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path, PurePath
@@ -122,7 +127,8 @@ from davs.experiments.config import method_label
 from davs.experiments.evaluate import EvalEpisode, summarize, wilson_interval
 
 __all__ = ["BEHAVIOUR_COLUMNS", "IMPROVEMENT_WINDOW_STEPS", "PAPER_TABLE1", "PAPER_TABLE2",
-           "SUCCESS_WINDOW_EPISODES", "Improvement", "LearningStats", "behaviour_table",
+           "SUCCESS_WINDOW_EPISODES", "Improvement", "LearningStats", "NoEvaluations",
+           "behaviour_table",
            "build_report", "find_evals", "find_runs",
            "learning_stats", "learning_table", "runs_table", "still_improving", "variant"]
 
@@ -174,6 +180,11 @@ PAPER_TABLE2: dict[str, tuple[tuple[float, float, float], tuple[float, float, fl
 
 
 # ---------------------------------------------------------------------------- discovery
+class NoEvaluations(ValueError):  # noqa: N818 - "no evaluations" reads as the CLI says it
+    """A report's runs folder holds no evaluation JSON at all: nothing for its tables (the
+    CLI's exit 1, "the work itself failed"; a partial grid with some evaluations reports)."""
+
+
 _KNOWN_IDS = frozenset(ALL_ENV_IDS)
 
 
@@ -859,8 +870,22 @@ def all_groups_table(agg: dict[GroupKey, dict]) -> str:
 
 
 # ---------------------------------------------------------------------------- curves
-#: monitor.csv columns of the three curve panels, left to right
-CURVE_COLUMNS = ("success", "length", "discounted_return")
+#: monitor.csv columns of the three curve panels, left to right: ``return`` is the
+#: undiscounted episode reward, the number every table prints (evaluations' ``reward``)
+CURVE_COLUMNS = ("success", "length", "return")
+#: the panels' y labels, in :data:`CURVE_COLUMNS`' order
+CURVE_LABELS = ("success rate ↑", "episode length ↓", "episode reward ↑ (undiscounted)")
+#: x ticks per panel at most, so that long runs' labels never run together
+CURVE_MAX_TICKS = 6
+
+
+def steps_label(x: float, _pos: Any = None) -> str:
+    """An env-step tick label: ``0``, ``500``, ``50k``, ``125k``, ``1.5M``."""
+    if abs(x) >= 1e6:
+        return f"{x / 1e6:g}M"
+    if abs(x) >= 1e3:
+        return f"{x / 1e3:g}k"
+    return f"{x:g}"
 
 
 def _slug(text: str) -> str:
@@ -883,72 +908,113 @@ def _smooth(x: np.ndarray, window: int) -> np.ndarray:
 
 def learning_curves(runs: list[tuple[dict, Path]], out_dir: Path, smooth: int) -> list[Path]:
     """One PNG per (env, births, dynamics, shape, variant): success rate, episode length and
-    total discounted reward against env steps (:func:`_curve_pngs`), written in
+    undiscounted episode reward against env steps (:func:`curve_figures`), written in
     ``out_dir``."""
     pngs = _curve_pngs(runs, smooth)
     _write_files(Path(out_dir), dict(pngs))
     return [Path(out_dir) / name for name, _ in pngs]
 
 
-def _curve_pngs(runs: list[tuple[dict, Path]], smooth: int) -> list[tuple[str, bytes]]:
-    """``(file name, PNG bytes)`` of :func:`learning_curves`, rendered in memory so that
-    nothing is written before the whole report is computed."""
-    import io
+def _few_episodes_note(methods: dict[tuple, list[tuple[Any, list[dict]]]],
+                       smooth: int) -> tuple[str, bool]:
+    """What a curves figure says of its runs' episode counts: ``(text, nothing drawn)``;
+    ``""`` when every run has at least ``smooth`` episodes."""
+    few = [(m, w, seed, len(rows)) for (m, w), seeds in methods.items()
+           for seed, rows in seeds if len(rows) < smooth]
+    if not few:
+        return "", False
+    drawable = any(len(rows) >= 2 for seeds in methods.values() for _, rows in seeds)
+    runs = "; ".join(f"{_method_name(m, w)} seed {'–' if s is None else s}: {n}"
+                     for m, w, s, n in sorted(few, key=lambda f: (_method_order(f[:2]),
+                                                                 str(f[2]))))
+    if not drawable:
+        return (f"too few episodes to draw a curve (each run needs 2): {runs}", True)
+    return (f"few episodes, fewer than the {smooth}-episode moving average: {runs}", False)
 
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+def curve_figures(runs: list[tuple[dict, Path]], smooth: int) -> list[tuple[str, Any]]:
+    """``(file name, matplotlib Figure)`` per training cell (:func:`_train_cell`): every
+    method of the cell (each ω apart) in each of the three panels (:data:`CURVE_COLUMNS`),
+    mean ± std over its runs of the ``smooth``-episode moving average. A run with fewer
+    than 2 episodes draws no line; a figure with a run of fewer than ``smooth`` episodes
+    says so in its axes (and one with nothing to draw says why, in place of the curves)."""
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
 
     from davs.experiments.monitor_csv import read_monitor
 
-    groups: dict[tuple, dict[tuple, list[list[dict]]]] = defaultdict(lambda: defaultdict(list))
+    groups: dict[tuple, dict[tuple, list[tuple[Any, list[dict]]]]] = defaultdict(
+        lambda: defaultdict(list))
     for cfg, mon in runs:
-        rows = read_monitor(mon)
-        if len(rows) < 2:
-            continue
-        groups[_train_cell(cfg)][(cfg["method"], cfg.get("omega"))].append(rows)
-    pngs = []
+        groups[_train_cell(cfg)][(cfg["method"], cfg.get("omega"))].append(
+            (cfg.get("seed"), read_monitor(mon)))
+    figs = []
     for gk, methods in sorted(groups.items(), key=lambda kv: str(kv[0])):
         fig = Figure(figsize=(14, 3.8))
-        FigureCanvasAgg(fig)
         axes = fig.subplots(1, 3)
-        for (m, w), seeds in sorted(methods.items(), key=lambda kv: str(kv[0])):
-            t_max = min(r[-1]["timesteps"] for r in seeds)
-            t_min = max(r[0]["timesteps"] for r in seeds)
+        for (m, w), seeds in sorted(methods.items(), key=lambda kv: _method_order(kv[0])):
+            drawn = [rows for _, rows in seeds if len(rows) >= 2]
+            if not drawn:
+                continue
+            t_max = min(r[-1]["timesteps"] for r in drawn)
+            t_min = max(r[0]["timesteps"] for r in drawn)
             grid = np.linspace(t_min, max(t_max, t_min), 200)
+            point = t_max <= t_min  # every episode at one step (2 workers, 1 episode each)
             for ax, col in zip(axes, CURVE_COLUMNS, strict=True):
                 curves = []
-                for rows in seeds:
+                for rows in drawn:
                     t = np.array([r["timesteps"] for r in rows], dtype=float)
                     y = _smooth(np.array([r[col] for r in rows], dtype=float), smooth)
                     curves.append(np.interp(grid, t, y))
                 c = np.array(curves)
                 mu = c.mean(axis=0)
                 sd = c.std(axis=0) if len(c) > 1 else np.zeros_like(mu)
-                label = f"{method_label(m, w)} (n={len(seeds)})"
-                line, = ax.plot(grid, mu, label=label)
+                label = f"{method_label(m, w)} (n={len(drawn)})"
+                line, = ax.plot(grid, mu, label=label, marker="o" if point else None,
+                                markevery=[0] if point else None)
                 ax.fill_between(grid, mu - sd, mu + sd, alpha=0.2, color=line.get_color())
-        axes[0].set_ylabel("success rate ↑")
-        axes[0].set_ylim(-0.03, 1.03)
-        axes[1].set_ylabel("episode length ↓")
-        axes[2].set_ylabel("total discounted reward ↑")
-        for ax in axes:
+        for ax, ylabel in zip(axes, CURVE_LABELS, strict=True):
+            ax.set_ylabel(ylabel)
             ax.set_xlabel("env steps")
+            ax.xaxis.set_major_locator(MaxNLocator(CURVE_MAX_TICKS))
+            ax.xaxis.set_major_formatter(FuncFormatter(steps_label))
             ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8)
+        axes[0].set_ylim(-0.03, 1.03)
+        if axes[0].get_legend_handles_labels()[0]:
+            axes[0].legend(fontsize=8)
+        note, empty = _few_episodes_note(methods, smooth)
+        for ax in axes if note else ():
+            ax.text(0.5, 0.5 if empty else 0.96, textwrap.fill(note, 48),
+                    transform=ax.transAxes, ha="center", va="center" if empty else "top",
+                    fontsize=8, color="0.2",
+                    bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "0.6"})
         env, _, cam, ee, dyn, shape, var = gk
         fig.suptitle(f"{env}{f' [{var}]' if var else ''}: {cam} camera, {ee} EE, {dyn} "
-                     f"dynamics, {shape} shape "
-                     f"(moving average over {smooth} episodes, mean ± std over seeds)",
-                     fontsize=9)
-        fig.tight_layout()
+                     f"dynamics, {shape} shape (moving average over {smooth} episodes, mean "
+                     f"± std over seeds; reward undiscounted, as in the tables)", fontsize=9)
+        fig.tight_layout(rect=(0, 0, 1, 0.95))
         name = f"curves_{env}_{cam}cam_{ee}ee"
         if (dyn, shape) != ("seen", "train"):
             name += f"_{dyn}_{shape}"
         if var:
             name += "_" + _slug(var)
+        figs.append((f"{name}.png", fig))
+    return figs
+
+
+def _curve_pngs(runs: list[tuple[dict, Path]], smooth: int) -> list[tuple[str, bytes]]:
+    """``(file name, PNG bytes)`` of :func:`curve_figures`, rendered in memory so that
+    nothing is written before the whole report is computed."""
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    pngs = []
+    for name, fig in curve_figures(runs, smooth):
+        FigureCanvasAgg(fig)
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=110)
-        pngs.append((f"{name}.png", buf.getvalue()))
+        pngs.append((name, buf.getvalue()))
     return pngs
 
 
@@ -1144,7 +1210,11 @@ class LearningStats:
     """What one run's ``monitor.csv`` says about its learning (module docstring).
 
     Attributes:
-        final_steps: ``timesteps`` of the last episode (0 for an empty monitor).
+        final_steps: the step count of the run's final checkpoint (``final/meta.json``);
+            None while the run has none (still training, or an old run without it).
+        last_episode_step: ``timesteps`` of the last finished episode (0 for an empty
+            monitor): below ``final_steps`` by the steps of the episodes unfinished at the
+            end (a 512-step run whose episodes ended at 400 says 512 and 400).
         episodes: training episodes.
         sim_failures: episodes ended by a simulation failure.
         first_success_step: ``timesteps`` of the first successful episode (None if none).
@@ -1155,7 +1225,8 @@ class LearningStats:
         improvement: :func:`still_improving`.
     """
 
-    final_steps: int
+    final_steps: int | None
+    last_episode_step: int
     episodes: int
     sim_failures: int
     first_success_step: int | None
@@ -1225,15 +1296,18 @@ def _steps_to(t: np.ndarray, avg: np.ndarray, level: float, window: int) -> int 
 
 
 def learning_stats(rows: list[dict[str, Any]], window: int = SUCCESS_WINDOW_EPISODES,
-                   window_steps: int = IMPROVEMENT_WINDOW_STEPS) -> LearningStats:
-    """The learning numbers of one run from its monitor rows (module docstring)."""
+                   window_steps: int = IMPROVEMENT_WINDOW_STEPS,
+                   final_steps: int | None = None) -> LearningStats:
+    """The learning numbers of one run from its monitor rows (module docstring);
+    ``final_steps`` is the step count of its final checkpoint (None: none yet)."""
     if window < 1:
         raise ValueError(f"window must be >= 1, got {window}")
     t = np.array([r["timesteps"] for r in rows], dtype=np.int64)
     avg = _smooth(np.array([float(r["success"]) for r in rows]), window)
     first = next((r for r in rows if r["success"]), None)
     return LearningStats(
-        final_steps=int(t[-1]) if len(t) else 0,
+        final_steps=final_steps,
+        last_episode_step=int(t[-1]) if len(t) else 0,
         episodes=len(rows),
         sim_failures=sum(r["sim_failure"] is not None for r in rows),
         first_success_step=None if first is None else int(first["timesteps"]),
@@ -1269,7 +1343,8 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
     entries = []
     for cfg, mon in runs:
         e = cfg["env"]
-        st = learning_stats(read_monitor(mon), window, window_steps)
+        st = learning_stats(read_monitor(mon), window, window_steps,
+                            final_steps=_final_steps(mon.parent))
         entries.append({
             "run": str(mon.parent), "env_id": cfg["env_id"], "task": task_id(cfg["env_id"]),
             "camera_birth": e["camera_birth"],
@@ -1280,7 +1355,10 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
     k = window_steps / 1000
     kk = f"{k:g} k"
     lines = ["# Learning per run", "",
-             f"From each run's `monitor.csv` (training episodes). *First success*: env step "
+             f"From each run's `monitor.csv` (training episodes). *Final steps*: the step "
+             f"count of the run's final checkpoint (`final/`; – while it has none); *last "
+             f"episode*: the step at which its last finished episode ended. *First success*: "
+             f"env step "
              f"and episode index of the first successful episode. *Steps to 50 % / 90 %*: "
              f"first env step where the success rate over the trailing {window} episodes "
              f"reaches it (only once {window} episodes are in). *Last {kk} vs previous "
@@ -1296,11 +1374,12 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
         lines.append("No run directories (config.json + monitor.csv) found.")
     for cell in sorted(cells, key=lambda c: tuple(str(x) for x in c)):
         lines += [_cell_title(cell), "",
-                  f"| method | seed | final steps | episodes | sim failures | first success "
+                  f"| method | seed | final steps | last episode | episodes | sim failures | "
+                  f"first success "
                   f"(step, episode) | steps to 50 % | steps to 90 % | success last {kk} vs "
                   f"previous {kk} (diff [CI]) | return last {kk} vs previous (diff [CI]) | "
                   f"still improving |",
-                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         rows = sorted(cells[cell], key=lambda en: (*_method_order((en["method"], en["omega"])),
                                                    str(en["seed"]), en["run"]))
         for en in rows:
@@ -1310,8 +1389,9 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
             verdict = {True: "yes", False: "no", None: "–"}[im["verdict"]]
             lines.append(
                 f"| {_method_name(en['method'], en['omega'])} | "
-                f"{'–' if en['seed'] is None else en['seed']} | {en['final_steps']} | "
-                f"{en['episodes']} | {en['sim_failures']} | {first} | "
+                f"{'–' if en['seed'] is None else en['seed']} | "
+                f"{'–' if en['final_steps'] is None else en['final_steps']} | "
+                f"{en['last_episode_step']} | {en['episodes']} | {en['sim_failures']} | {first} | "
                 f"{'–' if en['steps_to_50'] is None else en['steps_to_50']} | "
                 f"{'–' if en['steps_to_90'] is None else en['steps_to_90']} | "
                 + _diff_cell(im["success_last"], im["success_previous"], im["success_diff"],
@@ -1456,9 +1536,11 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
     not draw (a group no longer found) are then deleted.
 
     Raises:
-        ValueError: ``runs_dir`` does not exist or holds neither evaluations nor runs; an
-            evaluation JSON, a run's ``config.json`` or a ``monitor.csv`` is malformed (the
-            message names the file). ``out_dir`` is then unchanged.
+        NoEvaluations: ``runs_dir`` holds no evaluation at all (run folders without one
+            included: a report of their training alone would read as an empty table).
+        ValueError: ``runs_dir`` does not exist; an evaluation JSON, a run's
+            ``config.json`` or a ``monitor.csv`` is malformed (the message names the
+            file). ``out_dir`` is then unchanged.
     """
     root = Path(runs_dir)
     if not root.is_dir():
@@ -1468,9 +1550,12 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
     out = Path(out_dir)
     evals = find_evals(root)
     runs = find_runs(root, finished_only=finished_only)
-    if not evals and not runs:
-        raise ValueError(f"no evaluation JSONs or run directories (config.json + monitor.csv) "
-                         f"under {root}")
+    if not evals:
+        n_json = sum(1 for _ in root.rglob("*.json"))
+        raise NoEvaluations(
+            f"no evaluation under {root} (searched {n_json} *.json file(s), found "
+            f"{len(runs)} run folder(s)): write one with `davs evaluate --checkpoint RUN "
+            f"--out RUN/eval.json`")
     agg = aggregate(evals)
     md = ["# DAVS reproduction: results", "",
           f"Built from {len(evals)} evaluation file(s) and {len(runs)} run(s) under `{root}`.",

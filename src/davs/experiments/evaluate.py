@@ -34,7 +34,7 @@ import numpy as np
 
 from davs import __version__
 from davs.env_specs import ENV_IDS, env_spec
-from davs.envs.config import CubeBagConfig
+from davs.envs.config import OPTION_DEFAULTS, CubeBagConfig
 from davs.experiments.checkpoint import CheckpointError, CheckpointInfo, resolve_checkpoint
 from davs.experiments.config import MAX_EPISODES, SCRIPTED_POLICIES, TrainConfig
 from davs.experiments.trace import TraceRecorder, summarize_behaviour, write_trace
@@ -170,14 +170,25 @@ class Agent:
 
 
 def _env_config(base: CubeBagConfig, env_id: str, overrides: dict[str, Any]) -> CubeBagConfig:
+    """The config of the evaluation env ``env_id``: ``base`` (a checkpoint's training env)
+    with ``overrides`` (:data:`OVERRIDABLE`; None values ignored) on top. On another task
+    version than ``base``'s, the task fields are ``env_id``'s defaults and the episode
+    options (:data:`davs.envs.config.OPTION_DEFAULTS`: births, dynamics, shape, mesh, image
+    size) stay ``base``'s, so that a v4 checkpoint trained with random births is evaluated
+    with them on v5.
+
+    Raises:
+        ValueError: an override outside :data:`OVERRIDABLE`.
+    """
     ov = {k: v for k, v in (overrides or {}).items() if v is not None}
     bad = sorted(set(ov) - set(OVERRIDABLE))
     if bad:
         raise ValueError(f"cannot override {bad}; allowed: {list(OVERRIDABLE)}")
     spec = env_spec(env_id)
     if spec.version != base.task_version:
-        # Another task version: its own defaults, with the base's births etc. on top.
-        base = CubeBagConfig.for_env(env_id)
+        # Another task version: its own task fields, the checkpoint's episode options
+        # (births, dynamics, shape, mesh, image size) on top, then the overrides.
+        base = CubeBagConfig.for_env(env_id, **{k: getattr(base, k) for k in OPTION_DEFAULTS})
     return base.replace(obstacle=spec.obstacle, **ov)
 
 

@@ -1,0 +1,46 @@
+"""Tests of :mod:`davs.experiments.evaluate` that need no simulation: the env a checkpoint
+is evaluated on, and what each episode's row records."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from davs.envs.config import OPTION_DEFAULTS, CubeBagConfig
+from davs.experiments.evaluate import _env_config
+
+
+def test_a_checkpoint_of_another_task_version_keeps_its_births_on_the_new_one():
+    """A v4 checkpoint trained with random births, evaluated on v5, lost them: the other
+    version's defaults replaced the whole config, fixed births included."""
+    base = CubeBagConfig.for_env("CubeBagClean-v4", camera_birth="random", ee_birth="random",
+                                 dynamics="new", shape="unseen", image_size=48)
+    cfg = _env_config(base, "CubeBagClean-v5", {})
+    assert (cfg.task_version, cfg.obstacle) == (5, False)
+    assert (cfg.camera_birth, cfg.ee_birth, cfg.dynamics, cfg.shape, cfg.image_size) == (
+        "random", "random", "new", "unseen", 48)
+    # an override still wins over the checkpoint's option
+    cfg = _env_config(base, "CubeBagObst-v5", {"ee_birth": "fixed"})
+    assert (cfg.task_version, cfg.obstacle, cfg.camera_birth, cfg.ee_birth) == (
+        5, True, "random", "fixed")
+
+
+def test_the_other_versions_task_fields_are_its_own():
+    # v0's camera step is 5 degrees, v5's 2: the task fields follow the evaluated id, the
+    # episode options (OPTION_DEFAULTS) the checkpoint
+    base = CubeBagConfig.for_env("CubeBagClean-v0", camera_birth="random")
+    v5 = CubeBagConfig.for_env("CubeBagClean-v5")
+    assert base.camera_max_step_deg != v5.camera_max_step_deg
+    cfg = _env_config(base, "CubeBagClean-v5", {})
+    assert cfg.camera_max_step_deg == v5.camera_max_step_deg
+    assert cfg.to_dict() == v5.replace(camera_birth="random").to_dict()
+    assert set(OPTION_DEFAULTS) >= {"camera_birth", "ee_birth", "dynamics", "shape"}
+
+
+def test_the_same_version_keeps_the_checkpoints_config():
+    base = CubeBagConfig.for_env("CubeBagClean-v5", ee_birth="random", camera_max_step_deg=5.0)
+    cfg = _env_config(base, "CubeBagClean-v5", {"dynamics": "new"})
+    assert (cfg.ee_birth, cfg.camera_max_step_deg, cfg.dynamics) == ("random", 5.0, "new")
+    with pytest.raises(ValueError, match="cannot override"):
+        _env_config(base, "CubeBagClean-v5", {"max_steps": 50})
+    assert np.isfinite(cfg.camera_max_step_deg)

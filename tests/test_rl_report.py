@@ -28,6 +28,47 @@ def _eval(path, method, omega, seed, rate, length, reward, cam="fixed", ee="fixe
     path.write_text(json.dumps(d))
 
 
+def _table_rows(md, title):
+    """The rows of the table under the paragraph starting ``**title``: each row's cells
+    (stripped), the entries' first lines only (before ``<br>``)."""
+    lines = md.splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith(f"**{title}"))
+    rows, inside = [], False
+    for ln in lines[start + 1:]:
+        if ln.startswith("|"):
+            inside = True
+            if not ln.startswith("|---"):
+                rows.append([c.strip().split("<br>")[0] for c in ln.strip("|").split("|")])
+        elif inside:
+            break
+    return rows[1:]  # without the header
+
+
+def _t1(md, env="CubeBagClean-v5"):
+    """Table 1's rows of ``env`` as {(condition, method): [4 entries]} (paper rows apart:
+    {(condition, method, "paper"): [...]})."""
+    out, last = {}, None
+    for cells in _table_rows(md, f"Table 1: {env}"):
+        if cells[0]:
+            last = (cells[0], cells[1])
+            out[last] = cells[2:]
+        else:
+            out[(*last, cells[1])] = cells[2:]
+    return out
+
+
+def _t2(md, envs="CubeBagClean-v5, CubeBagObst-v5"):
+    """Table 2's rows as {method: [clean, obst, total, runs]} (paper rows apart)."""
+    out, last = {}, None
+    for cells in _table_rows(md, f"Table 2: {envs}"):
+        if cells[0]:
+            last = cells[0]
+            out[last] = cells[1:]
+        else:
+            out[(last, cells[1])] = cells[2:]
+    return out
+
+
 def _run_config(dirpath, method, omega, seed):
     """A run directory with a CubeBagClean-v1 fixed/fixed ``config.json``."""
     dirpath.mkdir(parents=True, exist_ok=True)
@@ -64,10 +105,12 @@ def test_report_tables_and_curves(tmp_path, capsys):
     assert main(["report", "--runs", str(runs), "--out", str(out), "--smooth", "5"]) == 0
     md = (out / "tables.md").read_text()
     # seed average of the two davs summaries, in the Fix Cam, Fix EE column
-    assert "| Seen | DAVS (ω=1) | 45.0 / 15500.0 / 95.0 [2] |" in md
-    assert "| Seen | w/o DAVS | 200.0 / 0.5 / 0.0 [1] |" in md
-    assert "random camera and a random end-effector" in md
-    assert "| VS | 100.0 / 9000.0 / 50.0 [1] | 150.0 / 5000.0 / 30.0 [1] | 40.0 |" in md
+    t1 = _t1(md, "CubeBagClean-v1")
+    assert t1["Seen", "w/ DAVS (ω=1)"][0] == "45.0 / 15500.0 / 95 [2]"
+    assert t1["Seen", "w/o DAVS"][0] == "200.0 / 0.5 / 0 [1]"
+    assert "**random camera, random EE**" in md
+    t2 = _t2(md, "CubeBagClean-v1, CubeBagObst-v1")
+    assert t2["VS"] == ["100.0 / 9000.0 / 50 [1]", "150.0 / 5000.0 / 30 [1]", "40", "1 / 1"]
     assert "39 / 16107.1 / 100" in md  # the paper's cell for comparison
     pngs = list(out.glob("curves_*.png"))
     assert len(pngs) == 1 and pngs[0].read_bytes()[:4] == b"\x89PNG"
@@ -177,7 +220,7 @@ def test_report_keeps_a_variant_apart_from_the_paper_cell(tmp_path):
     out = tmp_path / "report"
     build_report(runs, out, smooth=5)
     md = (out / "tables.md").read_text()
-    assert "| Seen | DAVS (ω=1) | 40.0 / 16000.0 / 100.0 [1] |" in md
+    assert _t1(md, "CubeBagClean-v1")["Seen", "w/ DAVS (ω=1)"][0] == "40.0 / 16000.0 / 100 [1]"
     assert "| default | DAVS (ω=1) | 0 | 10 | 40.0 | 16000.0 | 100.0 ± 0.0 |" in md
     assert "| camera_max_step_deg=5 | DAVS (ω=1) | 0 | 10 | 200.0 | 1.0 | 0.0 ± 0.0 |" in md
     names = sorted(p.name for p in out.glob("curves_*.png"))
@@ -238,7 +281,7 @@ def test_a_second_shorter_evaluation_of_a_run_is_not_a_second_run(tmp_path):
     _checkpoint(runs / "davs_seed1" / "eval.json", "/elsewhere/runs/davs_seed1/final")
     build_report(runs, tmp_path / "out")
     md = (tmp_path / "out" / "tables.md").read_text()
-    assert "| Seen | DAVS (ω=1) | 70.0 / 12000.0 / 75.0 [2] |" in md
+    assert _t1(md, "CubeBagClean-v1")["Seen", "w/ DAVS (ω=1)"][0] == "70.0 / 12000.0 / 75 [2]"
 
 
 # ---------------------------------------------------------------------------- runs.md, learning
@@ -619,7 +662,7 @@ def test_a_policy_trained_on_another_task_is_never_pooled_into_a_cell(tmp_path):
     out = tmp_path / "out"
     build_report(runs, out)
     md = (out / "tables.md").read_text()
-    assert "| Seen | DAVS (ω=1) | 21.1 / 17895.9 / 100.0 [1] |" in md
+    assert _t1(md)["Seen", "w/ DAVS (ω=1)"][0] == "21.1 / 17895.9 / 100 [1]"
     assert "110.5 / 8948.2" not in md
     # the v1 policy is a group of its own: trained on v1, evaluated on v3's task
     assert ("| CubeBagClean-v1 → CubeBagClean-v5 | fixed | fixed | seen | train | default | "
@@ -634,7 +677,7 @@ def test_a_policy_trained_on_another_task_is_never_pooled_into_a_cell(tmp_path):
     # evaluated on
     assert "**CubeBagClean-v1, evaluated on CubeBagClean-v5: fixed camera" in \
         (out / "runs.md").read_text()
-    assert "Table 1 layout: CubeBagClean-v1" not in md
+    assert "Table 1: CubeBagClean-v1" not in md
 
 
 def test_runs_of_one_task_pool_under_its_newest_id_and_two_folders_are_two_runs(tmp_path):
@@ -652,9 +695,9 @@ def test_runs_of_one_task_pool_under_its_newest_id_and_two_folders_are_two_runs(
     out = tmp_path / "out"
     build_report(runs, out)
     md = (out / "tables.md").read_text()
-    assert "**Table 1 layout: CubeBagClean-v5.**" in md
-    assert "Table 1 layout: CubeBagClean-v3" not in md  # drawn once, under the newest id
-    assert "| Seen | DAVS (ω=1) | 40.0 / 75.0 / 75.0 [2] |" in md
+    assert "**Table 1: CubeBagClean-v5**" in md
+    assert "Table 1: CubeBagClean-v3" not in md  # drawn once, under the newest id
+    assert _t1(md)["Seen", "w/ DAVS (ω=1)"][0] == "40.0 / 75.0 / 75 [2]"
     assert ("CubeBagClean-v5 stands for CubeBagClean-v3, CubeBagClean-v4, CubeBagClean-v5, "
             "one task (`davs.env_specs.SAME_TASK`): its cells pool the runs trained on any of them "
             "(here: CubeBagClean-v3, CubeBagClean-v4).") in md
@@ -674,14 +717,28 @@ def test_the_v3_results_keep_their_cells_traces_of_a_run_are_not_more_runs(tmp_p
     out = tmp_path / "out"
     build_report(RESULTS / "v3", out, finished_only=True)
     md = (out / "tables.md").read_text()
-    assert "**Table 1 layout: CubeBagClean-v5.**" in md
-    for row in ("| Seen | w/o DAVS | 19.8 / 18029.6 / 100.0 [2] | – | 200.0 / 3.6 / 0.0 [1] | – |",
-                "| Seen | DAVS (ω=1) | 20.0 / 18006.3 / 100.0 [2] | – | 19.7 / 18038.9 / 100.0 "
-                "[1] | – |",
-                "| Seen | VS | 200.0 / 2.6 / 0.0 [1] | – | – | – |",
-                "| Seen | oracle | 24.6 / 17546.7 / 100.0 [1] | – | 23.8 / 17626.7 / 100.0 [1] "
-                "| – |"):
+    assert "**Table 1: CubeBagClean-v5**" in md
+    # the pooled rows of results/v3/README.md, intervals included
+    for row in ("| Seen | w/o DAVS | 19.8 / 18029.6 / 100 [2]<br>[19.6, 19.9] / [18016.7, "
+                "18042.6] / [98.1, 100] | – | 200.0 / 3.6 / 0 [1]<br>[200.0, 200.0] / [3.5, 3.6] "
+                "/ [0, 3.7] | – |",
+                "| Seen | w/ DAVS (ω=1) | 20.0 / 18006.3 / 100 [2]<br>[19.8, 20.2] / [17989.4, "
+                "18023.2] / [98.1, 100] | – | 19.7 / 18038.9 / 100 [1]<br>[19.3, 20.0] / "
+                "[18004.4, 18073.5] / [96.3, 100] | – |",
+                "| | paper | 200 / 0.3 / 0 | 104.4 / 9561.8 / 66 | 164.7 / 3537 / 23 | 110.5 / "
+                "8958.9 / 49 |"):
         assert row in md, row
+    # the seed-0 and seed-1 runs apart, below
+    per_seed = _table_rows(md, "Table 1 per seed: CubeBagClean-v5")
+    assert per_seed[:4] == [
+        ["Seen", "w/o DAVS", "0", "19.7 / 18037.6 / 100", "–", "200.0 / 3.6 / 0", "–"],
+        ["Seen", "w/o DAVS", "1", "19.8 / 18021.7 / 100", "–", "–", "–"],
+        ["Seen", "w/ DAVS (ω=1)", "0", "21.1 / 17895.9 / 100", "–", "19.7 / 18038.9 / 100",
+         "–"],
+        ["Seen", "w/ DAVS (ω=1)", "1", "18.9 / 18116.8 / 100", "–", "–", "–"]]
+    # VS is not a Table 1 row: it is in the list of every group
+    assert ("| CubeBagClean-v5 | fixed | fixed | seen | train | default | VS | 0 | 100 | "
+            "200.0 | 2.6 | 0.0 ± 0.0 | 150016 |") in md
     davs = _summary_row(out, env_id="CubeBagClean-v5", method="davs", ee_birth="fixed")
     assert davs["runs"] == ["clean_fixcam_fixee/davs_seed0", "clean_fixcam_fixee/davs_seed1"]
     assert all(f.endswith("/eval.json") for f in davs["files"])  # the 100-episode ones
@@ -746,7 +803,7 @@ def test_tables_use_the_final_checkpoints_evaluation_not_one_of_an_earlier_step(
     out = tmp_path / "out"
     build_report(runs, out)
     md = (out / "tables.md").read_text()
-    assert "| Seen | DAVS (ω=1) | 20.0 / 100.0 / 100.0 [1] |" in md
+    assert _t1(md)["Seen", "w/ DAVS (ω=1)"][0] == "20.0 / 100.0 / 100 [1]"
     assert "200.0 / 1.0 / 0.0" not in md
     assert _summary_row(out, method="davs")["files"] == [str(d / "eval.json")]
     # runs.md: every row shows the step it evaluated; step 256's in a row of its own
@@ -782,7 +839,8 @@ def test_a_run_still_training_has_no_cell_only_its_runs_md_row(tmp_path):
     out = tmp_path / "out"
     build_report(runs, out)
     assert json.loads((out / "summary.json").read_text()) == []
-    assert "| – | – | – | – | – | – |" in (out / "tables.md").read_text()  # Table 1 empty
+    t1 = _t1((out / "tables.md").read_text())  # Table 1 empty: every entry but the paper's
+    assert {tuple(v) for k, v in t1.items() if len(k) == 2} == {("–",) * 4}
     assert "| davs (ω=1) | 0 | c/davs_seed0 | 256 (not final) | 1 |" in \
         (out / "runs.md").read_text()
 
@@ -805,12 +863,12 @@ def test_a_cell_pooling_runs_of_different_budgets_is_marked_in_every_table(tmp_p
     out = tmp_path / "out"
     build_report(runs, out)
     md = (out / "tables.md").read_text()
-    assert ("| Seen | DAVS (ω=1) | 65.0 / 75.2 / 75.0 [2] † | – | 20.0 / 100.0 / 100.0 [2] | "
-            "65.0 / 75.2 / 75.0 [2] † |") in md
-    assert "† Seen, DAVS (ω=1), Fix Cam, Fix EE: budgets differ: 256–640 steps." in md
-    assert "† Seen, DAVS (ω=1), Rand Cam, Rand EE: budgets differ: 256–640 steps." in md
+    assert _t1(md)["Seen", "w/ DAVS (ω=1)"] == [
+        "65.0 / 75.2 / 75 [2] †", "–", "20.0 / 100.0 / 100 [2]", "65.0 / 75.2 / 75 [2] †"]
+    assert "† Seen, w/ DAVS (ω=1), Fix Cam, Fix EE: budgets differ: 256–640 steps." in md
+    assert "† Seen, w/ DAVS (ω=1), Rand Cam, Rand EE: budgets differ: 256–640 steps." in md
     assert "Fix Cam, Rand EE: budgets" not in md
-    assert "| DAVS (ω=1) | 65.0 / 75.2 / 75.0 [2] † | – | – |" in md  # Table 2
+    assert _t2(md)["DAVS (ω=1)"][:2] == ["65.0 / 75.2 / 75 [2] †", "–"]  # Table 2
     assert "† DAVS (ω=1), CubeBagClean-v5: budgets differ: 256–640 steps." in md
     groups = [x for x in md.splitlines() if x.startswith("| CubeBagClean-v5 |")]
     assert sorted(x.rsplit(" | ", 1)[-1] for x in groups) == ["256–640 † |", "256–640 † |",
@@ -902,3 +960,110 @@ def test_a_curve_from_too_few_episodes_says_so_on_the_figure(tmp_path):
         assert not ax.lines
         assert [" ".join(t.get_text().split()) for t in ax.texts] == [
             "too few episodes to draw a curve (each run needs 2): davs (ω=1) seed 4: 1"]
+
+
+# ---------------------------------------------------------------------------- the paper's tables
+OK, FAIL = (True, 20, 100.0), (False, 200, 1.0)  # (success, length, reward) of an episode
+
+
+def _ev(path, method, omega, seed, eps, env="CubeBagClean-v5", cam="fixed", ee="fixed",
+        dynamics="seen", shape="train", shapes=None):
+    """An evaluation JSON of ``eps`` ((success, length, reward) each; ``shapes``: their
+    unseen-shape indices) of a run trained on ``env``; a scripted policy's when ``seed``
+    is None."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rows = [{"seed": i, "success": ok, "length": n, "reward": r, "discounted_return": r / 2,
+             "sim_failure": None, "davs_fallback": 0} for i, (ok, n, r) in enumerate(eps)]
+    for r, k in zip(rows, shapes or (), strict=False):
+        r["shape_index"] = k
+    k = sum(r["success"] for r in rows)
+    meta = {"env_id": env, "camera_birth": cam, "ee_birth": ee, "dynamics": dynamics,
+            "shape": shape, "method": method, "omega": omega, "train_seed": seed,
+            "train_env_id": None if seed is None else env, "episodes": len(rows)}
+    path.write_text(json.dumps({"meta": meta, "summary": {
+        "episodes": len(rows), "successes": k, "success_rate": k / len(rows),
+        "mean_length": sum(r["length"] for r in rows) / len(rows),
+        "mean_reward": sum(r["reward"] for r in rows) / len(rows)}, "episodes": rows}))
+
+
+def test_table1_pools_the_runs_episodes_with_intervals_under_each_entry(tmp_path):
+    runs = tmp_path / "runs"
+    # Fix Cam, Rand EE, w/o DAVS: seed 0 one success in two, seed 1 two in two; pooled
+    # 3 / 4, lengths 20, 200, 20, 20 (mean 65), rewards 100, 1, 100, 100 (mean 75.25)
+    _ev(runs / "fr" / "ppo_seed0" / "eval.json", "ppo", None, 0, [OK, FAIL], ee="random")
+    _ev(runs / "fr" / "ppo_seed1" / "eval.json", "ppo", None, 1, [OK, OK], ee="random")
+    # Rand Cam, Fix EE, w/ DAVS, new dynamics: one run, 1 / 3
+    _ev(runs / "rf" / "davs_seed2" / "eval_newdyn.json", "davs", 1.0, 2, [FAIL, OK, FAIL],
+        cam="random", dynamics="new")
+    build_report(runs, tmp_path / "out")
+    md = (tmp_path / "out" / "tables.md").read_text()
+    lo, hi = _wilson(3, 4)
+    m, mlo, mhi = _t_ci([20.0, 200.0, 20.0, 20.0])
+    r, rlo, rhi = _t_ci([100.0, 1.0, 100.0, 100.0])
+    assert (m, r) == (65.0, 75.25)
+    entry = (f"65.0 / 75.2 / 75 [2]<br>[{mlo:.1f}, {mhi:.1f}] / [{rlo:.1f}, {rhi:.1f}] / "
+             f"[{100 * lo:.1f}, {100 * hi:.1f}]")
+    assert f"| Seen | w/o DAVS | – | – | {entry} | – |" in md
+    lo3, hi3 = _wilson(1, 3)
+    m3, m3lo, m3hi = _t_ci([200.0, 20.0, 200.0])
+    r3, r3lo, r3hi = _t_ci([1.0, 100.0, 1.0])
+    assert (f"| New Dynamics | w/ DAVS (ω=1) | – | 140.0 / 34.0 / 33.3 [1]<br>[{m3lo:.1f}, "
+            f"{m3hi:.1f}] / [{r3lo:.1f}, {r3hi:.1f}] / [{100 * lo3:.1f}, {100 * hi3:.1f}] | "
+            f"– | – |") in md
+    t1 = _t1(md)
+    # every condition and method has its row and the paper's under it
+    assert list(t1) == [(c, m, *p) for c in ("Seen", "New Dynamics", "New Shapes")
+                        for m in ("w/o DAVS", "w/ DAVS (ω=1)") for p in ((), ("paper",))]
+    assert t1["New Dynamics", "w/ DAVS (ω=1)", "paper"] == [
+        "54.4 / 14565.6 / 91", "84.6 / 11541.6 / 73", "39.7 / 16035.9 / 94",
+        "80.7 / 11943.3 / 66"]
+    assert t1["New Shapes", "w/o DAVS"] == ["–"] * 4
+    # per seed: each run apart, its seed in a column of its own
+    assert _table_rows(md, "Table 1 per seed") == [
+        ["Seen", "w/o DAVS", "0", "–", "–", "110.0 / 50.5 / 50", "–"],
+        ["Seen", "w/o DAVS", "1", "–", "–", "20.0 / 100.0 / 100", "–"],
+        ["New Dynamics", "w/ DAVS (ω=1)", "2", "–", "140.0 / 34.0 / 33.3", "–", "–"]]
+    pooled = _summary_row(tmp_path / "out", method="ppo")["pooled"]
+    assert (pooled["episodes"], pooled["successes"], pooled["runs"]) == (4, 3, 2)
+    assert pooled["success_ci95"] == pytest.approx([lo, hi])
+
+
+def test_table2_has_both_halves_the_total_each_rows_runs_and_the_paper_under_it(tmp_path):
+    runs = tmp_path / "runs"
+    clean = dict(cam="random", ee="random")
+    obst = dict(cam="random", ee="random", env="CubeBagObst-v5")
+    _ev(runs / "c" / "ppo_seed0" / "eval.json", "ppo", None, 0, [OK, OK, OK, FAIL], **clean)
+    _ev(runs / "c" / "ppo_seed1" / "eval.json", "ppo", None, 1, [OK, FAIL, FAIL, FAIL],
+        **clean)
+    _ev(runs / "o" / "ppo_seed0" / "eval.json", "ppo", None, 0, [FAIL, FAIL, FAIL, FAIL],
+        **obst)
+    _ev(runs / "o" / "davs_w0.5_seed0" / "eval.json", "davs", 0.5, 0, [OK, OK], **obst)
+    _ev(runs / "o" / "static_seed0" / "eval.json", "static", None, 0, [FAIL], **obst)
+    _ev(runs / "fo" / "static_seed1" / "eval.json", "static", None, 1, [FAIL],
+        env="CubeBagObst-v5", ee="random")
+    build_report(runs, tmp_path / "out")
+    md = (tmp_path / "out" / "tables.md").read_text()
+    t2 = _t2(md)
+    # Clean: 4 / 8 pooled, reward (4 x 100 + 4 x 1) / 8; Obst 0 / 4; Total (50 + 0) / 2
+    assert t2["w/o DAVS"] == ["110.0 / 50.5 / 50 [2]", "200.0 / 1.0 / 0 [1]", "25", "2 / 1"]
+    assert t2["w/o DAVS", "paper"] == ["137.6 / 6248 / 36", "87.2 / 11539.5 / 65", "50.5", ""]
+    assert t2["DAVS (ω=0.5)"] == ["–", "20.0 / 100.0 / 100 [1]", "–", "– / 1"]
+    assert list(k for k in t2 if isinstance(k, str)) == [
+        "w/o DAVS", "DAVS (ω=0)", "DAVS (ω=0.5)", "DAVS (ω=1)", "VS", "static §"]
+    assert t2["static §"][:2] == ["–", "200.0 / 1.0 / 0 [1]"]
+    assert "§ static: a static camera cannot succeed on CubeBagObst: by the probe's T4" in md
+    assert ("*Assumption.* The paper does not state Table 2's births. Here both halves are "
+            "**random camera, random EE**") in md
+    assert "w/o DAVS 110.5 / 8958.9 / 49 in Table 1, 137.6 / 6248 / 36 in Table 2" in md
+    # the static run on Obst's fixed/random cell is in the list of every group, marked
+    assert ("| CubeBagObst-v5 | fixed | random | seen | train | default | static § | 1 |"
+            in md)
+    assert "static: a static camera cannot succeed" in (tmp_path / "out" / "runs.md").read_text()
+
+
+def test_the_static_note_is_only_for_an_env_with_the_obstacle(tmp_path):
+    runs = tmp_path / "runs"
+    _ev(runs / "c" / "static_seed0" / "eval.json", "static", None, 0, [FAIL], ee="random")
+    build_report(runs, tmp_path / "out")
+    for name in ("tables.md", "runs.md"):
+        assert "cannot succeed" not in (tmp_path / "out" / name).read_text()

@@ -55,8 +55,8 @@ defaults, other than the birth modes, dynamics and shape (which have their own c
 paper's two table layouts hold the default variant only; the others appear in the list of
 every group and in curves of their own.
 
-Outputs in ``out``: ``tables.md`` (Table 1 layout: rows dynamics x method, columns birth
-modes, CubeBagClean; Table 2 layout: methods x envs; and a list of every evaluation group),
+Outputs in ``out``: ``tables.md`` (the paper's Table 1, its per-seed table, Table 2, and a
+list of every evaluation group),
 ``summary.json`` (the aggregated numbers, with each row's runs, training seeds, training
 env ids and steps), ``runs.md``, ``learning.md`` with
 ``learning.json``, ``behaviour.md`` (:func:`behaviour_table`: what the traced evaluations'
@@ -102,9 +102,17 @@ read the training episodes of ``monitor.csv``:
   ("still improving") when either interval lies wholly above 0, False otherwise, None (with
   ``reason``) when a window holds fewer than 2 episodes.
 
-Cells read ``Episode Length / Reward / Success %`` (the paper's ``↓ / ↑ / ↑``), with the number
-of runs averaged in brackets. Table 2's birth mode is not stated in the paper; here
-it is random camera + random end-effector, seen dynamics, training shape.
+The paper's tables (:func:`table1`, :func:`table2`) read ``Episode Length / Reward /
+Success %`` (the paper's ``↓ / ↑ / ↑``) pooled over the evaluation episodes of each
+entry's runs (:func:`pool`), the number of runs in brackets, their 95 % intervals under
+them (Student t for the means, Wilson for the success rate) and the paper's entry on the
+row below. Table 1's rows are seen / new dynamics / new shapes x {w/o DAVS, w/ DAVS
+(ω = 1)}; a per-seed table follows it. Table 2's births are not stated in the paper;
+here they are random camera + random end-effector, seen dynamics, training shape (an
+assumption the table states), so that its CubeBagClean w/o DAVS and ω = 1 rows are
+Table 1's random/random runs; its Total is the mean of the two success rates, as the
+paper's. A ``static`` row on an env with the obstacle carries
+:data:`STATIC_OBSTACLE_NOTE`.
 """
 
 from __future__ import annotations
@@ -687,8 +695,72 @@ def aggregate(evals: list[dict[str, Any]]) -> dict[GroupKey, dict[str, Any]]:
             "mean_length": float(np.mean(ml)),
             "mean_reward": float(np.mean(mr)),
             "files": [e["_path"] for e in es],
+            "pooled": asdict(pool(es)),
+            "per_run": [{"run": e["_run"], "seed": e["meta"].get("train_seed"),
+                         "step": e["_step"], **_run_summary(e)} for e in es],
         }
     return out
+
+
+@dataclass(frozen=True)
+class Pooled:
+    """A table entry: a group's final evaluations (one per run, :func:`_one_per_run`)
+    pooled over their episodes (paper Tables 1-2: length ↓ / reward ↑ / success ↑).
+
+    Attributes:
+        runs: runs pooled.
+        episodes: episodes pooled.
+        successes: successful episodes among them.
+        success_rate: ``successes / episodes``.
+        success_ci95: its Wilson 95 % interval.
+        mean_length, mean_reward: means over the pooled episodes (reward undiscounted).
+        length_ci95, reward_ci95: their Student t 95 % intervals (None for one episode).
+        from_episodes: False when an evaluation has no per-episode rows: the entry is then
+            the mean of the runs' summaries, without intervals.
+    """
+
+    runs: int
+    episodes: int
+    successes: int | None
+    success_rate: float
+    success_ci95: tuple[float, float] | None
+    mean_length: float
+    length_ci95: tuple[float, float] | None
+    mean_reward: float
+    reward_ci95: tuple[float, float] | None
+    from_episodes: bool
+
+
+def _interval(ci: Any) -> tuple[float, float] | None:
+    if isinstance(ci, list | tuple) and len(ci) == 2 and None not in ci:
+        return float(ci[0]), float(ci[1])
+    return None
+
+
+def pool(es: list[dict[str, Any]]) -> Pooled:
+    """:class:`Pooled` of a group's kept evaluations ``es`` (at least one)."""
+    eps_per_run = [_episodes(e) for e in es]
+    if all(eps is not None for eps in eps_per_run):
+        st = summarize([ep for eps in eps_per_run for ep in eps])
+        return Pooled(len(es), st["episodes"], st["successes"], st["success_rate"],
+                      _interval(st["success_rate_ci95"]), st["mean_length"],
+                      _interval(st["mean_length_ci95"]), st["mean_reward"],
+                      _interval(st["mean_reward_ci95"]), True)
+    sums = [e["summary"] for e in es]
+    return Pooled(len(es), int(sum(int(x.get("episodes", 0)) for x in sums)), None,
+                  float(np.mean([x["success_rate"] for x in sums])), None,
+                  float(np.mean([x["mean_length"] for x in sums])), None,
+                  float(np.mean([x["mean_reward"] for x in sums])), None, False)
+
+
+def _run_summary(e: dict[str, Any]) -> dict[str, Any]:
+    """One kept evaluation's episodes, successes, success rate, mean length and reward
+    (from its episodes, else its stored summary)."""
+    eps = _episodes(e)
+    st = summarize(eps) if eps is not None else e["summary"]
+    return {"episodes": int(st.get("episodes", 0)), "successes": st.get("successes"),
+            "success_rate": float(st["success_rate"]),
+            "mean_length": float(st["mean_length"]), "mean_reward": float(st["mean_reward"])}
 
 
 def _cell(a: dict[str, Any] | None) -> str:
@@ -752,46 +824,111 @@ def _pool_note(envs: tuple[str, ...], agg: dict[GroupKey, dict]) -> str:
     return " ".join(notes)
 
 
+#: Table 1's two rows per condition: w/o DAVS (ppo) and w/ DAVS (davs, ω = 1)
+TABLE1_METHODS: tuple[tuple[str, float | None], ...] = (("ppo", None), ("davs", 1.0))
+#: Table 2's rows, in the paper's order (other learned methods found follow them)
+TABLE2_METHODS: tuple[tuple[str, float | None], ...] = (
+    ("ppo", None), ("davs", 0.0), ("davs", 0.5), ("davs", 1.0), ("vs", None))
+#: Table 2's births, dynamics and shape: the paper does not state them (an assumption,
+#: said under the table)
+TABLE2_SETTING = ("random", "random", "seen", "train")
+#: what the report says beside a ``static`` row on an env with the obstacle
+STATIC_OBSTACLE_NOTE = (
+    "a static camera cannot succeed on CubeBagObst: by the probe's T4 its fixed birth is "
+    "at least 15 camera actions from any pose that succeeds, and by T5 the actor alone "
+    "succeeds in no scene (docs/task.md); its row is the baseline that must fail")
+
+
+def _static_on_obstacle(method: str, env: str) -> bool:
+    """Whether a ``method`` row on task ``env`` gets :data:`STATIC_OBSTACLE_NOTE`."""
+    return method == "static" and env in _KNOWN_IDS and env_spec(env).obstacle
+
+
+def _table1_label(m: str, w: float | None) -> str:
+    return {"ppo": "w/o DAVS", "davs": "w/ DAVS (ω=1)"}[m] if (m, w) in TABLE1_METHODS \
+        else method_label(m, w)
+
+
+def _ci_text(ci: Any, fmt) -> str:
+    ci = _interval(ci)
+    return "–" if ci is None else f"[{fmt(ci[0])}, {fmt(ci[1])}]"
+
+
+def _entry(a: dict[str, Any] | None) -> str:
+    """A paper-table entry of group ``a``: ``L / R / S [runs]`` pooled over its runs'
+    episodes, its 95 % intervals on a second line (t, t, Wilson); ``–`` for no group."""
+    if a is None:
+        return "–"
+    p = a["pooled"]
+    top = (f"{p['mean_length']:.1f} / {p['mean_reward']:.1f} / {_pct(p['success_rate'])} "
+           f"[{a['n_seeds']}]" + (" †" if a["steps_differ"] else ""))
+    if not p["from_episodes"]:
+        return top + "<br>(no per-episode rows: no intervals)"
+    return (top + "<br>" + " / ".join((_ci_text(p["length_ci95"], lambda x: f"{x:.1f}"),
+                                       _ci_text(p["reward_ci95"], lambda x: f"{x:.1f}"),
+                                       _ci_text(p["success_ci95"], _pct))))
+
+
+def _run_entry(r: dict[str, Any]) -> str:
+    return (f"{r['mean_length']:.1f} / {r['mean_reward']:.1f} / {_pct(r['success_rate'])}")
+
+
 def table1(agg: dict[GroupKey, dict], version: int = LATEST_VERSION) -> str:
-    """Table 1 layout (CubeBagClean's task at task ``version``, :func:`task_id`): rows
-    dynamics x method, columns birth modes."""
+    """The paper's Table 1 on CubeBagClean's task at task ``version`` (:func:`task_id`):
+    rows seen / new dynamics / new shapes x {w/o DAVS, w/ DAVS}, columns the four birth
+    cells, each entry pooled over its runs with 95 % intervals, the paper's entry on the
+    row under it; then the same entries run by run (:func:`table1_per_seed`)."""
     env = task_id(env_id_for(False, version))
-    methods = _methods_present(agg, lambda a: _in_layout(a, env))
     note = _pool_note((env,), agg)
+    head = ("| Condition | Method | " + " | ".join(BIRTH_LABELS) + " |",
+            "|---|---|" + "---|" * len(BIRTHS))
     lines = [
-        f"**Table 1 layout: {env}.** Episode Length ↓ / Reward ↑ / Success % ↑ "
-        "[runs averaged]; evaluation scenes as recorded in each JSON." + (f" {note}" if note
-                                                                          else ""),
-        "",
-        "| Dynamics | Method | " + " | ".join(BIRTH_LABELS) + " |",
-        "|---|---|" + "---|" * len(BIRTHS),
-    ]
-    any_row = False
+        f"**Table 1: {env}** (the paper's Table 1). Each entry is Episode Length ↓ / Reward "
+        "↑ / Success % ↑ over the pooled evaluation episodes of its runs, [runs] pooled; "
+        "under it the 95 % intervals (Student t for the two means, Wilson for the success "
+        "rate); the row under it is the paper's entry." + (f" {note}" if note else ""),
+        "", *head]
     notes = []
     for label, dyn, shape in CONDITIONS:
-        for m, w in methods:
+        for m, w in TABLE1_METHODS:
             groups = [agg.get(GroupKey(env, "", cam, ee, dyn, shape, "", m, w))
                       for cam, ee in BIRTHS]
-            if all(a is None for a in groups):
-                continue
-            any_row = True
-            lines.append(f"| {label} | {method_label(m, w)} | "
-                         + " | ".join(_cell(a) for a in groups) + " |")
-            notes += [f"† {label}, {method_label(m, w)}, {birth}: {_budget_note(a['steps'])}."
+            lines.append(f"| {label} | {_table1_label(m, w)} | "
+                         + " | ".join(_entry(a) for a in groups) + " |")
+            lines.append("| | paper | " + " | ".join(
+                _paper_cell(t) for t in PAPER_TABLE1[label][m]) + " |")
+            notes += [f"† {label}, {_table1_label(m, w)}, {birth}: "
+                      f"{_budget_note(a['steps'])}."
                       for a, birth in zip(groups, BIRTH_LABELS, strict=True)
                       if a is not None and a["steps_differ"]]
-    if not any_row:
-        lines.append("| – | – | " + " | ".join("–" for _ in BIRTHS) + " |")
     if notes:
         lines += ["", *notes]
-    lines += ["", "Paper (Table 1), for comparison:", "",
-              "| Dynamics | Method | " + " | ".join(BIRTH_LABELS) + " |",
-              "|---|---|" + "---|" * len(BIRTHS)]
-    for label, _, _ in CONDITIONS:
-        for m in ("ppo", "davs"):
-            row = PAPER_TABLE1[label][m]
-            lines.append(f"| {label} | {method_label(m, 1.0)} | "
-                         + " | ".join(_paper_cell(t) for t in row) + " |")
+    return "\n".join(lines + ["", table1_per_seed(agg, env)])
+
+
+def table1_per_seed(agg: dict[GroupKey, dict], env: str) -> str:
+    """Table 1's entries run by run: a row per condition, method and training seed (runs
+    of one seed in one cell, e.g. of two clones, side by side), each entry that run's
+    evaluation of its final checkpoint."""
+    lines = [f"**Table 1 per seed: {env}.** Length / Reward / Success % of each run's "
+             "evaluation (its final checkpoint), the runs that Table 1 pools.", "",
+             "| Condition | Method | Seed | " + " | ".join(BIRTH_LABELS) + " |",
+             "|---|---|---|" + "---|" * len(BIRTHS)]
+    any_row = False
+    for label, dyn, shape in CONDITIONS:
+        for m, w in TABLE1_METHODS:
+            groups = [agg.get(GroupKey(env, "", cam, ee, dyn, shape, "", m, w))
+                      for cam, ee in BIRTHS]
+            seeds = sorted({r["seed"] for a in groups if a is not None for r in a["per_run"]},
+                           key=lambda x: (x is None, x or 0))
+            for seed in seeds:
+                any_row = True
+                cells = ["<br>".join(_run_entry(r) for r in a["per_run"] if r["seed"] == seed)
+                         or "–" if a is not None else "–" for a in groups]
+                lines.append(f"| {label} | {_table1_label(m, w)} | "
+                             f"{'–' if seed is None else seed} | " + " | ".join(cells) + " |")
+    if not any_row:
+        lines.append("| – | – | – | " + " | ".join("–" for _ in BIRTHS) + " |")
     return "\n".join(lines)
 
 
@@ -799,48 +936,66 @@ def _table2_envs(version: int) -> tuple[str, str]:
     return task_id(env_id_for(False, version)), task_id(env_id_for(True, version))
 
 
+def _table2_methods(agg: dict[GroupKey, dict], envs: tuple[str, ...]
+                    ) -> list[tuple[str, float | None]]:
+    """Table 2's rows: the paper's five, then every other learned method found in its
+    cells (``static``, ...); scripted policies are not rows."""
+    from davs.experiments.config import SCRIPTED_POLICIES
+
+    found = _methods_present(agg, lambda a: any(_in_layout(a, e) for e in envs) and (
+        a["camera_birth"], a["ee_birth"], a["dynamics"], a["shape"]) == TABLE2_SETTING)
+    return list(TABLE2_METHODS) + [mw for mw in found if mw not in TABLE2_METHODS
+                                   and mw[0] not in SCRIPTED_POLICIES]
+
+
 def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION) -> str:
-    """Table 2 layout: methods x envs (the tasks of CubeBagClean and CubeBagObst at task
-    ``version``, :func:`task_id`), random camera + random EE, seen dynamics, train
-    shape."""
+    """The paper's Table 2 at task ``version``: a row per method, the CubeBagClean and
+    CubeBagObst halves (:data:`TABLE2_SETTING`), the Total (the mean of the two success
+    rates, as the paper's) and each half's run count; the paper's row under each."""
     envs = _table2_envs(version)
-
-    def pred(a):
-        return any(_in_layout(a, e) for e in envs) and (
-            a["camera_birth"], a["ee_birth"], a["dynamics"], a["shape"]
-        ) == ("random", "random", "seen", "train")
-
-    methods = _methods_present(agg, pred)
     note = _pool_note(envs, agg)
+    # the paper's random/random entries of the two rows Table 2 shares with Table 1
+    p1, pc = PAPER_TABLE1["Seen"]["ppo"][3], PAPER_TABLE2["w/o DAVS"][0]
+    p2, pr = PAPER_TABLE1["Seen"]["davs"][3], PAPER_TABLE2["DAVS (ω=1)"][0]
     lines = [
-        f"**Table 2 layout: {envs[0]}, {envs[1]}.** Episode Length ↓ / Reward ↑ / "
-        "Success % ↑ [runs averaged]. The paper does not state Table 2's birth "
-        "mode: these cells use a **random camera and a random end-effector** birth (seen "
-        "dynamics, training shape). Total is the mean of the two success rates."
+        f"**Table 2: {envs[0]}, {envs[1]}** (the paper's Table 2). Entries as in Table 1 "
+        "(pooled, [runs], 95 % intervals under them); *Total* is the mean of the two "
+        "success rates, as the paper's; the row under each is the paper's."
         + (f" {note}" if note else ""),
         "",
-        "| Method | CubeBagClean | CubeBagObst | Total (%) ↑ |",
-        "|---|---|---|---|",
+        f"*Assumption.* The paper does not state Table 2's births. Here both halves are "
+        f"**random camera, random EE** (seen dynamics, training shape), and the "
+        f"{envs[0]} w/o DAVS and DAVS (ω=1) rows are Table 1's random/random runs, the same "
+        f"evaluations as its Seen row. The paper's own two tables differ there: w/o DAVS "
+        f"{_paper_cell(p1)} in Table 1, {_paper_cell(pc)} in Table 2; DAVS (ω=1) "
+        f"{_paper_cell(p2)} and {_paper_cell(pr)}.",
+        "",
+        f"| Method | {envs[0]} | {envs[1]} | Total (%) ↑ | runs ({envs[0]} / {envs[1]}) |",
+        "|---|---|---|---|---|",
     ]
-    if not methods:
-        lines.append("| – | – | – | – |")
     notes = []
-    for m, w in methods:
-        cells = [agg.get(GroupKey(e, "", "random", "random", "seen", "train", "", m, w))
-                 for e in envs]
-        total = ("–" if any(c is None for c in cells)
-                 else f"{100 * np.mean([c['success_rate'] for c in cells]):.1f}")
-        lines.append(f"| {method_label(m, w)} | {_cell(cells[0])} | {_cell(cells[1])} | "
-                     f"{total} |")
+    static = False
+    for m, w in _table2_methods(agg, envs):
+        cells = [agg.get(GroupKey(e, "", *TABLE2_SETTING, "", m, w)) for e in envs]
+        total = ("–" if any(c is None for c in cells) else
+                 _pct(float(np.mean([c["pooled"]["success_rate"] for c in cells]))))
+        mark = any(c is not None and _static_on_obstacle(m, e)
+                   for c, e in zip(cells, envs, strict=True))
+        static = static or mark
+        runs = " / ".join("–" if c is None else str(c["n_seeds"]) for c in cells)
+        lines.append(f"| {method_label(m, w)}{' §' if mark else ''} | {_entry(cells[0])} | "
+                     f"{_entry(cells[1])} | {total} | {runs} |")
+        paper = PAPER_TABLE2.get(method_label(m, w))
+        if paper is not None:
+            c, o, t = paper
+            lines.append(f"| | paper | {_paper_cell(c)} | {_paper_cell(o)} | {t:g} | |")
         notes += [f"† {method_label(m, w)}, {e}: {_budget_note(a['steps'])}."
                   for a, e in zip(cells, envs, strict=True) if a is not None
                   and a["steps_differ"]]
+    if static:
+        notes.append(f"§ static: {STATIC_OBSTACLE_NOTE}.")
     if notes:
         lines += ["", *notes]
-    lines += ["", "Paper (Table 2), for comparison:", "",
-              "| Method | CubeBagClean | CubeBagObst | Total (%) ↑ |", "|---|---|---|---|"]
-    for label, (c, o, t) in PAPER_TABLE2.items():
-        lines.append(f"| {label} | {_paper_cell(c)} | {_paper_cell(o)} | {t:g} |")
     return "\n".join(lines)
 
 
@@ -859,13 +1014,16 @@ def all_groups_table(agg: dict[GroupKey, dict]) -> str:
         lines.append(
             f"| {env} | {a['camera_birth']} | {a['ee_birth']} | {a['dynamics']} | "
             f"{a['shape']} | {a['variant'] or 'default'} | "
-            f"{method_label(a['method'], a['omega'])} | {seeds} | "
+            f"{method_label(a['method'], a['omega'])}"
+            f"{' §' if _static_on_obstacle(a['method'], a['evaluated_on']) else ''} | {seeds} | "
             f"{a['episodes']} | {a['mean_length']:.1f} | {a['mean_reward']:.1f} | "
             f"{100 * a['success_rate']:.1f} ± {100 * a['success_rate_std']:.1f} | "
             f"{_steps_text(a['steps'])} |")
     if any(a["steps_differ"] for a in agg.values()):
         lines += ["", "† budgets differ: the row's runs trained different step counts (each "
                       "run's is in summary.json, `steps`)."]
+    if any(_static_on_obstacle(a["method"], a["evaluated_on"]) for a in agg.values()):
+        lines += ["", f"§ static: {STATIC_OBSTACLE_NOTE}."]
     return "\n".join(lines)
 
 
@@ -1153,6 +1311,8 @@ def runs_table(evals: list[dict[str, Any]]) -> str:
                     notes.append(f"† {name}: {_budget_note(steps)}.")
             for e in others:
                 lines.append(_run_row(name, e, f"{_step(e)} (not final)"))
+        if any(_static_on_obstacle(m, cell[1] or cell[0]) for m, _ in cells[cell]):
+            notes.append(f"static: {STATIC_OBSTACLE_NOTE}.")
         if notes:
             lines += ["", *notes]
         lines.append("")
@@ -1400,6 +1560,8 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
                 + _diff_cell(im["return_last"], im["return_previous"], im["return_diff"],
                              im["return_diff_ci95"], 3, 1.0, "")
                 + f" | {verdict} |")
+        if any(_static_on_obstacle(en["method"], cell[0]) for en in rows):
+            lines += ["", f"static: {STATIC_OBSTACLE_NOTE}."]
         lines.append("")
     return "\n".join(lines).rstrip("\n"), entries
 
@@ -1464,18 +1626,25 @@ def _layouts(agg: dict[GroupKey, dict]) -> list[str]:
     """The paper's two layouts for each task version that a policy was trained and
     evaluated on (newest first; the latest if none), each drawn once: a version whose table
     shows the same tasks as a newer one's (CubeBagClean-v3's is -v4's) is not drawn
-    again."""
-    versions = sorted({env_spec(i).version for a in agg.values()
+    again, and an older version's table holding no group is not drawn."""
+    # the version of each task's newest id: CubeBagClean-v3's runs are in v5's layouts
+    versions = sorted({env_spec(task_id(i)).version for a in agg.values()
                        if a["evaluated_on"] == a["env_id"]
                        for i in (a["train_env_ids"] or [a["env_id"]]) if i in _KNOWN_IDS}
                       or {LATEST_VERSION}, reverse=True)
     md: list[str] = []
     drawn: set[tuple] = set()
+    shown: dict[str, set[str]] = defaultdict(set)  # table -> the tasks of its drawn columns
     for v in versions:
         for table, envs in ((table1, (task_id(env_id_for(False, v)),)),
                             (table2, _table2_envs(v))):
-            if (table.__name__, envs) not in drawn:
+            # an older version's layout only where a column no newer layout shows holds a
+            # group (v3's Table 2 would be an empty CubeBagObst-v3 beside v5's Clean runs)
+            held = any(_in_layout(a, e) for a in agg.values()
+                       for e in set(envs) - shown[table.__name__])
+            if (table.__name__, envs) not in drawn and (held or v == versions[0]):
                 drawn.add((table.__name__, envs))
+                shown[table.__name__].update(envs)
                 md += [table(agg, v), ""]
     return md
 

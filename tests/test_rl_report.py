@@ -1067,3 +1067,94 @@ def test_the_static_note_is_only_for_an_env_with_the_obstacle(tmp_path):
     build_report(runs, tmp_path / "out")
     for name in ("tables.md", "runs.md"):
         assert "cannot succeed" not in (tmp_path / "out" / name).read_text()
+
+
+# ---------------------------------------------------------------------------- DAVS against PPO
+def _newcombe(k1, n1, k2, n2):
+    """Newcombe's hybrid score interval of p1 - p2 (his method 10), from its formula."""
+    p1, p2 = k1 / n1, k2 / n2
+    (l1, u1), (l2, u2) = _wilson(k1, n1), _wilson(k2, n2)
+    if k1 == 0:
+        l1 = 0.0
+    if k2 == n2:
+        u2 = 1.0
+    if k1 == n1:
+        u1 = 1.0
+    if k2 == 0:
+        l2 = 0.0
+    d = p1 - p2
+    return d, d - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2), \
+        d + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2)
+
+
+def _welch(x, y):
+    from scipy import stats
+
+    vx = sum((v - sum(x) / len(x)) ** 2 for v in x) / (len(x) - 1) / len(x)
+    vy = sum((v - sum(y) / len(y)) ** 2 for v in y) / (len(y) - 1) / len(y)
+    df = (vx + vy) ** 2 / (vx ** 2 / (len(x) - 1) + vy ** 2 / (len(y) - 1))
+    d = sum(x) / len(x) - sum(y) / len(y)
+    h = stats.t.ppf(0.975, df) * math.sqrt(vx + vy)
+    return d, d - h, d + h
+
+
+def test_davs_against_ppo_per_cell_per_seed_and_seed_to_seed(tmp_path):
+    runs = tmp_path / "runs"
+    fr = dict(ee="random")
+    # Fix Cam, Rand EE: DAVS seed 0 2/2, seed 1 1/2; PPO seed 0 0/2, seed 1 1/2
+    _ev(runs / "fr" / "davs_seed0" / "eval.json", "davs", 1.0, 0, [OK, OK], **fr)
+    _ev(runs / "fr" / "davs_seed1" / "eval.json", "davs", 1.0, 1, [OK, FAIL], **fr)
+    _ev(runs / "fr" / "ppo_seed0" / "eval.json", "ppo", None, 0, [FAIL, FAIL], **fr)
+    _ev(runs / "fr" / "ppo_seed1" / "eval.json", "ppo", None, 1, [OK, FAIL], **fr)
+    # CubeBagObst random/random: DAVS 0/2, PPO 2/2 (seed 0 each)
+    ob = dict(env="CubeBagObst-v5", cam="random", ee="random")
+    _ev(runs / "o" / "davs_seed0" / "eval.json", "davs", 1.0, 0, [FAIL, FAIL], **ob)
+    _ev(runs / "o" / "ppo_seed0" / "eval.json", "ppo", None, 0, [OK, OK], **ob)
+    # a cell with PPO alone has no comparison
+    _ev(runs / "ff" / "ppo_seed0" / "eval.json", "ppo", None, 0, [OK, OK])
+    res = build_report(runs, tmp_path / "out")
+    diffs = json.loads(Path(res["comparison_json"]).read_text())
+    assert [(d["cell"][0], d["cell"][2], d["cell"][3]) for d in diffs] == [
+        ("CubeBagClean-v5", "fixed", "random"), ("CubeBagObst-v5", "random", "random")]
+    fr_d, ob_d = diffs
+    # pooled: DAVS 3/4 against PPO 1/4; lengths 20, 20, 20, 200 against 200, 200, 20, 200
+    assert (fr_d["davs"], fr_d["ppo"]) == ([3, 4], [1, 4])
+    d, lo, hi = _newcombe(3, 4, 1, 4)
+    assert fr_d["success_diff"] == pytest.approx(0.5)
+    assert fr_d["success_diff_ci95"] == pytest.approx([lo, hi])
+    ld, llo, lhi = _welch([20, 20, 20, 200], [200, 200, 20, 200])
+    assert ld == -90.0 and fr_d["length_diff"] == pytest.approx(-90.0)
+    assert fr_d["length_diff_ci95"] == pytest.approx([llo, lhi])
+    # seed by seed: seed 0 +100 points, seed 1 0
+    s0, s1 = fr_d["per_seed"]
+    assert (s0["seed"], s0["davs"], s0["ppo"], s0["success_diff"]) == (0, [2, 2], [0, 2], 1.0)
+    assert s0["success_diff_ci95"] == pytest.approx(list(_newcombe(2, 2, 0, 2)[1:]))
+    assert (s1["seed"], s1["davs"], s1["ppo"], s1["success_diff"]) == (1, [1, 2], [1, 2], 0.0)
+    # seed to seed: rates (1, 0.5) and (0, 0.5); Welch over 2 + 2 seeds has df 2
+    assert (fr_d["davs_seed_rates"], fr_d["ppo_seed_rates"]) == ([1.0, 0.5], [0.0, 0.5])
+    from scipy import stats
+    h = stats.t.ppf(0.975, 2) * math.sqrt(0.125)
+    assert fr_d["seed_level_diff"] == pytest.approx(0.5)
+    assert fr_d["seed_level_ci95"] == pytest.approx([0.5 - h, 0.5 + h])
+    assert _welch([1.0, 0.5], [0.0, 0.5]) == pytest.approx((0.5, 0.5 - h, 0.5 + h))
+    # the paper: Table 1 Seen, Fix Cam, Rand EE 95 - 23; Table 2's Obst 75 - 65
+    assert fr_d["paper_diffs"] == [["Table 1", 72.0]]
+    assert ob_d["paper_diffs"] == [["Table 2", 10.0]]
+    assert fr_d["verdict"] == "no difference shown" and ob_d["verdict"] == "PPO ahead"
+    md = Path(res["comparison"]).read_text()
+    assert (f"| CubeBagClean-v5 | Seen | Fix Cam, Rand EE | 3/4 | 1/4 | +50.0 "
+            f"[{_signed(lo)}, {_signed(hi)}] | −90.0 [{_signed(llo / 100)}, "
+            f"{_signed(lhi / 100)}] | no difference shown (+50.0 points); paper (Table 1) "
+            f"+72.0 points: agrees: the paper's difference lies in our interval |") in md
+    assert ("| CubeBagObst-v5 | Seen | Rand Cam, Rand EE | 0/2 | 2/2 | −100.0 [" in md
+            and "PPO ahead (−100.0 points); paper (Table 2) +10.0 points: differs from the "
+                "paper |" in md)
+    assert "| CubeBagClean-v5 | Seen | Fix Cam, Rand EE | 0 | 2/2 | 0/2 | +100.0 [" in md
+    assert (f"| CubeBagClean-v5 | Seen | Fix Cam, Rand EE | 100, 50 | 35.4 | 0, 50 | 35.4 | "
+            f"+50.0 [{_signed(0.5 - h)}, {_signed(0.5 + h)}] |") in md
+    assert "| CubeBagObst-v5 | Seen | Rand Cam, Rand EE | 0 | – | 100 | – | – |" in md
+    assert "only a weak test" in md
+
+
+def _signed(x):
+    return f"{100 * x:+.1f}".replace("-", "−")

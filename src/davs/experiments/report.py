@@ -665,17 +665,24 @@ def _run_order(e: dict[str, Any]) -> tuple:
     return (s is None, s or 0, e["_run"], e["_path"])
 
 
-def aggregate(evals: list[dict[str, Any]]) -> dict[GroupKey, dict[str, Any]]:
-    """Group placed evaluations (:func:`find_evals`) and average their summaries over the
-    group's runs (one evaluation per run: :func:`_one_per_run`)."""
+def kept_groups(evals: list[dict[str, Any]]) -> dict[GroupKey, list[dict[str, Any]]]:
+    """Placed evaluations (:func:`find_evals`) by group, one per run (:func:`_one_per_run`);
+    a group whose evaluations are all of other checkpoints than the final ones is left
+    out."""
     groups: dict[GroupKey, list[dict[str, Any]]] = defaultdict(list)
     for e in evals:
         groups[_key(e)].append(e)
+    return {k: kept for k, es in groups.items() if (kept := _one_per_run(es))}
+
+
+def aggregate(evals: list[dict[str, Any]],
+              kept: dict[GroupKey, list[dict[str, Any]]] | None = None
+              ) -> dict[GroupKey, dict[str, Any]]:
+    """Group placed evaluations (:func:`find_evals`) and average their summaries over the
+    group's runs (one evaluation per run: :func:`_one_per_run`); ``kept`` is
+    :func:`kept_groups` of ``evals`` when already computed."""
     out = {}
-    for k, es in groups.items():
-        es = _one_per_run(es)
-        if not es:  # only evaluations of other checkpoints than the final ones
-            continue
+    for k, es in (kept_groups(evals) if kept is None else kept).items():
         sr = [float(e["summary"]["success_rate"]) for e in es]
         ml = [float(e["summary"]["mean_length"]) for e in es]
         mr = [float(e["summary"]["mean_reward"]) for e in es]
@@ -1025,6 +1032,274 @@ def all_groups_table(agg: dict[GroupKey, dict]) -> str:
     if any(_static_on_obstacle(a["method"], a["evaluated_on"]) for a in agg.values()):
         lines += ["", f"§ static: {STATIC_OBSTACLE_NOTE}."]
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- DAVS against PPO
+#: the two methods :func:`davs_vs_ppo` compares: w/ DAVS (ω = 1) and w/o DAVS
+VS_PAIR = (("davs", 1.0), ("ppo", None))
+#: said once in ``comparison.md``: what the pooled interval leaves out, and what the seeds
+#: can tell
+SEED_CAVEAT = (
+    "The pooled interval treats every evaluation episode as independent: it leaves out how "
+    "much a policy depends on its training seed. The seed-level comparison (the per-seed "
+    "success rates, Welch t over seeds) includes that, but with three seeds a method (two "
+    "in Table 2) it has two to four degrees of freedom: only a weak test, which can miss "
+    "a real difference and whose interval is wide.")
+
+
+@dataclass(frozen=True)
+class SeedDiff:
+    """DAVS against PPO on one training seed (both methods' runs of that seed pooled).
+
+    Attributes:
+        seed: the training seed.
+        davs, ppo: ``(successes, episodes)`` of each.
+        success_diff, success_diff_ci95: DAVS minus PPO success rate, Newcombe 95 %.
+        length_diff, length_diff_ci95: DAVS minus PPO mean length, Welch t 95 % (None
+            with fewer than 2 episodes a side).
+    """
+
+    seed: int | None
+    davs: tuple[int, int]
+    ppo: tuple[int, int]
+    success_diff: float
+    success_diff_ci95: tuple[float, float]
+    length_diff: float | None
+    length_diff_ci95: tuple[float, float] | None
+
+
+@dataclass(frozen=True)
+class MethodDiff:
+    """Does DAVS beat PPO in one cell (:func:`davs_vs_ppo`)?
+
+    Attributes:
+        cell: the cell (:attr:`GroupKey.cell`).
+        davs, ppo: ``(successes, episodes)`` pooled over each method's runs.
+        success_diff, success_diff_ci95: DAVS minus PPO success rate over the pooled
+            episodes, Newcombe's hybrid score 95 % interval.
+        length_diff, length_diff_ci95: DAVS minus PPO mean episode length, Welch t 95 %.
+        per_seed: each training seed present for both methods, apart.
+        davs_seed_rates, ppo_seed_rates: each method's success rate seed by seed (every
+            run of the method, seed order): the seed-to-seed spread.
+        seed_level_diff, seed_level_ci95: the difference of the means of those rates with
+            a Welch t 95 % interval over seeds (None with fewer than 2 seeds a side).
+        paper_diffs: ``(source, DAVS minus PPO success in percentage points)`` of the paper's
+            tables for this cell (empty when the paper has no such cell).
+        verdict: ``"DAVS ahead"`` (the pooled interval above 0), ``"PPO ahead"`` (below)
+            or ``"no difference shown"``.
+    """
+
+    cell: tuple
+    davs: tuple[int, int]
+    ppo: tuple[int, int]
+    success_diff: float
+    success_diff_ci95: tuple[float, float]
+    length_diff: float | None
+    length_diff_ci95: tuple[float, float] | None
+    per_seed: tuple[SeedDiff, ...]
+    davs_seed_rates: tuple[float, ...]
+    ppo_seed_rates: tuple[float, ...]
+    seed_level_diff: float | None
+    seed_level_ci95: tuple[float, float] | None
+    paper_diffs: tuple[tuple[str, float], ...]
+    verdict: str
+
+
+def _pooled_eps(es: list[dict[str, Any]]) -> list[EvalEpisode] | None:
+    eps = [_episodes(e) for e in es]
+    return None if any(x is None for x in eps) else [ep for x in eps for ep in x]
+
+
+def _diff_of(a: list[EvalEpisode], b: list[EvalEpisode]
+             ) -> tuple[tuple[int, int], tuple[int, int], tuple[float, float, float],
+                        tuple[float, float, float] | None]:
+    """Counts, Newcombe success difference and Welch length difference of ``a - b``."""
+    ka, kb = sum(e.success for e in a), sum(e.success for e in b)
+    sd = _newcombe_diff(ka, len(a), kb, len(b))
+    ld = (_welch_diff(np.array([e.length for e in a], dtype=float),
+                      np.array([e.length for e in b], dtype=float))
+          if len(a) >= 2 and len(b) >= 2 else None)
+    return (ka, len(a)), (kb, len(b)), sd, ld
+
+
+def _condition_label(dynamics: str, shape: str) -> str:
+    for label, dyn, sh in CONDITIONS:
+        if (dyn, sh) == (dynamics, shape):
+            return label
+    return f"{dynamics} dynamics, {shape} shape"
+
+
+def _birth_label(cam: str | None, ee: str | None) -> str:
+    return BIRTH_LABELS[BIRTHS.index((cam, ee))] if (cam, ee) in BIRTHS else f"{cam}/{ee}"
+
+
+def _paper_diffs(cell: tuple) -> tuple[tuple[str, float], ...]:
+    """The paper's DAVS (ω = 1) minus w/o DAVS success (points) for ``cell``: Table 1's
+    on CubeBagClean, Table 2's for its random/random cells (both for CubeBagClean)."""
+    env, on, cam, ee, dyn, shape, var = cell
+    if on or var or env not in _KNOWN_IDS:
+        return ()
+    obstacle = env_spec(env).obstacle
+    out = []
+    label = _condition_label(dyn, shape)
+    if not obstacle and label in PAPER_TABLE1 and (cam, ee) in BIRTHS:
+        i = BIRTHS.index((cam, ee))
+        out.append(("Table 1", PAPER_TABLE1[label]["davs"][i][2]
+                    - PAPER_TABLE1[label]["ppo"][i][2]))
+    if (cam, ee, dyn, shape) == TABLE2_SETTING:
+        half = 1 if obstacle else 0
+        out.append(("Table 2", PAPER_TABLE2["DAVS (ω=1)"][half][2]
+                    - PAPER_TABLE2["w/o DAVS"][half][2]))
+    return tuple(out)
+
+
+def _by_seed(es: list[dict[str, Any]]) -> dict[int | None, list[dict[str, Any]]]:
+    out: dict[int | None, list[dict[str, Any]]] = defaultdict(list)
+    for e in es:
+        out[e["meta"].get("train_seed")].append(e)
+    return out
+
+
+def davs_vs_ppo(kept: dict[GroupKey, list[dict[str, Any]]]) -> list[MethodDiff]:
+    """Per cell holding both DAVS (ω = 1) and PPO final evaluations with per-episode rows:
+    the difference in success over the pooled episodes (Newcombe) and in mean length
+    (Welch), seed by seed, the seed-to-seed spread and the seed-level test."""
+    cells: dict[tuple, dict[tuple, list[dict[str, Any]]]] = defaultdict(dict)
+    for k, es in kept.items():
+        if (k.method, k.omega) in VS_PAIR:
+            cells[k.cell][(k.method, k.omega)] = es
+    out = []
+    for cell, pair in cells.items():
+        if len(pair) < 2:
+            continue
+        d_es, p_es = pair[VS_PAIR[0]], pair[VS_PAIR[1]]
+        d_eps, p_eps = _pooled_eps(d_es), _pooled_eps(p_es)
+        if not d_eps or not p_eps:
+            log.info("report: %s: an evaluation without per-episode rows, no DAVS-PPO "
+                     "difference", _cell_title(cell))
+            continue
+        dk, pk, (sd, slo, shi), ld = _diff_of(d_eps, p_eps)
+        per_seed = []
+        d_seeds, p_seeds = _by_seed(d_es), _by_seed(p_es)
+        for seed in sorted(set(d_seeds) & set(p_seeds), key=lambda x: (x is None, x or 0)):
+            a, b = _pooled_eps(d_seeds[seed]), _pooled_eps(p_seeds[seed])
+            ak, bk, (x, xlo, xhi), lx = _diff_of(a, b)
+            per_seed.append(SeedDiff(seed, ak, bk, x, (xlo, xhi),
+                                     None if lx is None else lx[0],
+                                     None if lx is None else (lx[1], lx[2])))
+        d_rates = tuple(_run_summary(e)["success_rate"] for e in d_es)
+        p_rates = tuple(_run_summary(e)["success_rate"] for e in p_es)
+        seed_level = (_welch_diff(np.array(d_rates), np.array(p_rates))
+                      if len(d_rates) >= 2 and len(p_rates) >= 2 else None)
+        verdict = ("DAVS ahead" if slo > 0 else "PPO ahead" if shi < 0
+                   else "no difference shown")
+        out.append(MethodDiff(
+            cell, dk, pk, sd, (slo, shi), None if ld is None else ld[0],
+            None if ld is None else (ld[1], ld[2]), tuple(per_seed), d_rates, p_rates,
+            None if seed_level is None else seed_level[0],
+            None if seed_level is None else (seed_level[1], seed_level[2]),
+            _paper_diffs(cell), verdict))
+    return sorted(out, key=lambda d: _cell_order(d.cell))
+
+
+def _cell_order(cell: tuple) -> tuple:
+    env, on, cam, ee, dyn, shape, var = cell
+    cond = [(d, s) for _, d, s in CONDITIONS]
+    return (env, on, var, cond.index((dyn, shape)) if (dyn, shape) in cond else 9, dyn,
+            shape, BIRTHS.index((cam, ee)) if (cam, ee) in BIRTHS else 9, str(cam), str(ee))
+
+
+def _pp(x: float | None) -> str:
+    """A difference of rates in signed percentage points."""
+    return "–" if x is None else _signed(x, 1, 100.0)
+
+
+def _pp_ci(ci: tuple[float, float] | None) -> str:
+    return "–" if ci is None else f"[{_pp(ci[0])}, {_pp(ci[1])}]"
+
+
+def _reading(d: MethodDiff) -> str:
+    """The cell's verdict in words, beside the paper's."""
+    lo, hi = d.success_diff_ci95
+    parts = [f"{d.verdict} ({_pp(d.success_diff)} points)"]
+    for source, pd in d.paper_diffs:
+        sign = (lo > 0) - (hi < 0)
+        psign = (pd > 0) - (pd < 0)
+        if lo <= pd / 100 <= hi:
+            how = "agrees: the paper's difference lies in our interval"
+        elif sign == psign != 0:
+            how = "the same direction, but the paper's difference lies outside our interval"
+        else:
+            how = "differs from the paper"
+        parts.append(f"paper ({source}) {_signed(pd, 1)} points: {how}")
+    return "; ".join(parts)
+
+
+def comparison_table(diffs: list[MethodDiff]) -> str:
+    """``comparison.md``: :func:`davs_vs_ppo` cell by cell, then seed by seed, then the
+    seed-to-seed spread and the seed-level test."""
+    lines = ["# Does DAVS beat PPO?", "",
+             "Per cell, DAVS (ω=1) against w/o DAVS (PPO) on their final checkpoints' "
+             "evaluation episodes, pooled over each method's runs: the difference in success "
+             "rate (DAVS minus PPO, percentage points) with Newcombe's hybrid score 95 % "
+             "interval, and in mean episode length (DAVS minus PPO, actions; below 0 is "
+             "DAVS faster) with a Welch t 95 % interval. *Reading*: DAVS ahead when the "
+             "success interval lies above 0, PPO ahead when below; beside it the paper's "
+             "difference in the same cell (Table 1; Table 2 for its random/random cells) and "
+             "whether it lies in our interval.", "", SEED_CAVEAT, ""]
+    if not diffs:
+        lines.append("No cell holds final evaluations of both DAVS (ω=1) and PPO.")
+        return "\n".join(lines)
+    lines += ["| Task | Condition | Births | DAVS success | PPO success | success diff [95 %] | "
+              "length diff [95 %] | reading |",
+              "|---|---|---|---|---|---|---|---|"]
+    for d in diffs:
+        env, on, cam, ee, dyn, shape, var = d.cell
+        task = env + (f" [{var}]" if var else "") + (f" → {on}" if on else "")
+        lines.append(
+            f"| {task} | {_condition_label(dyn, shape)} | {_birth_label(cam, ee)} | "
+            f"{d.davs[0]}/{d.davs[1]} | {d.ppo[0]}/{d.ppo[1]} | {_pp(d.success_diff)} "
+            f"{_pp_ci(d.success_diff_ci95)} | "
+            + ("–" if d.length_diff is None else
+               f"{_signed(d.length_diff, 1)} [{_signed(d.length_diff_ci95[0], 1)}, "
+               f"{_signed(d.length_diff_ci95[1], 1)}]")
+            + f" | {_reading(d)} |")
+    lines += ["", "**Seed by seed.** Each training seed present for both methods apart "
+              "(successes / episodes; the same two intervals).", "",
+              "| Task | Condition | Births | seed | DAVS | PPO | success diff [95 %] | "
+              "length diff [95 %] |", "|---|---|---|---|---|---|---|---|"]
+    for d in diffs:
+        env, on, cam, ee, dyn, shape, var = d.cell
+        for x in d.per_seed:
+            lines.append(
+                f"| {env}{f' [{var}]' if var else ''} | {_condition_label(dyn, shape)} | "
+                f"{_birth_label(cam, ee)} | {'–' if x.seed is None else x.seed} | "
+                f"{x.davs[0]}/{x.davs[1]} | {x.ppo[0]}/{x.ppo[1]} | {_pp(x.success_diff)} "
+                f"{_pp_ci(x.success_diff_ci95)} | "
+                + ("–" if x.length_diff is None else
+                   f"{_signed(x.length_diff, 1)} [{_signed(x.length_diff_ci95[0], 1)}, "
+                   f"{_signed(x.length_diff_ci95[1], 1)}]") + " |")
+    lines += ["", "**Seed to seed.** Each method's success rate run by run (seed order), "
+              "their standard deviation over seeds, and the seed-level difference of the "
+              "means with a Welch t 95 % interval over seeds (– with fewer than 2 seeds a "
+              "side).", "",
+              "| Task | Condition | Births | DAVS per seed | SD | PPO per seed | SD | "
+              "seed-level diff [95 %] |", "|---|---|---|---|---|---|---|---|"]
+    for d in diffs:
+        env, on, cam, ee, dyn, shape, var = d.cell
+        lines.append(
+            f"| {env}{f' [{var}]' if var else ''} | {_condition_label(dyn, shape)} | "
+            f"{_birth_label(cam, ee)} | {', '.join(_pct(r) for r in d.davs_seed_rates)} | "
+            f"{_seed_sd(d.davs_seed_rates)} | {', '.join(_pct(r) for r in d.ppo_seed_rates)}"
+            f" | {_seed_sd(d.ppo_seed_rates)} | "
+            + ("–" if d.seed_level_diff is None else
+               f"{_pp(d.seed_level_diff)} {_pp_ci(d.seed_level_ci95)}") + " |")
+    return "\n".join(lines)
+
+
+def _seed_sd(rates: tuple[float, ...]) -> str:
+    """The sample standard deviation of per-seed rates, in points (– for one seed)."""
+    return "–" if len(rates) < 2 else f"{100 * float(np.std(rates, ddof=1)):.1f}"
 
 
 # ---------------------------------------------------------------------------- curves
@@ -1725,13 +2000,15 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
             f"no evaluation under {root} (searched {n_json} *.json file(s), found "
             f"{len(runs)} run folder(s)): write one with `davs evaluate --checkpoint RUN "
             f"--out RUN/eval.json`")
-    agg = aggregate(evals)
+    kept = kept_groups(evals)
+    agg = aggregate(evals, kept)
     md = ["# DAVS reproduction: results", "",
           f"Built from {len(evals)} evaluation file(s) and {len(runs)} run(s) under `{root}`.",
           ""]
     md += _layouts(agg)
     md += [all_groups_table(agg), ""]
     learning_md, learning = learning_table(runs)
+    diffs = davs_vs_ppo(kept)
     # key -> (file name, contents); all computed before anything is written
     contents: dict[str, tuple[str, bytes]] = {
         "tables": ("tables.md", "\n".join(md).encode()),
@@ -1742,6 +2019,8 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
             "improvement_window_steps": IMPROVEMENT_WINDOW_STEPS,
             "success_window_episodes": SUCCESS_WINDOW_EPISODES, "runs": learning})),
         "behaviour": ("behaviour.md", (behaviour_table(evals) + "\n").encode()),
+        "comparison": ("comparison.md", (comparison_table(diffs) + "\n").encode()),
+        "comparison_json": ("comparison.json", _json_bytes([asdict(d) for d in diffs])),
     }
     for i, (name, png) in enumerate(_curve_pngs(runs, smooth)):
         contents[f"curves{i}"] = (name, png)

@@ -1142,11 +1142,11 @@ def test_davs_against_ppo_per_cell_per_seed_and_seed_to_seed(tmp_path):
     assert ob_d["paper_diffs"] == [["Table 2", 10.0]]
     assert fr_d["verdict"] == "no difference shown" and ob_d["verdict"] == "PPO ahead"
     md = Path(res["comparison"]).read_text()
-    assert (f"| CubeBagClean-v5 | Seen | Fix Cam, Rand EE | 3/4 | 1/4 | +50.0 "
+    assert (f"| CubeBagClean-v5 | Seen | Fix Cam, Rand EE | – | 3/4 | 1/4 | +50.0 "
             f"[{_signed(lo)}, {_signed(hi)}] | −90.0 [{_signed(llo / 100)}, "
             f"{_signed(lhi / 100)}] | no difference shown (+50.0 points); paper (Table 1) "
             f"+72.0 points: agrees: the paper's difference lies in our interval |") in md
-    assert ("| CubeBagObst-v5 | Seen | Rand Cam, Rand EE | 0/2 | 2/2 | −100.0 [" in md
+    assert ("| CubeBagObst-v5 | Seen | Rand Cam, Rand EE | – | 0/2 | 2/2 | −100.0 [" in md
             and "PPO ahead (−100.0 points); paper (Table 2) +10.0 points: differs from the "
                 "paper |" in md)
     assert "| CubeBagClean-v5 | Seen | Fix Cam, Rand EE | 0 | 2/2 | 0/2 | +100.0 [" in md
@@ -1158,3 +1158,96 @@ def test_davs_against_ppo_per_cell_per_seed_and_seed_to_seed(tmp_path):
 
 def _signed(x):
     return f"{100 * x:+.1f}".replace("-", "−")
+
+
+# ---------------------------------------------------------------------------- the probe's T6
+def _probe(path, env, cells, episodes=20):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"summary": {"env_id": env, "episodes": episodes,
+                                            "t6_blind_replay_success_by_cell": cells},
+                                "per_scene": {}}))
+    return path
+
+
+def test_t6_stands_beside_each_cell_and_marks_the_cells_that_test_exploration(tmp_path):
+    runs = tmp_path / "runs"
+    _ev(runs / "rr" / "davs_seed0" / "eval.json", "davs", 1.0, 0, [OK], cam="random",
+        ee="random")
+    _ev(runs / "rr" / "ppo_seed0" / "eval.json", "ppo", None, 0, [FAIL], cam="random",
+        ee="random")
+    # every cell its own value; 0.5 exactly is not "most scenes"
+    clean = _probe(tmp_path / "probe" / "clean.json", "CubeBagClean-v4",
+                   {"fixcam_fixee": 0.9, "randcam_fixee": 0.2, "fixcam_randee": 0.5,
+                    "randcam_randee": 0.55})
+    obst = _probe(tmp_path / "probe" / "obst.json", "CubeBagObst-v5",
+                  {"fixcam_fixee": 0.0, "randcam_fixee": 0.0, "fixcam_randee": 0.0,
+                   "randcam_randee": 0.15}, episodes=None)
+    out = tmp_path / "out"
+    assert main(["report", "--runs", str(runs), "--out", str(out), "--probe", str(clean),
+                 "--probe", str(obst)]) == 0
+    md = (out / "tables.md").read_text()
+    # CubeBagClean-v4 is CubeBagClean-v5's task: its probe stands in v5's table
+    assert _t1(md)["T6", "probe"] == ["0.90 ‡", "0.20", "0.50", "0.55 ‡"]
+    assert _t2(md)["T6 (probe)"] == ["0.55 ‡", "0.15", "", ""]
+    assert (f"from `{clean}` (CubeBagClean-v4, 20 scenes); ‡ marks a cell where it is above "
+            f"0.5: blind replay succeeds in most scenes: the cell tests exploration, not "
+            f"perception.") in md
+    assert f"`{obst}` (CubeBagObst-v5)" in md
+    comp = (out / "comparison.md").read_text()
+    row = next(ln for ln in comp.splitlines() if ln.startswith("| CubeBagClean-v5 | Seen |"))
+    assert row.startswith("| CubeBagClean-v5 | Seen | Rand Cam, Rand EE | 0.55 ‡ | 1/1 | 0/1 |")
+    assert row.endswith("; T6 0.55, blind replay succeeds in most scenes: the cell tests "
+                        "exploration, not perception |")
+    assert json.loads((out / "comparison.json").read_text())[0]["t6"] == 0.55
+    # without --probe: no T6 row
+    build_report(runs, tmp_path / "bare")
+    assert ("T6", "probe") not in _t1((tmp_path / "bare" / "tables.md").read_text())
+
+
+def test_the_committed_clean_v5_probe_reads(tmp_path):
+    from davs.experiments.report import read_probe
+
+    pr = read_probe(Path(__file__).resolve().parents[1] / "docs" / "probe"
+                    / "CubeBagClean-v5_t6_l5.json")
+    assert (pr.env_id, pr.task, pr.episodes) == ("CubeBagClean-v5", "CubeBagClean-v5", 20)
+    assert pr.t6_by_cell == {("fixed", "fixed"): 1.0, ("random", "fixed"): 0.35,
+                             ("fixed", "random"): 1.0, ("random", "random"): 0.3}
+
+
+@pytest.mark.parametrize("doc,message", [
+    ({"summary": {"env_id": "CubeBagObst-v4", "t6_blind_replay_success": 0.15}},
+     "summary.t6_blind_replay_success_by_cell must be an object of the four birth cells"),
+    ({"summary": {"env_id": "CubeBagClean-v5", "t6_blind_replay_success_by_cell": {
+        "fixcam_fixee": 1.0, "randcam_fixee": 0.3, "fixcam_randee": 1.0}}},
+     "summary.t6_blind_replay_success_by_cell lacks 'randcam_randee'"),
+    ({"summary": {"env_id": "CubeBagClean-v5", "t6_blind_replay_success_by_cell": {
+        "fixcam_fixee": 1.5, "randcam_fixee": 0.3, "fixcam_randee": 1.0,
+        "randcam_randee": 0.1}}},
+     "summary.t6_blind_replay_success_by_cell.fixcam_fixee must be a number in [0, 1], "
+     "got 1.5"),
+    ({"summary": {"env_id": "CubeBagNone-v9"}}, "summary.env_id 'CubeBagNone-v9' is not an"),
+    ({"t6": 1}, "no summary object"),
+])
+def test_a_bad_probe_is_one_line_exit_2(tmp_path, capsys, doc, message):
+    runs = tmp_path / "runs"
+    _ev(runs / "a" / "eval.json", "ppo", None, 0, [OK])
+    bad = tmp_path / "probe.json"
+    bad.write_text(json.dumps(doc))
+    assert main(["report", "--runs", str(runs), "--out", str(tmp_path / "out"), "--probe",
+                 str(bad)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and message in err[0] and str(bad) in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
+def test_two_probes_of_one_task_are_refused(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    _ev(runs / "a" / "eval.json", "ppo", None, 0, [OK])
+    cells = {"fixcam_fixee": 1.0, "randcam_fixee": 0.3, "fixcam_randee": 1.0,
+             "randcam_randee": 0.1}
+    a = _probe(tmp_path / "a.json", "CubeBagClean-v3", cells)
+    b = _probe(tmp_path / "b.json", "CubeBagClean-v5", cells)
+    assert main(["report", "--runs", str(runs), "--out", str(tmp_path / "out"),
+                 "--probe", str(a), "--probe", str(b)]) == 2
+    assert capsys.readouterr().err == (f"davs report: error: --probe {b} and {a} are both "
+                                       f"probes of CubeBagClean-v5: give one\n")

@@ -267,7 +267,7 @@ def _report(args: argparse.Namespace) -> int:
 
     try:
         res = build_report(args.runs, args.out, smooth=args.smooth,
-                           finished_only=args.finished_only)
+                           finished_only=args.finished_only, probes=args.probe)
     except NoEvaluations as exc:  # found nothing to report: nothing written
         return fail(args, str(exc), 1)
     except (ValueError, OSError) as exc:
@@ -387,6 +387,9 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
                    help="episodes in the smoothing window")
     r.add_argument("--finished-only", action="store_true",
                    help="leave out the runs still training (a partial grid's curves)")
+    r.add_argument("--probe", action="append", default=[], metavar="FILE",
+                   help="a probe JSON (davs probe-task --out) with T6 by birth cell, shown "
+                        "beside each cell of its env's task; repeatable, one per task")
     add_verbose(r)
     r.set_defaults(func=_report)
 

@@ -880,21 +880,28 @@ def _run_entry(r: dict[str, Any]) -> str:
     return (f"{r['mean_length']:.1f} / {r['mean_reward']:.1f} / {_pct(r['success_rate'])}")
 
 
-def table1(agg: dict[GroupKey, dict], version: int = LATEST_VERSION) -> str:
+def table1(agg: dict[GroupKey, dict], version: int = LATEST_VERSION,
+           probes: dict[str, Probe] | None = None) -> str:
     """The paper's Table 1 on CubeBagClean's task at task ``version`` (:func:`task_id`):
     rows seen / new dynamics / new shapes x {w/o DAVS, w/ DAVS}, columns the four birth
     cells, each entry pooled over its runs with 95 % intervals, the paper's entry on the
-    row under it; then the same entries run by run (:func:`table1_per_seed`)."""
+    row under it; a first row of the probe's T6 per cell when ``probes`` holds this task's;
+    then the same entries run by run (:func:`table1_per_seed`)."""
     env = task_id(env_id_for(False, version))
     note = _pool_note((env,), agg)
+    source = _probe_source(probes, (env,))
     head = ("| Condition | Method | " + " | ".join(BIRTH_LABELS) + " |",
             "|---|---|" + "---|" * len(BIRTHS))
     lines = [
         f"**Table 1: {env}** (the paper's Table 1). Each entry is Episode Length ↓ / Reward "
         "↑ / Success % ↑ over the pooled evaluation episodes of its runs, [runs] pooled; "
         "under it the 95 % intervals (Student t for the two means, Wilson for the success "
-        "rate); the row under it is the paper's entry." + (f" {note}" if note else ""),
+        "rate); the row under it is the paper's entry." + (f" {note}" if note else "")
+        + (f" {source}" if source else ""),
         "", *head]
+    if source:
+        lines.append("| T6 | probe | " + " | ".join(_t6_text(_t6(probes, env, cam, ee))
+                                                    for cam, ee in BIRTHS) + " |")
     notes = []
     for label, dyn, shape in CONDITIONS:
         for m, w in TABLE1_METHODS:
@@ -955,12 +962,15 @@ def _table2_methods(agg: dict[GroupKey, dict], envs: tuple[str, ...]
                                    and mw[0] not in SCRIPTED_POLICIES]
 
 
-def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION) -> str:
+def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION,
+           probes: dict[str, Probe] | None = None) -> str:
     """The paper's Table 2 at task ``version``: a row per method, the CubeBagClean and
     CubeBagObst halves (:data:`TABLE2_SETTING`), the Total (the mean of the two success
-    rates, as the paper's) and each half's run count; the paper's row under each."""
+    rates, as the paper's) and each half's run count; the paper's row under each; a first
+    row of each half's T6 (random/random) when ``probes`` holds one."""
     envs = _table2_envs(version)
     note = _pool_note(envs, agg)
+    source = _probe_source(probes, envs)
     # the paper's random/random entries of the two rows Table 2 shares with Table 1
     p1, pc = PAPER_TABLE1["Seen"]["ppo"][3], PAPER_TABLE2["w/o DAVS"][0]
     p2, pr = PAPER_TABLE1["Seen"]["davs"][3], PAPER_TABLE2["DAVS (ω=1)"][0]
@@ -968,7 +978,7 @@ def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION) -> str:
         f"**Table 2: {envs[0]}, {envs[1]}** (the paper's Table 2). Entries as in Table 1 "
         "(pooled, [runs], 95 % intervals under them); *Total* is the mean of the two "
         "success rates, as the paper's; the row under each is the paper's."
-        + (f" {note}" if note else ""),
+        + (f" {note}" if note else "") + (f" {source}" if source else ""),
         "",
         f"*Assumption.* The paper does not state Table 2's births. Here both halves are "
         f"**random camera, random EE** (seen dynamics, training shape), and the "
@@ -980,6 +990,9 @@ def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION) -> str:
         f"| Method | {envs[0]} | {envs[1]} | Total (%) ↑ | runs ({envs[0]} / {envs[1]}) |",
         "|---|---|---|---|---|",
     ]
+    if source:
+        lines.append("| T6 (probe) | " + " | ".join(
+            _t6_text(_t6(probes, e, *TABLE2_SETTING[:2])) for e in envs) + " | | |")
     notes = []
     static = False
     for m, w in _table2_methods(agg, envs):
@@ -1032,6 +1045,106 @@ def all_groups_table(agg: dict[GroupKey, dict]) -> str:
     if any(_static_on_obstacle(a["method"], a["evaluated_on"]) for a in agg.values()):
         lines += ["", f"§ static: {STATIC_OBSTACLE_NOTE}."]
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- the probe's T6
+#: T6 above this (blind replay succeeds in most scenes): the cell tests exploration, not
+#: active perception
+T6_EXPLORATION = 0.5
+#: what the report says of such a cell
+T6_NOTE = "blind replay succeeds in most scenes: the cell tests exploration, not perception"
+
+
+@dataclass(frozen=True)
+class Probe:
+    """The T6 of a committed probe JSON (``davs probe-task --out``), by birth cell.
+
+    Attributes:
+        path: the file.
+        env_id: the env id it probed (its ``summary.env_id``).
+        episodes: its scenes (``summary.episodes``; None if not recorded).
+        t6_by_cell: ``(camera_birth, ee_birth)`` -> the success rate of the oracle's
+            actions replayed blind (``summary.t6_blind_replay_success_by_cell``, its cells
+            :data:`davs.probe.T6_CELLS`).
+    """
+
+    path: str
+    env_id: str
+    episodes: int | None
+    t6_by_cell: dict[tuple[str, str], float]
+
+    @property
+    def task(self) -> str:
+        return task_id(self.env_id)
+
+
+def read_probe(path: str | Path) -> Probe:
+    """The T6 by cell of probe JSON ``path``.
+
+    Raises:
+        ValueError: unreadable, or a missing or mistyped field (naming the file and it).
+    """
+    from davs.probe import T6_CELLS
+
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text())
+    except (OSError, ValueError, RecursionError) as exc:
+        raise ValueError(f"--probe {p}: not a readable JSON ({exc})") from None
+    st = d.get("summary") if isinstance(d, dict) else None
+    if not isinstance(st, dict):
+        raise ValueError(f"--probe {p}: no summary object (not a `davs probe-task` JSON)")
+    _check(st, {"env_id": (True, _STR), "episodes": (False, _OPT_COUNT)}, "summary", p)
+    if st["env_id"] not in _KNOWN_IDS:
+        raise ValueError(f"{p}: summary.env_id {st['env_id']!r} is not an env id of davs")
+    cells = st.get("t6_blind_replay_success_by_cell")
+    if not isinstance(cells, dict):
+        raise ValueError(f"{p}: summary.t6_blind_replay_success_by_cell must be an object "
+                         f"of the four birth cells (a probe of T6 by cell), got "
+                         f"{_show(cells)}")
+    _check(cells, {k: (True, _RATE) for k in T6_CELLS},
+           "summary.t6_blind_replay_success_by_cell", p)
+    return Probe(str(p), st["env_id"], st.get("episodes"),
+                 {T6_CELLS[k]: float(cells[k]) for k in T6_CELLS})
+
+
+def read_probes(paths: list[str | Path] | tuple = ()) -> dict[str, Probe]:
+    """:func:`read_probe` of each path, by task (:func:`task_id` of its env id).
+
+    Raises:
+        ValueError: a bad file, or two of one task.
+    """
+    out: dict[str, Probe] = {}
+    for path in paths:
+        pr = read_probe(path)
+        if pr.task in out:
+            raise ValueError(f"--probe {path} and {out[pr.task].path} are both probes of "
+                             f"{pr.task}: give one")
+        out[pr.task] = pr
+    return out
+
+
+def _t6(probes: dict[str, Probe] | None, env: str, cam: str | None, ee: str | None
+        ) -> float | None:
+    pr = (probes or {}).get(env)
+    return None if pr is None else pr.t6_by_cell.get((cam, ee))
+
+
+def _t6_text(t6: float | None) -> str:
+    return "–" if t6 is None else f"{t6:.2f}" + (" ‡" if t6 > T6_EXPLORATION else "")
+
+
+def _probe_source(probes: dict[str, Probe] | None, envs: tuple[str, ...]) -> str:
+    """The sentence naming the probe files a table's T6 came from (``""`` for none)."""
+    used = [(probes or {})[e] for e in envs if e in (probes or {})]
+    if not used:
+        return ""
+    files = "; ".join(f"`{pr.path}` ({pr.env_id}"
+                      + (f", {pr.episodes} scenes)" if pr.episodes is not None else ")")
+                      for pr in used)
+    return (f"*T6*: the probe's success of the oracle's actions replayed blind in the birth "
+            f"cell, from {files}; ‡ marks a cell where it is above {T6_EXPLORATION:g}: "
+            f"{T6_NOTE}.")
 
 
 # ---------------------------------------------------------------------------- DAVS against PPO
@@ -1087,6 +1200,7 @@ class MethodDiff:
             tables for this cell (empty when the paper has no such cell).
         verdict: ``"DAVS ahead"`` (the pooled interval above 0), ``"PPO ahead"`` (below)
             or ``"no difference shown"``.
+        t6: the probe's T6 for the cell's births (None without a probe of its task).
     """
 
     cell: tuple
@@ -1103,6 +1217,7 @@ class MethodDiff:
     seed_level_ci95: tuple[float, float] | None
     paper_diffs: tuple[tuple[str, float], ...]
     verdict: str
+    t6: float | None = None
 
 
 def _pooled_eps(es: list[dict[str, Any]]) -> list[EvalEpisode] | None:
@@ -1160,7 +1275,8 @@ def _by_seed(es: list[dict[str, Any]]) -> dict[int | None, list[dict[str, Any]]]
     return out
 
 
-def davs_vs_ppo(kept: dict[GroupKey, list[dict[str, Any]]]) -> list[MethodDiff]:
+def davs_vs_ppo(kept: dict[GroupKey, list[dict[str, Any]]],
+                probes: dict[str, Probe] | None = None) -> list[MethodDiff]:
     """Per cell holding both DAVS (ω = 1) and PPO final evaluations with per-episode rows:
     the difference in success over the pooled episodes (Newcombe) and in mean length
     (Welch), seed by seed, the seed-to-seed spread and the seed-level test."""
@@ -1198,7 +1314,7 @@ def davs_vs_ppo(kept: dict[GroupKey, list[dict[str, Any]]]) -> list[MethodDiff]:
             None if ld is None else (ld[1], ld[2]), tuple(per_seed), d_rates, p_rates,
             None if seed_level is None else seed_level[0],
             None if seed_level is None else (seed_level[1], seed_level[2]),
-            _paper_diffs(cell), verdict))
+            _paper_diffs(cell), verdict, _t6(probes, cell[0], cell[2], cell[3])))
     return sorted(out, key=lambda d: _cell_order(d.cell))
 
 
@@ -1232,10 +1348,12 @@ def _reading(d: MethodDiff) -> str:
         else:
             how = "differs from the paper"
         parts.append(f"paper ({source}) {_signed(pd, 1)} points: {how}")
+    if d.t6 is not None and d.t6 > T6_EXPLORATION:
+        parts.append(f"T6 {d.t6:.2f}, {T6_NOTE}")
     return "; ".join(parts)
 
 
-def comparison_table(diffs: list[MethodDiff]) -> str:
+def comparison_table(diffs: list[MethodDiff], probes: dict[str, Probe] | None = None) -> str:
     """``comparison.md``: :func:`davs_vs_ppo` cell by cell, then seed by seed, then the
     seed-to-seed spread and the seed-level test."""
     lines = ["# Does DAVS beat PPO?", "",
@@ -1247,19 +1365,22 @@ def comparison_table(diffs: list[MethodDiff]) -> str:
              "success interval lies above 0, PPO ahead when below; beside it the paper's "
              "difference in the same cell (Table 1; Table 2 for its random/random cells) and "
              "whether it lies in our interval.", "", SEED_CAVEAT, ""]
+    source = _probe_source(probes, tuple(sorted({d.cell[0] for d in diffs})))
+    if source:
+        lines += [source, ""]
     if not diffs:
         lines.append("No cell holds final evaluations of both DAVS (ω=1) and PPO.")
         return "\n".join(lines)
-    lines += ["| Task | Condition | Births | DAVS success | PPO success | success diff [95 %] | "
-              "length diff [95 %] | reading |",
-              "|---|---|---|---|---|---|---|---|"]
+    lines += ["| Task | Condition | Births | T6 | DAVS success | PPO success | success diff "
+              "[95 %] | length diff [95 %] | reading |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for d in diffs:
         env, on, cam, ee, dyn, shape, var = d.cell
         task = env + (f" [{var}]" if var else "") + (f" → {on}" if on else "")
         lines.append(
             f"| {task} | {_condition_label(dyn, shape)} | {_birth_label(cam, ee)} | "
-            f"{d.davs[0]}/{d.davs[1]} | {d.ppo[0]}/{d.ppo[1]} | {_pp(d.success_diff)} "
-            f"{_pp_ci(d.success_diff_ci95)} | "
+            f"{_t6_text(d.t6)} | {d.davs[0]}/{d.davs[1]} | {d.ppo[0]}/{d.ppo[1]} | "
+            f"{_pp(d.success_diff)} {_pp_ci(d.success_diff_ci95)} | "
             + ("–" if d.length_diff is None else
                f"{_signed(d.length_diff, 1)} [{_signed(d.length_diff_ci95[0], 1)}, "
                f"{_signed(d.length_diff_ci95[1], 1)}]")
@@ -1897,7 +2018,8 @@ def behaviour_table(evals: list[dict[str, Any]]) -> str:
     return "\n".join(lines).rstrip("\n")
 
 
-def _layouts(agg: dict[GroupKey, dict]) -> list[str]:
+def _layouts(agg: dict[GroupKey, dict], probes: dict[str, Probe] | None = None
+             ) -> list[str]:
     """The paper's two layouts for each task version that a policy was trained and
     evaluated on (newest first; the latest if none), each drawn once: a version whose table
     shows the same tasks as a newer one's (CubeBagClean-v3's is -v4's) is not drawn
@@ -1920,7 +2042,7 @@ def _layouts(agg: dict[GroupKey, dict]) -> list[str]:
             if (table.__name__, envs) not in drawn and (held or v == versions[0]):
                 drawn.add((table.__name__, envs))
                 shown[table.__name__].update(envs)
-                md += [table(agg, v), ""]
+                md += [table(agg, v, probes), ""]
     return md
 
 
@@ -1961,7 +2083,8 @@ def _write_files(out: Path, files: dict[str, bytes]) -> None:
 
 def build_report(runs_dir: str | Path, out_dir: str | Path,
                  smooth: int = SUCCESS_WINDOW_EPISODES,
-                 finished_only: bool = False) -> dict[str, str]:
+                 finished_only: bool = False,
+                 probes: list[str | Path] | tuple = ()) -> dict[str, str]:
     """Write ``tables.md``, ``summary.json``, ``runs.md``, ``learning.md``,
     ``learning.json``, ``behaviour.md`` and learning-curve PNGs; returns their paths (keys
     ``tables``, ``summary``, ``runs``, ``learning``, ``learning_json``, ``behaviour``,
@@ -1972,6 +2095,10 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
     ``finished_only`` leaves out the runs still training (their curves would cut every
     seed's mean short at the youngest run's step); evaluations are written for finished
     runs only, so it changes the curves and ``learning.*``.
+
+    ``probes`` are committed probe JSONs (``davs probe-task --out``) of T6 by birth cell
+    (:func:`read_probe`), each of the task its ``summary.env_id`` names: their T6 stands
+    beside each cell of the paper's tables and of ``comparison.md``.
 
     ``out_dir`` holds the whole old report or the whole new one: every file is computed
     before the first is written, each is written to a temporary file, and the temporary
@@ -1992,6 +2119,7 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
     if smooth < 1:
         raise ValueError(f"smooth must be >= 1, got {smooth}")
     out = Path(out_dir)
+    probes = read_probes(list(probes))  # bad input first, before the tree is searched
     evals = find_evals(root)
     runs = find_runs(root, finished_only=finished_only)
     if not evals:
@@ -2005,10 +2133,10 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
     md = ["# DAVS reproduction: results", "",
           f"Built from {len(evals)} evaluation file(s) and {len(runs)} run(s) under `{root}`.",
           ""]
-    md += _layouts(agg)
+    md += _layouts(agg, probes)
     md += [all_groups_table(agg), ""]
     learning_md, learning = learning_table(runs)
-    diffs = davs_vs_ppo(kept)
+    diffs = davs_vs_ppo(kept, probes)
     # key -> (file name, contents); all computed before anything is written
     contents: dict[str, tuple[str, bytes]] = {
         "tables": ("tables.md", "\n".join(md).encode()),
@@ -2019,7 +2147,7 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
             "improvement_window_steps": IMPROVEMENT_WINDOW_STEPS,
             "success_window_episodes": SUCCESS_WINDOW_EPISODES, "runs": learning})),
         "behaviour": ("behaviour.md", (behaviour_table(evals) + "\n").encode()),
-        "comparison": ("comparison.md", (comparison_table(diffs) + "\n").encode()),
+        "comparison": ("comparison.md", (comparison_table(diffs, probes) + "\n").encode()),
         "comparison_json": ("comparison.json", _json_bytes([asdict(d) for d in diffs])),
     }
     for i, (name, png) in enumerate(_curve_pngs(runs, smooth)):

@@ -44,3 +44,34 @@ def test_the_same_version_keeps_the_checkpoints_config():
     with pytest.raises(ValueError, match="cannot override"):
         _env_config(base, "CubeBagClean-v5", {"max_steps": 50})
     assert np.isfinite(cfg.camera_max_step_deg)
+
+
+class _OneStep:
+    """An env of one step whose reset ``info`` carries ``shape``."""
+
+    def __init__(self, shape):
+        self.shape = shape
+
+    def reset(self, seed=None):
+        info = {} if self.shape is None else {"shape": self.shape}
+        return np.zeros(1, dtype=np.float32), info
+
+    def step(self, action):
+        return np.zeros(1, dtype=np.float32), 1.0, True, False, {"sim_failure": None}
+
+
+@pytest.mark.parametrize("shape,index", [({"shape_index": 7, "height": 1.0}, 7),
+                                         ({"shape_index": 0}, 0),
+                                         ({"shape_index": -1}, None),  # the training shape
+                                         ({"bag_mesh": "x.obj"}, None), (None, None)])
+def test_each_episode_records_its_unseen_shape(shape, index):
+    from dataclasses import asdict
+
+    from davs.experiments.evaluate import Agent, run_episode
+
+    agent = Agent("fake", "CubeBagClean-v5", CubeBagConfig(), None,
+                  lambda o, i: np.zeros(1), lambda i: None)
+    ep = run_episode(agent, _OneStep(shape), seed=3)
+    assert ep.shape_index == index
+    assert asdict(ep)["shape_index"] == index
+    assert (ep.seed, ep.success, ep.length, ep.reward) == (3, True, 1, 1.0)

@@ -1012,8 +1012,10 @@ def test_table1_pools_the_runs_episodes_with_intervals_under_each_entry(tmp_path
             f"– | – |") in md
     t1 = _t1(md)
     # every condition and method has its row and the paper's under it
-    assert list(t1) == [(c, m, *p) for c in ("Seen", "New Dynamics", "New Shapes")
-                        for m in ("w/o DAVS", "w/ DAVS (ω=1)") for p in ((), ("paper",))]
+    assert list(t1) == [row for c in ("Seen", "New Dynamics", "New Shapes")
+                        for row in [(c, m, *p) for m in ("w/o DAVS", "w/ DAVS (ω=1)")
+                                    for p in ((), ("paper",))] + [(c, "oracle")]]
+    assert t1["Seen", "oracle"] == ["–"] * 4  # no oracle evaluation found
     assert t1["New Dynamics", "w/ DAVS (ω=1)", "paper"] == [
         "54.4 / 14565.6 / 91", "84.6 / 11541.6 / 73", "39.7 / 16035.9 / 94",
         "80.7 / 11943.3 / 66"]
@@ -1049,7 +1051,7 @@ def test_table2_has_both_halves_the_total_each_rows_runs_and_the_paper_under_it(
     assert t2["w/o DAVS", "paper"] == ["137.6 / 6248 / 36", "87.2 / 11539.5 / 65", "50.5", ""]
     assert t2["DAVS (ω=0.5)"] == ["–", "20.0 / 100.0 / 100 [1]", "–", "– / 1"]
     assert list(k for k in t2 if isinstance(k, str)) == [
-        "w/o DAVS", "DAVS (ω=0)", "DAVS (ω=0.5)", "DAVS (ω=1)", "VS", "static §"]
+        "w/o DAVS", "DAVS (ω=0)", "DAVS (ω=0.5)", "DAVS (ω=1)", "VS", "static §", "oracle"]
     assert t2["static §"][:2] == ["–", "200.0 / 1.0 / 0 [1]"]
     assert "§ static: a static camera cannot succeed on CubeBagObst: by the probe's T4" in md
     assert ("*Assumption.* The paper does not state Table 2's births. Here both halves are "
@@ -1251,3 +1253,79 @@ def test_two_probes_of_one_task_are_refused(tmp_path, capsys):
                  "--probe", str(a), "--probe", str(b)]) == 2
     assert capsys.readouterr().err == (f"davs report: error: --probe {b} and {a} are both "
                                        f"probes of CubeBagClean-v5: give one\n")
+
+
+# ---------------------------------------------------------------------------- oracle, shapes
+def test_an_oracle_row_under_each_condition_from_the_matching_evaluation(tmp_path):
+    runs = tmp_path / "runs"
+    _ev(runs / "fr" / "ppo_seed0" / "eval.json", "ppo", None, 0, [OK], ee="random")
+    # the oracle on Fix Cam, Rand EE, new dynamics: a 3-scene evaluation (2 of 3, lengths
+    # 20, 200, 20) beside a 2-scene trace of the same scenes; the larger one is shown
+    _ev(runs / "oracle" / "fr_newdyn.json", "oracle", None, None, [OK, FAIL, OK],
+        ee="random", dynamics="new")
+    _ev(runs / "oracle" / "fr_newdyn_trace.json", "oracle", None, None, [OK, OK],
+        ee="random", dynamics="new")
+    # on Rand Cam, Rand EE of each env of Table 2: 1 / 1 (Clean), 0 / 2 (Obst)
+    _ev(runs / "oracle" / "rr.json", "oracle", None, None, [OK], cam="random", ee="random")
+    _ev(runs / "oracle" / "rr_obst.json", "oracle", None, None, [FAIL, FAIL],
+        env="CubeBagObst-v5", cam="random", ee="random")
+    build_report(runs, tmp_path / "out")
+    md = (tmp_path / "out" / "tables.md").read_text()
+    t1 = _t1(md)
+    lo, hi = _wilson(2, 3)
+    m, mlo, mhi = _t_ci([20.0, 200.0, 20.0])
+    assert t1["New Dynamics", "oracle"] == [
+        "–", "–", f"success 66.7 % [{100 * lo:.1f}, {100 * hi:.1f}], length 80.0 "
+                  f"[{mlo:.1f}, {mhi:.1f}] (3 scenes)", "–"]
+    assert t1["Seen", "oracle"] == ["–", "–", "–", "success 100 % [20.7, 100], length 20.0 "
+                                                  "(1 scene)"]
+    assert t1["New Shapes", "oracle"] == ["–"] * 4
+    lo0, hi0 = _wilson(0, 2)
+    assert _t2(md)["oracle"] == [
+        "success 100 % [20.7, 100], length 20.0 (1 scene)",
+        f"success 0 % [0, {100 * hi0:.1f}], length 200.0 [200.0, 200.0] (2 scenes)", "", ""]
+    assert "it shows that the setting is solvable" in md
+    assert lo0 == pytest.approx(0.0, abs=1e-12)
+
+
+def test_shapes_md_names_the_shapes_a_policy_or_the_oracle_fails_on(tmp_path):
+    from davs.experiments.report import shape_name
+
+    assert shape_name(0) == "0 (h×0.50, d×0.50)"
+    assert shape_name(7) == "7 (h×0.64, d×0.64)"  # row 1 (height), column 1 (depth)
+    assert shape_name(11) == "11 (h×0.64, d×1.20)"
+    assert shape_name(35) == "35 (h×1.20, d×1.20)"
+    runs = tmp_path / "runs"
+    us = dict(ee="random", shape="unseen")
+    # davs seed 0: shape 7 fails once of 2, shape 3 succeeds; seed 1: shape 7 fails, 11 too
+    _ev(runs / "fr" / "davs_seed0" / "eval_unseen.json", "davs", 1.0, 0, [OK, FAIL, OK],
+        shapes=[7, 7, 3], **us)
+    _ev(runs / "fr" / "davs_seed1" / "eval_unseen.json", "davs", 1.0, 1, [FAIL, FAIL],
+        shapes=[7, 11], **us)
+    _ev(runs / "oracle" / "fr_unseen.json", "oracle", None, None, [OK, FAIL],
+        shapes=[3, 35], **us)
+    # an older evaluation without shape indices still reads
+    _ev(runs / "fr" / "ppo_seed0" / "eval_unseen.json", "ppo", None, 0, [OK, OK], **us)
+    res = build_report(runs, tmp_path / "out")
+    md = Path(res["shapes"]).read_text()
+    rows = [r for r in md.splitlines() if r.startswith("| ")
+            and not r.startswith(("| policy", "| ---"))]
+    assert rows == [
+        "| ppo (w/o DAVS) | 1 | 2 | 0 | 0 | – | – |",
+        "| davs (ω=1) | 2 | 5 | 5 | 3 | 7 (h×0.64, d×0.64): 1/3; 11 (h×0.64, d×1.20): 0/1 | "
+        "11 |",
+        "| oracle | 1 | 2 | 2 | 2 | 35 (h×1.20, d×1.20): 0/1 | 35 |"]
+    js = {r["key"]["method"]: r for r in json.loads(Path(res["shapes_json"]).read_text())}
+    assert js["davs"]["per_shape"] == {"3": [1, 1], "7": [1, 3], "11": [0, 1]}
+    assert (js["davs"]["failed"], js["davs"]["never"]) == ([7, 11], [11])
+    # Table 1's new-shapes row pools all of them as before
+    assert _t1((tmp_path / "out" / "tables.md").read_text())["New Shapes", "w/ DAVS (ω=1)"][2] \
+        == "128.0 / 40.6 / 40 [2]"  # lengths 20, 200, 20, 200, 200
+
+
+def test_a_mistyped_shape_index_is_named(tmp_path):
+    runs = tmp_path / "runs"
+    _ev(runs / "a" / "eval.json", "ppo", None, 0, [OK, OK], shapes=[3, "x"])
+    with pytest.raises(ValueError, match=r"episodes\[1\]\.shape_index must be an integer >= 0 "
+                                         r"or null, got \"x\""):
+        build_report(runs, tmp_path / "out")

@@ -9,8 +9,10 @@ seed_start + episodes - 1`` (the same scenes for every method) in a single in-pr
 * scripted policies (``oracle``, ``random``): the raw env, ``policy(obs, info)``.
 
 Per episode: ``seed``, ``success``, ``length``, ``reward`` (the undiscounted return, as in the
-paper's tables), ``discounted_return``, ``sim_failure``, ``davs_fallback``. An episode ended by
-a simulation failure counts as a failure of length ``max_steps`` (200).
+paper's tables), ``discounted_return``, ``sim_failure``, ``davs_fallback`` and
+``shape_index`` (the unseen shape of the scene, 0-35; None on the training shape; absent
+from evaluations written before it was recorded). An episode ended by a simulation failure
+counts as a failure of length ``max_steps`` (200).
 
 Summary: ``success_rate`` with a 95 % Wilson score interval, ``mean_length`` and
 ``mean_reward`` with 95 % Student-t intervals (``mean +- t_{0.975, n-1} s / sqrt(n)``), plus
@@ -61,6 +63,21 @@ OVERRIDABLE = ("camera_birth", "ee_birth", "dynamics", "shape", "bag_mesh")
 
 @dataclass(frozen=True)
 class EvalEpisode:
+    """One evaluation episode (a row of the JSON's ``episodes``).
+
+    Attributes:
+        seed: the scene seed.
+        success: whether it ended in success (a simulation failure never does).
+        length: actions (``max_steps`` for a simulation failure).
+        reward: the undiscounted return (the paper's tables).
+        discounted_return: ``sum_t gamma^t r_t``.
+        sim_failure: the failure's text, or None.
+        davs_fallback: DAVS fallback steps.
+        shape_index: the scene's unseen shape, 0-35 (:func:`davs.sim.bag_mesh.unseen_shapes`),
+            None on the training shape or a mesh file. Optional in the JSON: an evaluation
+            written before it was recorded still reads.
+    """
+
     seed: int
     success: bool
     length: int
@@ -68,6 +85,7 @@ class EvalEpisode:
     discounted_return: float
     sim_failure: str | None
     davs_fallback: int
+    shape_index: int | None = None
 
 
 def same_file(a: str | Path, b: str | Path) -> bool:
@@ -271,6 +289,10 @@ def run_episode(agent: Agent, env, seed: int,
     reset (action None) and after every step (with the action that led there)."""
     obs, info = env.reset(seed=int(seed))
     agent.reset(info)
+    shape = info.get("shape")
+    shape_index = shape.get("shape_index") if isinstance(shape, dict) else None
+    if not isinstance(shape_index, int) or shape_index < 0:  # -1: the training shape
+        shape_index = None
     if on_step is not None:
         on_step(obs, info, None)
     max_steps = agent.env_config.max_steps
@@ -290,7 +312,7 @@ def run_episode(agent: Agent, env, seed: int,
     if failure is not None:
         length = max_steps
     return EvalEpisode(int(seed), success, int(length), total, disc, failure,
-                       int(info.get("davs_fallback", 0)))
+                       int(info.get("davs_fallback", 0)), shape_index)
 
 
 def evaluate(

@@ -123,7 +123,7 @@ import math
 import os
 import textwrap
 from collections import defaultdict
-from dataclasses import asdict, dataclass, fields
+from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path, PurePath
 from typing import Any, NamedTuple
 
@@ -252,6 +252,7 @@ _EVAL_EPISODE = {
     "seed": (False, _INT), "success": (False, _BOOL), "length": (False, _COUNT),
     "reward": (False, _NUM), "discounted_return": (False, _NUM),
     "sim_failure": (False, _OPT_STR), "davs_fallback": (False, _INT),
+    "shape_index": (False, _OPT_COUNT),
 }
 #: a run's ``config.json`` (:meth:`davs.experiments.config.TrainConfig.to_dict`) and its
 #: ``env``
@@ -761,13 +762,18 @@ def pool(es: list[dict[str, Any]]) -> Pooled:
 
 
 def _run_summary(e: dict[str, Any]) -> dict[str, Any]:
-    """One kept evaluation's episodes, successes, success rate, mean length and reward
-    (from its episodes, else its stored summary)."""
+    """One kept evaluation's episodes, successes, success rate, mean length and reward,
+    with their 95 % intervals (from its episodes, else its stored summary: the intervals
+    it stored, if any), and its file."""
     eps = _episodes(e)
     st = summarize(eps) if eps is not None else e["summary"]
     return {"episodes": int(st.get("episodes", 0)), "successes": st.get("successes"),
             "success_rate": float(st["success_rate"]),
-            "mean_length": float(st["mean_length"]), "mean_reward": float(st["mean_reward"])}
+            "success_ci95": _interval(st.get("success_rate_ci95")),
+            "mean_length": float(st["mean_length"]),
+            "length_ci95": _interval(st.get("mean_length_ci95")),
+            "mean_reward": float(st["mean_reward"]),
+            "reward_ci95": _interval(st.get("mean_reward_ci95")), "file": e["_path"]}
 
 
 def _cell(a: dict[str, Any] | None) -> str:
@@ -880,6 +886,38 @@ def _run_entry(r: dict[str, Any]) -> str:
     return (f"{r['mean_length']:.1f} / {r['mean_reward']:.1f} / {_pct(r['success_rate'])}")
 
 
+#: the scripted policy whose row shows that a setting is solvable
+ORACLE = "oracle"
+
+
+def _oracle_run(a: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Of an oracle group's evaluations (each its own run), the one with the most
+    episodes (the first file of a tie): the scripted oracle is deterministic, so a 20-scene
+    trace beside a 100-scene evaluation repeats scenes, and the two are not pooled."""
+    if a is None:
+        return None
+    return min(a["per_run"], key=lambda r: (-r["episodes"], r["file"]))
+
+
+def _oracle_entry(a: dict[str, Any] | None) -> str:
+    """``success S % [Wilson], length L [t] (N scenes)`` of :func:`_oracle_run`."""
+    r = _oracle_run(a)
+    if r is None:
+        return "–"
+    length = f"{r['mean_length']:.1f}"
+    if _interval(r["length_ci95"]) is not None:
+        length += " " + _ci_text(r["length_ci95"], lambda x: f"{x:.1f}")
+    n = r["episodes"]
+    return (f"success {_pct(r['success_rate'])} % {_ci_text(r['success_ci95'], _pct)}, "
+            f"length {length} ({n} scene{'' if n == 1 else 's'})")
+
+
+_ORACLE_LINE = ("*oracle*: the scripted oracle (`davs evaluate --policy oracle`) on the same "
+                "env, births, dynamics and shape: success and mean length with their 95 % "
+                "intervals (Wilson, Student t), from the evaluation with the most scenes; "
+                "it shows that the setting is solvable (– where none was found).")
+
+
 def table1(agg: dict[GroupKey, dict], version: int = LATEST_VERSION,
            probes: dict[str, Probe] | None = None) -> str:
     """The paper's Table 1 on CubeBagClean's task at task ``version`` (:func:`task_id`):
@@ -915,6 +953,10 @@ def table1(agg: dict[GroupKey, dict], version: int = LATEST_VERSION,
                       f"{_budget_note(a['steps'])}."
                       for a, birth in zip(groups, BIRTH_LABELS, strict=True)
                       if a is not None and a["steps_differ"]]
+        lines.append(f"| {label} | oracle | " + " | ".join(
+            _oracle_entry(agg.get(GroupKey(env, "", cam, ee, dyn, shape, "", ORACLE, None)))
+            for cam, ee in BIRTHS) + " |")
+    lines += ["", _ORACLE_LINE]
     if notes:
         lines += ["", *notes]
     return "\n".join(lines + ["", table1_per_seed(agg, env)])
@@ -1012,6 +1054,10 @@ def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION,
         notes += [f"† {method_label(m, w)}, {e}: {_budget_note(a['steps'])}."
                   for a, e in zip(cells, envs, strict=True) if a is not None
                   and a["steps_differ"]]
+    lines.append("| oracle | " + " | ".join(
+        _oracle_entry(agg.get(GroupKey(e, "", *TABLE2_SETTING, "", ORACLE, None)))
+        for e in envs) + " | | |")
+    lines += ["", _ORACLE_LINE]
     if static:
         notes.append(f"§ static: {STATIC_OBSTACLE_NOTE}.")
     if notes:
@@ -1045,6 +1091,97 @@ def all_groups_table(agg: dict[GroupKey, dict]) -> str:
     if any(_static_on_obstacle(a["method"], a["evaluated_on"]) for a in agg.values()):
         lines += ["", f"§ static: {STATIC_OBSTACLE_NOTE}."]
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- unseen shapes
+@dataclass(frozen=True)
+class ShapeResults:
+    """One group's evaluation episodes on the unseen shapes, shape by shape.
+
+    Attributes:
+        key: the group.
+        files: the evaluations read (the oracle's: the one with the most episodes).
+        episodes: their episodes; ``indexed`` of them record their shape.
+        per_shape: shape index -> ``(successes, episodes)``.
+        failed: the shapes with at least one failed episode, ascending.
+        never: those with no success at all.
+    """
+
+    key: GroupKey
+    files: tuple[str, ...]
+    episodes: int
+    indexed: int
+    per_shape: dict[int, tuple[int, int]]
+    failed: tuple[int, ...]
+    never: tuple[int, ...]
+
+
+def shape_name(k: int) -> str:
+    """Unseen shape ``k`` by its height and depth scales of the training tote (the grid
+    of :func:`davs.sim.bag_mesh.unseen_shapes`): ``"7 (h×0.64, d×0.64)"``."""
+    from davs.sim.bag_mesh import training_shape, unseen_shapes
+
+    shapes, base = unseen_shapes(), training_shape()
+    if not 0 <= k < len(shapes):
+        return f"{k} (not one of the {len(shapes)})"
+    sh = shapes[k]
+    return f"{k} (h×{sh.height / base.height:.2f}, d×{sh.depth / base.depth:.2f})"
+
+
+def shape_results(kept: dict[GroupKey, list[dict[str, Any]]]) -> list[ShapeResults]:
+    """:class:`ShapeResults` of every group evaluated on the unseen shapes."""
+    out = []
+    for k, es in kept.items():
+        if k.shape != "unseen":
+            continue
+        if k.method == ORACLE:  # deterministic: the largest evaluation, as in the tables
+            es = [min(es, key=lambda e: (-int(e["summary"].get("episodes", 0)),
+                                         e["_path"]))]
+        eps = [ep for e in es for ep in (_episodes(e) or ())]
+        per: dict[int, list[int]] = defaultdict(lambda: [0, 0])
+        for ep in eps:
+            if ep.shape_index is not None:
+                per[ep.shape_index][0] += int(ep.success)
+                per[ep.shape_index][1] += 1
+        shapes = {i: (a, n) for i, (a, n) in sorted(per.items())}
+        out.append(ShapeResults(k, tuple(e["_path"] for e in es), len(eps),
+                                sum(n for _, n in shapes.values()), shapes,
+                                tuple(i for i, (a, n) in shapes.items() if a < n),
+                                tuple(i for i, (a, _) in shapes.items() if a == 0)))
+    return sorted(out, key=lambda r: (_cell_order(r.key.cell),
+                                      r.key.method == ORACLE,
+                                      _method_order((r.key.method, r.key.omega))))
+
+
+def shapes_table(results: list[ShapeResults]) -> str:
+    """``shapes.md``: per cell evaluated on the unseen shapes, a row per method (learned
+    runs pooled, the oracle's largest evaluation): the shapes (of the 36) it fails on."""
+    lines = ["# The unseen shapes", "",
+             "Evaluations with `--shape unseen`: each scene's shape is one of the 36 held-out "
+             "totes, drawn from its seed (`shape_index` of each episode; h and d are its "
+             "height and depth scales of the training tote). *Failed on* lists every shape "
+             "with a failed episode, successes / episodes; *never solved*, those with no "
+             "success. An evaluation written before episodes recorded their shape counts in "
+             "*episodes* but not in *with a shape*.", ""]
+    if not results:
+        lines.append("No evaluation on the unseen shapes found.")
+    cells: dict[tuple, list[ShapeResults]] = defaultdict(list)
+    for r in results:
+        cells[r.key.cell].append(r)
+    for cell, rows in cells.items():
+        lines += [_cell_title(cell), "",
+                  "| policy | runs | episodes | with a shape | shapes seen | failed on | "
+                  "never solved |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        for r in rows:
+            failed = "; ".join(f"{shape_name(i)}: {r.per_shape[i][0]}/{r.per_shape[i][1]}"
+                               for i in r.failed)
+            lines.append(
+                f"| {_method_name(r.key.method, r.key.omega)} | {len(r.files)} | "
+                f"{r.episodes} | {r.indexed} | {len(r.per_shape)} | "
+                f"{failed or ('none' if r.indexed else '–')} | "
+                f"{', '.join(str(i) for i in r.never) or ('none' if r.indexed else '–')} |")
+        lines.append("")
+    return "\n".join(lines).rstrip("\n")
 
 
 # ---------------------------------------------------------------------------- the probe's T6
@@ -1629,16 +1766,22 @@ def _success_cell(rate: float | None, ci: Any) -> str:
     return f"{_pct(rate)} %"
 
 
-_EPISODE_FIELDS = tuple(f.name for f in fields(EvalEpisode))
+#: the fields of an episode row a pooled row needs; the others (``shape_index``) are optional
+_EPISODE_FIELDS = tuple(f.name for f in fields(EvalEpisode) if f.default is MISSING)
+_OPTIONAL_EPISODE_FIELDS = tuple(f.name for f in fields(EvalEpisode)
+                                 if f.default is not MISSING)
 
 
 def _episodes(e: dict[str, Any]) -> list[EvalEpisode] | None:
-    """The evaluation's per-episode rows, or None when it has none (or unreadable ones)."""
+    """The evaluation's per-episode rows, or None when it has none (or unreadable ones);
+    an optional field a row lacks (an older evaluation) takes its default."""
     rows = e.get("episodes")
     if not isinstance(rows, list) or not rows:
         return None
     try:
-        return [EvalEpisode(**{k: r[k] for k in _EPISODE_FIELDS}) for r in rows]
+        return [EvalEpisode(**{k: r[k] for k in _EPISODE_FIELDS},
+                            **{k: r[k] for k in _OPTIONAL_EPISODE_FIELDS if k in r})
+                for r in rows]
     except (KeyError, TypeError):
         return None
 
@@ -2137,6 +2280,7 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
     md += [all_groups_table(agg), ""]
     learning_md, learning = learning_table(runs)
     diffs = davs_vs_ppo(kept, probes)
+    shapes = shape_results(kept)
     # key -> (file name, contents); all computed before anything is written
     contents: dict[str, tuple[str, bytes]] = {
         "tables": ("tables.md", "\n".join(md).encode()),
@@ -2148,6 +2292,11 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
             "success_window_episodes": SUCCESS_WINDOW_EPISODES, "runs": learning})),
         "behaviour": ("behaviour.md", (behaviour_table(evals) + "\n").encode()),
         "comparison": ("comparison.md", (comparison_table(diffs, probes) + "\n").encode()),
+        "shapes": ("shapes.md", (shapes_table(shapes) + "\n").encode()),
+        "shapes_json": ("shapes.json", _json_bytes([
+            {**asdict(r), "key": r.key._asdict(),
+             "per_shape": {str(i): list(v) for i, v in r.per_shape.items()}}
+            for r in shapes])),
         "comparison_json": ("comparison.json", _json_bytes([asdict(d) for d in diffs])),
     }
     for i, (name, png) in enumerate(_curve_pngs(runs, smooth)):

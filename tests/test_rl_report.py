@@ -1329,3 +1329,79 @@ def test_a_mistyped_shape_index_is_named(tmp_path):
     with pytest.raises(ValueError, match=r"episodes\[1\]\.shape_index must be an integer >= 0 "
                                          r"or null, got \"x\""):
         build_report(runs, tmp_path / "out")
+
+
+# ---------------------------------------------------------------------------- curves, extension
+def _finish(d, steps=20_000):
+    """Give run folder ``d`` a whole final checkpoint at ``steps`` (what run_finished
+    reads: meta.json with the run's config, and a model.zip that is a whole zip)."""
+    import zipfile
+
+    from davs.experiments.config import TrainConfig
+
+    (d / "final").mkdir()
+    (d / "final" / "meta.json").write_text(json.dumps({
+        "num_timesteps": steps, "kind": "final", "config": TrainConfig().to_dict()}))
+    with zipfile.ZipFile(d / "final" / "model.zip", "w") as z:
+        z.writestr("data", "{}")
+
+
+def _births(d, cam, ee="fixed"):
+    cfg = json.loads((d / "config.json").read_text())
+    cfg["env"].update(camera_birth=cam, ee_birth=ee)
+    (d / "config.json").write_text(json.dumps(cfg))
+
+
+def test_curves_draw_every_method_of_the_cell_each_omega_apart(tmp_path):
+    runs = tmp_path / "runs"
+    for name, method, omega in (("vs", "vs", None), ("d1", "davs", 1.0), ("d0", "davs", 0.0),
+                                ("ppo", "ppo", None), ("d05", "davs", 0.5)):
+        _run(runs / name, method, omega, 0)
+    _run(runs / "ppo1", "ppo", None, 1)
+    _, fig = _figure(runs, 5)
+    for ax in fig.axes:
+        assert len(ax.lines) == 5
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels == ["w/o DAVS (n=2)", "DAVS (ω=0) (n=1)", "DAVS (ω=0.5) (n=1)",
+                      "DAVS (ω=1) (n=1)", "VS (n=1)"]
+
+
+def test_the_extension_rule_per_cell(tmp_path):
+    up = _two_windows(lambda i: False, lambda i: True, lambda i: 0.0, lambda i: 0.0)
+    flat = _two_windows(lambda i: i % 2 == 0, lambda i: i % 2 == 0,
+                        lambda i: 3.0 * (i % 2), lambda i: 3.0 * (i % 2))
+    ret_up = _two_windows(lambda i: i % 2 == 0, lambda i: i % 2 == 0,
+                          lambda i: 2.0 * (i % 2), lambda i: 10.0 + 2.0 * (i % 2))
+    runs = tmp_path / "runs"
+    # fixed/fixed: every run finished, davs seed 3's success rose 0 -> 100 %: fires
+    for name, rows, method, omega, seed in (("a_ppo", flat, "ppo", None, 0),
+                                            ("a_davs", up, "davs", 1.0, 3)):
+        _finish(_monitor(runs / name, rows, method, omega, seed))
+    # random/fixed: finished, only the return rose: the rule reads success alone
+    _finish(_monitor(runs / "b_ppo", ret_up, seed=1))
+    _births(runs / "b_ppo", "random")
+    # fixed/random: one run rose, the other is still training: not decided yet
+    _finish(_monitor(runs / "c_davs", up, "davs", 1.0, 2))
+    _monitor(runs / "c_ppo", flat, seed=2)
+    for name in ("c_davs", "c_ppo"):
+        _births(runs / name, "fixed", "random")
+    _ev(runs / "a_ppo" / "eval.json", "ppo", None, 0, [OK], env="CubeBagClean-v1")
+    out = tmp_path / "out"
+    build_report(runs, out)
+    md = (out / "learning.md").read_text()
+    j = json.loads((out / "learning.json").read_text())
+    ext = {(c["camera_birth"], c["ee_birth"]): c["extension"] for c in j["cells"]}
+    gap = Z95 ** 2 / (20 + Z95 ** 2)  # Newcombe's lower bound of 20/20 - 0/20 is 1 - sqrt 2 gap
+    assert ext["fixed", "fixed"]["fires"] is True
+    assert ext["fixed", "fixed"]["by"] == [str(runs / "a_davs")]
+    lo = f"{100 * (1 - math.sqrt(2) * gap):+.1f}"
+    assert (f"**fires: davs (ω=1) seed 3 (+100.0 [{lo}, +100.0] points); every run of this "
+            f"cell continues to the extended budget**") in md
+    assert ext["random", "fixed"]["fires"] is False
+    assert "**does not fire: no run's lower bound is above 0**" in md
+    assert [r["improvement"]["verdict"] for r in j["runs"] if r["seed"] == 1] == [True]
+    assert ext["fixed", "random"]["fires"] is None
+    assert ext["fixed", "random"]["unfinished"] == [str(runs / "c_ppo")]
+    assert (f"**not decided yet: 1 of 2 run(s) have not finished (ppo (w/o DAVS) seed 2); "
+            f"above 0 already: davs (ω=1) seed 2 (+100.0 [{lo}, +100.0] points)**") in md
+    assert {r["run"]: r["finished"] for r in j["runs"]}[str(runs / "c_ppo")] is False

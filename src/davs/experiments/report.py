@@ -2031,12 +2031,75 @@ def _diff_cell(last: float | None, prev: float | None, d: float | None,
             f"{_signed(ci[1], nd, scale)}])")
 
 
+@dataclass(frozen=True)
+class Extension:
+    """The plan's one extension rule for a training cell (docs/experiments.md): once every
+    run of the cell has finished, if any run's success difference (its last
+    :data:`IMPROVEMENT_WINDOW_STEPS` steps minus the ones before, :func:`still_improving`)
+    has a 95 % lower bound above 0, every run of the cell continues to the extended budget.
+    The return does not count.
+
+    Attributes:
+        fires: True (it fires), False (it does not), None (not decided yet).
+        reason: the sentence the report prints.
+        by: the runs whose lower bound is above 0.
+        unfinished: the runs without a whole ``final/`` at their budget
+            (:func:`run_finished`).
+        undecided: the runs with fewer than 2 episodes in a window (no interval).
+    """
+
+    fires: bool | None
+    reason: str
+    by: tuple[str, ...]
+    unfinished: tuple[str, ...]
+    undecided: tuple[str, ...]
+
+
+def _run_label(en: dict[str, Any]) -> str:
+    return f"{_method_name(en['method'], en['omega'])} seed " \
+           f"{'–' if en['seed'] is None else en['seed']}"
+
+
+def extension_rule(entries: list[dict[str, Any]]) -> Extension:
+    """:class:`Extension` of one cell's ``learning.json`` entries (each with
+    ``finished``)."""
+    by, undecided = [], []
+    for en in entries:
+        ci = en["improvement"]["success_diff_ci95"]
+        if ci is None:
+            undecided.append(en)
+        elif ci[0] > 0:
+            by.append(en)
+    unfinished = [en for en in entries if not en["finished"]]
+    above = "; ".join(
+        f"{_run_label(en)} ({_pp(en['improvement']['success_diff'])} "
+        f"{_pp_ci(en['improvement']['success_diff_ci95'])} points)" for en in by)
+    if unfinished:
+        fires = None
+        reason = (f"not decided yet: {len(unfinished)} of {len(entries)} run(s) have not "
+                  f"finished ({', '.join(_run_label(en) for en in unfinished)})"
+                  + (f"; above 0 already: {above}" if by else ""))
+    elif by:
+        fires, reason = True, (f"fires: {above}; every run of this cell continues to the "
+                               f"extended budget")
+    elif undecided:
+        fires = None
+        reason = (f"not decided: {', '.join(_run_label(en) for en in undecided)} "
+                  f"with fewer than 2 episodes in a window")
+    else:
+        fires, reason = False, "does not fire: no run's lower bound is above 0"
+    return Extension(fires, reason, tuple(en["run"] for en in by),
+                     tuple(en["run"] for en in unfinished),
+                     tuple(en["run"] for en in undecided))
+
+
 def learning_table(runs: list[tuple[dict[str, Any], Path]],
                    window: int = SUCCESS_WINDOW_EPISODES,
                    window_steps: int = IMPROVEMENT_WINDOW_STEPS
-                   ) -> tuple[str, list[dict[str, Any]]]:
-    """``learning.md`` and the entries of ``learning.json``: :func:`learning_stats` of every
-    run, one table per cell."""
+                   ) -> tuple[str, list[dict[str, Any]], list[dict[str, Any]]]:
+    """``learning.md`` and the run and cell entries of ``learning.json``:
+    :func:`learning_stats` of every run, one table per cell, under it the cell's
+    :func:`extension_rule`."""
     from davs.experiments.monitor_csv import read_monitor
 
     entries = []
@@ -2050,7 +2113,7 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
             "ee_birth": e["ee_birth"], "dynamics": e.get("dynamics", "seen"),
             "shape": e.get("shape", "train"), "variant": variant(cfg["env_id"], e),
             "method": cfg["method"], "omega": cfg.get("omega"), "seed": cfg.get("seed"),
-            **asdict(st)})
+            "finished": run_finished(mon.parent, cfg), **asdict(st)})
     k = window_steps / 1000
     kk = f"{k:g} k"
     lines = ["# Learning per run", "",
@@ -2065,12 +2128,15 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
              f"{window_steps} before, difference last − previous with a 95 % interval "
              f"(success: Newcombe's hybrid score, percentage points; return: undiscounted, "
              f"Welch t). *Still improving*: yes if either interval lies wholly above 0; – if "
-             f"a window has fewer than 2 episodes.", ""]
+             f"a window has fewer than 2 episodes. Under each cell, the plan's *extension "
+             f"rule*, which reads the success interval alone (docs/experiments.md), at each "
+             f"run's last episode.", ""]
     cells: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     for (cfg, _), en in zip(runs, entries, strict=True):
         cells[_train_cell(cfg)].append(en)
     if not cells:
         lines.append("No run directories (config.json + monitor.csv) found.")
+    cell_entries: list[dict[str, Any]] = []
     for cell in sorted(cells, key=lambda c: tuple(str(x) for x in c)):
         lines += [_cell_title(cell), "",
                   f"| method | seed | final steps | last episode | episodes | sim failures | "
@@ -2101,8 +2167,16 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
                 + f" | {verdict} |")
         if any(_static_on_obstacle(en["method"], cell[0]) for en in rows):
             lines += ["", f"static: {STATIC_OBSTACLE_NOTE}."]
+        ext = extension_rule(rows)
+        lines += ["", f"*Extension rule* (success only: a run's success difference, last "
+                      f"{kk} minus previous {kk}, with its 95 % lower bound above 0, once "
+                      f"every run of the cell has finished): **{ext.reason}**."]
+        env, _, cam, ee, dyn, shape, var = cell
+        cell_entries.append({"task": env, "camera_birth": cam, "ee_birth": ee,
+                             "dynamics": dyn, "shape": shape, "variant": var,
+                             "runs": [en["run"] for en in rows], "extension": asdict(ext)})
         lines.append("")
-    return "\n".join(lines).rstrip("\n"), entries
+    return "\n".join(lines).rstrip("\n"), entries, cell_entries
 
 
 # ---------------------------------------------------------------------------- behaviour
@@ -2278,7 +2352,7 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
           ""]
     md += _layouts(agg, probes)
     md += [all_groups_table(agg), ""]
-    learning_md, learning = learning_table(runs)
+    learning_md, learning, learning_cells = learning_table(runs)
     diffs = davs_vs_ppo(kept, probes)
     shapes = shape_results(kept)
     # key -> (file name, contents); all computed before anything is written
@@ -2289,7 +2363,8 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
         "learning": ("learning.md", (learning_md + "\n").encode()),
         "learning_json": ("learning.json", _json_bytes({
             "improvement_window_steps": IMPROVEMENT_WINDOW_STEPS,
-            "success_window_episodes": SUCCESS_WINDOW_EPISODES, "runs": learning})),
+            "success_window_episodes": SUCCESS_WINDOW_EPISODES, "runs": learning,
+            "cells": learning_cells})),
         "behaviour": ("behaviour.md", (behaviour_table(evals) + "\n").encode()),
         "comparison": ("comparison.md", (comparison_table(diffs, probes) + "\n").encode()),
         "shapes": ("shapes.md", (shapes_table(shapes) + "\n").encode()),

@@ -1405,3 +1405,76 @@ def test_the_extension_rule_per_cell(tmp_path):
     assert (f"**not decided yet: 1 of 2 run(s) have not finished (ppo (w/o DAVS) seed 2); "
             f"above 0 already: davs (ω=1) seed 2 (+100.0 [{lo}, +100.0] points)**") in md
     assert {r["run"]: r["finished"] for r in j["runs"]}[str(runs / "c_ppo")] is False
+
+
+# ---------------------------------------------------------------------------- budget check
+def _steps(path, n):
+    d = json.loads(path.read_text())
+    d["meta"]["num_timesteps"] = n
+    path.write_text(json.dumps(d))
+
+
+def test_compare_sets_the_cells_of_two_runs_folders_side_by_side(tmp_path, capsys):
+    new, old = tmp_path / "v5", tmp_path / "v3"
+    fr = dict(ee="random")
+    # fixed/fixed DAVS: 50 k 3 / 4 against 150 k 4 / 4: intervals overlap, agree
+    _ev(new / "ff" / "davs_seed0" / "eval.json", "davs", 1.0, 0, [OK, OK, OK, FAIL])
+    _ev(old / "ff" / "davs_seed0" / "eval.json", "davs", 1.0, 0, [OK] * 4,
+        env="CubeBagClean-v3")
+    # fixed/random PPO: 0 / 20 against 20 / 20: apart
+    _ev(new / "fr" / "ppo_seed0" / "eval.json", "ppo", None, 0, [FAIL] * 20, **fr)
+    _ev(old / "fr" / "ppo_seed0" / "eval.json", "ppo", None, 0, [OK] * 20, **fr)
+    for p, n in ((new / "ff" / "davs_seed0" / "eval.json", 50_000),
+                 (old / "ff" / "davs_seed0" / "eval.json", 150_016)):
+        _steps(p, n)
+    # in one folder only: not compared; the oracle is not a policy of either budget
+    _ev(new / "rr" / "davs_seed0" / "eval.json", "davs", 1.0, 0, [OK], cam="random",
+        ee="random")
+    _ev(new / "oracle.json", "oracle", None, None, [OK])
+    _ev(old / "oracle.json", "oracle", None, None, [OK])
+    out = tmp_path / "out"
+    assert main(["report", "--runs", str(new), "--out", str(out), "--compare", str(old)]) == 0
+    assert f"wrote compare: {out / 'compare.md'}" in capsys.readouterr().out
+    rows = json.loads((out / "compare.json").read_text())
+    assert [(r["key"]["method"], r["key"]["ee_birth"]) for r in rows] == [
+        ("davs", "fixed"), ("ppo", "random")]
+    ff, fr_ = rows
+    assert (ff["this"]["steps"], ff["other"]["steps"]) == ([50_000], [150_016])
+    assert (ff["this"]["successes"], ff["other"]["successes"]) == (3, 4)
+    assert (ff["success_overlap"], ff["length_overlap"]) == (True, True)
+    d, lo, hi = _newcombe(3, 4, 4, 4)
+    assert ff["success_diff"]["diff"] == pytest.approx(-0.25)
+    assert ff["success_diff"]["ci95"] == pytest.approx([lo, hi])
+    assert ff["success_diff"]["agree"] is True
+    assert fr_["success_overlap"] is False and fr_["success_diff"]["agree"] is False
+    assert fr_["success_diff"]["diff"] == -1.0
+    # 200 each against 20 each: zero-width intervals, apart
+    assert fr_["length_overlap"] is False
+    md = (out / "compare.md").read_text()
+    assert md.startswith(f"# Budget check: `{new}` against `{old}`")
+    lo1, hi1 = _wilson(3, 4)
+    m, mlo, mhi = _t_ci([20.0, 20.0, 20.0, 200.0])
+    assert (f"| CubeBagClean-v5 | Seen | Fix Cam, Fix EE | DAVS (ω=1) | 50000 | 75 % "
+            f"[{100 * lo1:.1f}, {100 * hi1:.1f}] | 65.0 [{mlo:.1f}, {mhi:.1f}] | 150016 | "
+            f"100 % [{f'{100 * _wilson(4, 4)[0]:.1f}'.removesuffix('.0')}, 100] | 20.0 "
+            f"[20.0, 20.0] | yes | yes | "
+            f"−25.0 [{_signed(lo)}, {_signed(hi)}] | yes |") in md
+    assert "| CubeBagClean-v5 | Seen | Fix Cam, Rand EE | w/o DAVS | – | 0 % [0, " in md
+    d1, lo1, hi1 = _newcombe(0, 20, 20, 20)
+    assert md.rstrip().endswith(f"| **no** | **no** | −100.0 [{_signed(lo1)}, {_signed(hi1)}] "
+                                f"| **no** |")
+
+
+@pytest.mark.parametrize("make,message", [
+    (lambda p: None, "--compare {p} is not a directory"),
+    (lambda p: p.mkdir(), "--compare {p}: no evaluation there to compare with"),
+])
+def test_a_bad_compare_folder_is_one_line_exit_2(tmp_path, capsys, make, message):
+    runs = tmp_path / "runs"
+    _ev(runs / "a" / "eval.json", "ppo", None, 0, [OK])
+    other = tmp_path / "other"
+    make(other)
+    assert main(["report", "--runs", str(runs), "--out", str(tmp_path / "out"),
+                 "--compare", str(other)]) == 2
+    assert capsys.readouterr().err == f"davs report: error: {message.format(p=other)}\n"
+    assert not (tmp_path / "out").exists()

@@ -267,7 +267,8 @@ def _report(args: argparse.Namespace) -> int:
 
     try:
         res = build_report(args.runs, args.out, smooth=args.smooth,
-                           finished_only=args.finished_only, probes=args.probe)
+                           finished_only=args.finished_only, probes=args.probe,
+                           compare=args.compare)
     except NoEvaluations as exc:  # found nothing to report: nothing written
         return fail(args, str(exc), 1)
     except (ValueError, OSError) as exc:
@@ -390,6 +391,9 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     r.add_argument("--probe", action="append", default=[], metavar="FILE",
                    help="a probe JSON (davs probe-task --out) with T6 by birth cell, shown "
                         "beside each cell of its env's task; repeatable, one per task")
+    r.add_argument("--compare", metavar="DIR", default=None,
+                   help="a second runs folder (another budget): compare.md sets the groups "
+                        "found in both side by side")
     add_verbose(r)
     r.set_defaults(func=_report)
 

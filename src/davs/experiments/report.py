@@ -1093,6 +1093,81 @@ def all_groups_table(agg: dict[GroupKey, dict]) -> str:
     return "\n".join(lines)
 
 
+# ---------------------------------------------------------------------------- budget check
+def _overlap(a: tuple[float, float] | None, b: tuple[float, float] | None) -> bool | None:
+    if a is None or b is None:
+        return None
+    return a[0] <= b[1] and b[0] <= a[1]
+
+
+def compare_groups(agg: dict[GroupKey, dict], other: dict[GroupKey, dict]
+                   ) -> list[dict[str, Any]]:
+    """The groups of learned policies found in both reports (the same task, births,
+    dynamics, shape, variant and method): each side's pooled success and length with
+    their intervals and step counts, whether the two intervals overlap, and the success
+    difference (this minus other) with Newcombe's 95 % interval."""
+    from davs.experiments.config import SCRIPTED_POLICIES
+
+    rows = []
+    for k in sorted(set(agg) & set(other), key=lambda k: (_cell_order(k.cell),
+                                                          _method_order((k.method, k.omega)))):
+        if k.method in SCRIPTED_POLICIES:
+            continue
+        a, b = agg[k]["pooled"], other[k]["pooled"]
+        diff = None
+        if a["successes"] is not None and b["successes"] is not None:
+            d, lo, hi = _newcombe_diff(a["successes"], a["episodes"], b["successes"],
+                                       b["episodes"])
+            diff = {"diff": d, "ci95": (lo, hi), "agree": lo <= 0 <= hi}
+        rows.append({
+            "key": k._asdict(), "this": {"steps": agg[k]["steps"], **a},
+            "other": {"steps": other[k]["steps"], **b},
+            "success_overlap": _overlap(_interval(a["success_ci95"]),
+                                        _interval(b["success_ci95"])),
+            "length_overlap": _overlap(_interval(a["length_ci95"]),
+                                       _interval(b["length_ci95"])),
+            "success_diff": diff})
+    return rows
+
+
+def compare_table(rows: list[dict[str, Any]], root: Path, other_root: Path) -> str:
+    """``compare.md``: :func:`compare_groups` as a table (the budget check: the same cells
+    trained to another budget in another runs folder)."""
+    yes = {True: "yes", False: "**no**", None: "–"}
+    lines = [f"# Budget check: `{root}` against `{other_root}`", "",
+             f"Every group of learned policies found in both folders (the same task, births, "
+             f"dynamics, shape and method), each side pooled over its runs' evaluation "
+             f"episodes as in Table 1: its runs' step counts, success % with a Wilson 95 % "
+             f"interval and mean length with a Student t 95 % interval. *Overlap*: whether "
+             f"the two intervals overlap. *Success diff*: `{root}` minus `{other_root}` "
+             f"with Newcombe's 95 % interval; *agree* when it holds 0.", ""]
+    if not rows:
+        lines.append("No group found in both folders.")
+        return "\n".join(lines)
+    lines += ["| Task | Condition | Births | Method | steps | success | length | "
+              "steps (other) | success (other) | length (other) | success overlap | "
+              "length overlap | success diff [95 %] | agree |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        k = GroupKey(**r["key"])
+        sides = []
+        for side in (r["this"], r["other"]):
+            succ = _pct(side["success_rate"]) + " % " + _ci_text(side["success_ci95"], _pct)
+            length = f"{side['mean_length']:.1f} " + _ci_text(side["length_ci95"],
+                                                              lambda x: f"{x:.1f}")
+            sides += [_steps_text(side["steps"]), succ, length]
+        d = r["success_diff"]
+        lines.append(
+            f"| {k.env}{f' [{k.variant}]' if k.variant else ''} | "
+            f"{_condition_label(k.dynamics, k.shape)} | "
+            f"{_birth_label(k.camera_birth, k.ee_birth)} | {method_label(k.method, k.omega)} "
+            f"| " + " | ".join(sides) + f" | {yes[r['success_overlap']]} | "
+            f"{yes[r['length_overlap']]} | "
+            + ("–" if d is None else f"{_pp(d['diff'])} {_pp_ci(d['ci95'])}")
+            + f" | {'–' if d is None else yes[d['agree']]} |")
+    return "\n".join(lines)
+
+
 # ---------------------------------------------------------------------------- unseen shapes
 @dataclass(frozen=True)
 class ShapeResults:
@@ -2301,7 +2376,8 @@ def _write_files(out: Path, files: dict[str, bytes]) -> None:
 def build_report(runs_dir: str | Path, out_dir: str | Path,
                  smooth: int = SUCCESS_WINDOW_EPISODES,
                  finished_only: bool = False,
-                 probes: list[str | Path] | tuple = ()) -> dict[str, str]:
+                 probes: list[str | Path] | tuple = (),
+                 compare: str | Path | None = None) -> dict[str, str]:
     """Write ``tables.md``, ``summary.json``, ``runs.md``, ``learning.md``,
     ``learning.json``, ``behaviour.md`` and learning-curve PNGs; returns their paths (keys
     ``tables``, ``summary``, ``runs``, ``learning``, ``learning_json``, ``behaviour``,
@@ -2316,6 +2392,10 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
     ``probes`` are committed probe JSONs (``davs probe-task --out``) of T6 by birth cell
     (:func:`read_probe`), each of the task its ``summary.env_id`` names: their T6 stands
     beside each cell of the paper's tables and of ``comparison.md``.
+
+    ``compare`` is a second runs folder (the budget check: results/v3's cells at 150 k
+    against these at 50 k): ``compare.md`` and ``compare.json`` set every group of learned
+    policies found in both side by side (:func:`compare_groups`).
 
     ``out_dir`` holds the whole old report or the whole new one: every file is computed
     before the first is written, each is written to a temporary file, and the temporary
@@ -2337,6 +2417,15 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
         raise ValueError(f"smooth must be >= 1, got {smooth}")
     out = Path(out_dir)
     probes = read_probes(list(probes))  # bad input first, before the tree is searched
+    other = None
+    if compare is not None:
+        other_root = Path(compare)
+        if not other_root.is_dir():
+            raise ValueError(f"--compare {other_root} is not a directory")
+        other_evals = find_evals(other_root)
+        if not other_evals:
+            raise ValueError(f"--compare {other_root}: no evaluation there to compare with")
+        other = aggregate(other_evals)
     evals = find_evals(root)
     runs = find_runs(root, finished_only=finished_only)
     if not evals:
@@ -2374,6 +2463,11 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
             for r in shapes])),
         "comparison_json": ("comparison.json", _json_bytes([asdict(d) for d in diffs])),
     }
+    if other is not None:
+        rows = compare_groups(agg, other)
+        contents["compare"] = ("compare.md", (compare_table(rows, root, Path(compare))
+                                              + "\n").encode())
+        contents["compare_json"] = ("compare.json", _json_bytes(rows))
     for i, (name, png) in enumerate(_curve_pngs(runs, smooth)):
         contents[f"curves{i}"] = (name, png)
     _write_files(out, dict(contents.values()))

@@ -55,13 +55,19 @@ defaults, other than the birth modes, dynamics and shape (which have their own c
 paper's two table layouts hold the default variant only; the others appear in the list of
 every group and in curves of their own.
 
-Outputs in ``out``: ``tables.md`` (the paper's Table 1, its per-seed table, Table 2, and a
-list of every evaluation group),
-``summary.json`` (the aggregated numbers, with each row's runs, training seeds, training
-env ids and steps), ``runs.md``, ``learning.md`` with
-``learning.json``, ``behaviour.md`` (:func:`behaviour_table`: what the traced evaluations'
-policies did) and ``curves_*.png``. They are computed in full before any is written, then
-replace the old ones together (:func:`build_report`): ``out`` never mixes two reports.
+Outputs in ``out``: ``tables.md`` (the paper's Table 1, its per-seed table, Table 2, with
+the oracle's rows and, given ``--probe``, the probe's T6 per birth cell; and a list of every
+evaluation group), ``summary.json`` (the aggregated numbers, with each row's runs, training
+seeds, training env ids, steps, pooled numbers and runs one by one), ``runs.md``,
+``learning.md`` with ``learning.json`` (and the extension rule per cell,
+:func:`extension_rule`), ``behaviour.md`` (:func:`behaviour_table`: what the traced
+evaluations' policies did), ``comparison.md`` with ``comparison.json`` (does DAVS beat PPO,
+:func:`davs_vs_ppo`), ``shapes.md`` with ``shapes.json`` (the unseen shapes each policy
+fails on, :func:`shape_results`), given ``--compare`` ``compare.md`` with ``compare.json``
+(the budget check, :func:`compare_groups`), and ``curves_*.png``. They are computed in full
+before any is written, then replace the old ones together (:func:`build_report`): ``out``
+never mixes two reports. A runs folder without a single evaluation is
+:class:`NoEvaluations`, and nothing is written.
 
 Inputs are checked where they are read: an evaluation JSON (:func:`find_evals`), a run's
 ``config.json`` (:func:`find_runs`) or a ``monitor.csv``
@@ -135,10 +141,13 @@ from davs.experiments.config import method_label
 from davs.experiments.evaluate import EvalEpisode, summarize, wilson_interval
 
 __all__ = ["BEHAVIOUR_COLUMNS", "IMPROVEMENT_WINDOW_STEPS", "PAPER_TABLE1", "PAPER_TABLE2",
-           "SUCCESS_WINDOW_EPISODES", "Improvement", "LearningStats", "NoEvaluations",
-           "behaviour_table",
-           "build_report", "find_evals", "find_runs",
-           "learning_stats", "learning_table", "runs_table", "still_improving", "variant"]
+           "STATIC_OBSTACLE_NOTE", "SUCCESS_WINDOW_EPISODES", "T6_EXPLORATION", "Extension",
+           "Improvement", "LearningStats", "MethodDiff", "NoEvaluations", "Pooled", "Probe",
+           "SeedDiff", "ShapeResults", "behaviour_table", "build_report", "compare_groups",
+           "comparison_table", "curve_figures", "davs_vs_ppo", "extension_rule", "find_evals",
+           "find_runs", "kept_groups", "learning_stats", "learning_table", "pool",
+           "read_probe", "read_probes", "runs_table", "shape_name", "shape_results",
+           "shapes_table", "steps_label", "still_improving", "variant"]
 
 log = logging.getLogger(__name__)
 
@@ -2379,9 +2388,11 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
                  probes: list[str | Path] | tuple = (),
                  compare: str | Path | None = None) -> dict[str, str]:
     """Write ``tables.md``, ``summary.json``, ``runs.md``, ``learning.md``,
-    ``learning.json``, ``behaviour.md`` and learning-curve PNGs; returns their paths (keys
-    ``tables``, ``summary``, ``runs``, ``learning``, ``learning_json``, ``behaviour``,
-    ``curves0`` ...).
+    ``learning.json``, ``behaviour.md``, ``comparison.md``, ``comparison.json``,
+    ``shapes.md``, ``shapes.json``, with ``compare`` ``compare.md`` and ``compare.json``,
+    and learning-curve PNGs; returns their paths (keys ``tables``, ``summary``, ``runs``,
+    ``learning``, ``learning_json``, ``behaviour``, ``comparison``, ``comparison_json``,
+    ``shapes``, ``shapes_json``, ``compare``, ``compare_json``, ``curves0`` ...).
 
     ``smooth`` is the curves' moving-average window only: the learning numbers use
     :data:`SUCCESS_WINDOW_EPISODES`, so that they do not change with a plotting choice.

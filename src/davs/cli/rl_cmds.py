@@ -1,7 +1,9 @@
 """CLI commands of the learning agents: ``davs train``, ``evaluate``, ``report``, ``record``.
 
-Exit codes: 0 success, 2 bad arguments, an unusable checkpoint or (``train``) a run folder in
-use by another process (with a one-line message on stderr, no traceback), 4 an output that
+Exit codes: 0 success, 1 (``report``) no evaluation found under ``--runs`` (one line says
+where it looked; nothing is written), 2 bad arguments, an unusable checkpoint or
+(``train``) a run folder in use by another process (with a one-line message on stderr, no
+traceback), 4 an output that
 could not be written (a full disk: one line names the file; ``evaluate`` prints its summary
 first), 130 training interrupted (a checkpoint was saved; ``--resume``) or, for ``train``,
 stopped by a signal before training started (nothing was written); for the other commands
@@ -261,11 +263,14 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _report(args: argparse.Namespace) -> int:
     setup_logging(args.verbose)
-    from davs.experiments.report import build_report
+    from davs.experiments.report import NoEvaluations, build_report
 
     try:
         res = build_report(args.runs, args.out, smooth=args.smooth,
-                           finished_only=args.finished_only)
+                           finished_only=args.finished_only, probes=args.probe,
+                           compare=args.compare)
+    except NoEvaluations as exc:  # found nothing to report: nothing written
+        return fail(args, str(exc), 1)
     except (ValueError, OSError) as exc:
         # ValueError: a malformed input file, named in the message; OSError: one that cannot
         # be read (2), or --out that cannot be written (the old report is then left whole;
@@ -383,6 +388,12 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
                    help="episodes in the smoothing window")
     r.add_argument("--finished-only", action="store_true",
                    help="leave out the runs still training (a partial grid's curves)")
+    r.add_argument("--probe", action="append", default=[], metavar="FILE",
+                   help="a probe JSON (davs probe-task --out) with T6 by birth cell, shown "
+                        "beside each cell of its env's task; repeatable, one per task")
+    r.add_argument("--compare", metavar="DIR", default=None,
+                   help="a second runs folder (another budget): compare.md sets the groups "
+                        "found in both side by side")
     add_verbose(r)
     r.set_defaults(func=_report)
 

@@ -9,8 +9,10 @@ seed_start + episodes - 1`` (the same scenes for every method) in a single in-pr
 * scripted policies (``oracle``, ``random``): the raw env, ``policy(obs, info)``.
 
 Per episode: ``seed``, ``success``, ``length``, ``reward`` (the undiscounted return, as in the
-paper's tables), ``discounted_return``, ``sim_failure``, ``davs_fallback``. An episode ended by
-a simulation failure counts as a failure of length ``max_steps`` (200).
+paper's tables), ``discounted_return``, ``sim_failure``, ``davs_fallback`` and
+``shape_index`` (the unseen shape of the scene, 0-35; None on the training shape; absent
+from evaluations written before it was recorded). An episode ended by a simulation failure
+counts as a failure of length ``max_steps`` (200).
 
 Summary: ``success_rate`` with a 95 % Wilson score interval, ``mean_length`` and
 ``mean_reward`` with 95 % Student-t intervals (``mean +- t_{0.975, n-1} s / sqrt(n)``), plus
@@ -34,7 +36,7 @@ import numpy as np
 
 from davs import __version__
 from davs.env_specs import ENV_IDS, env_spec
-from davs.envs.config import CubeBagConfig
+from davs.envs.config import OPTION_DEFAULTS, CubeBagConfig
 from davs.experiments.checkpoint import CheckpointError, CheckpointInfo, resolve_checkpoint
 from davs.experiments.config import MAX_EPISODES, SCRIPTED_POLICIES, TrainConfig
 from davs.experiments.trace import TraceRecorder, summarize_behaviour, write_trace
@@ -61,6 +63,21 @@ OVERRIDABLE = ("camera_birth", "ee_birth", "dynamics", "shape", "bag_mesh")
 
 @dataclass(frozen=True)
 class EvalEpisode:
+    """One evaluation episode (a row of the JSON's ``episodes``).
+
+    Attributes:
+        seed: the scene seed.
+        success: whether it ended in success (a simulation failure never does).
+        length: actions (``max_steps`` for a simulation failure).
+        reward: the undiscounted return (the paper's tables).
+        discounted_return: ``sum_t gamma^t r_t``.
+        sim_failure: the failure's text, or None.
+        davs_fallback: DAVS fallback steps.
+        shape_index: the scene's unseen shape, 0-35 (:func:`davs.sim.bag_mesh.unseen_shapes`),
+            None on the training shape or a mesh file. Optional in the JSON: an evaluation
+            written before it was recorded still reads.
+    """
+
     seed: int
     success: bool
     length: int
@@ -68,6 +85,7 @@ class EvalEpisode:
     discounted_return: float
     sim_failure: str | None
     davs_fallback: int
+    shape_index: int | None = None
 
 
 def same_file(a: str | Path, b: str | Path) -> bool:
@@ -170,14 +188,25 @@ class Agent:
 
 
 def _env_config(base: CubeBagConfig, env_id: str, overrides: dict[str, Any]) -> CubeBagConfig:
+    """The config of the evaluation env ``env_id``: ``base`` (a checkpoint's training env)
+    with ``overrides`` (:data:`OVERRIDABLE`; None values ignored) on top. On another task
+    version than ``base``'s, the task fields are ``env_id``'s defaults and the episode
+    options (:data:`davs.envs.config.OPTION_DEFAULTS`: births, dynamics, shape, mesh, image
+    size) stay ``base``'s, so that a v4 checkpoint trained with random births is evaluated
+    with them on v5.
+
+    Raises:
+        ValueError: an override outside :data:`OVERRIDABLE`.
+    """
     ov = {k: v for k, v in (overrides or {}).items() if v is not None}
     bad = sorted(set(ov) - set(OVERRIDABLE))
     if bad:
         raise ValueError(f"cannot override {bad}; allowed: {list(OVERRIDABLE)}")
     spec = env_spec(env_id)
     if spec.version != base.task_version:
-        # Another task version: its own defaults, with the base's births etc. on top.
-        base = CubeBagConfig.for_env(env_id)
+        # Another task version: its own task fields, the checkpoint's episode options
+        # (births, dynamics, shape, mesh, image size) on top, then the overrides.
+        base = CubeBagConfig.for_env(env_id, **{k: getattr(base, k) for k in OPTION_DEFAULTS})
     return base.replace(obstacle=spec.obstacle, **ov)
 
 
@@ -260,6 +289,10 @@ def run_episode(agent: Agent, env, seed: int,
     reset (action None) and after every step (with the action that led there)."""
     obs, info = env.reset(seed=int(seed))
     agent.reset(info)
+    shape = info.get("shape")
+    shape_index = shape.get("shape_index") if isinstance(shape, dict) else None
+    if not isinstance(shape_index, int) or shape_index < 0:  # -1: the training shape
+        shape_index = None
     if on_step is not None:
         on_step(obs, info, None)
     max_steps = agent.env_config.max_steps
@@ -279,7 +312,7 @@ def run_episode(agent: Agent, env, seed: int,
     if failure is not None:
         length = max_steps
     return EvalEpisode(int(seed), success, int(length), total, disc, failure,
-                       int(info.get("davs_fallback", 0)))
+                       int(info.get("davs_fallback", 0)), shape_index)
 
 
 def evaluate(

@@ -9,9 +9,10 @@
   (below: a shorter extra evaluation of the same checkpoint, e.g. a ``--trace`` run, never
   counts as a second run);
 * run directories (``config.json`` + ``monitor.csv``), whose training episodes give the
-  learning curves (paper Fig. 4): success rate, episode length and total discounted reward
-  against env steps, each run smoothed by a moving average over episodes, then mean +- std
-  over runs.
+  learning curves (paper Fig. 4): success rate, episode length and the undiscounted
+  episode reward (the number the tables print; the paper's Fig. 4 plots the discounted
+  return, which ``monitor.csv`` also holds) against env steps, each run smoothed by a
+  moving average over episodes, then mean +- std over runs.
 
 **Runs and tasks** (:func:`_place`, once for every table):
 
@@ -54,13 +55,19 @@ defaults, other than the birth modes, dynamics and shape (which have their own c
 paper's two table layouts hold the default variant only; the others appear in the list of
 every group and in curves of their own.
 
-Outputs in ``out``: ``tables.md`` (Table 1 layout: rows dynamics x method, columns birth
-modes, CubeBagClean; Table 2 layout: methods x envs; and a list of every evaluation group),
-``summary.json`` (the aggregated numbers, with each row's runs, training seeds, training
-env ids and steps), ``runs.md``, ``learning.md`` with
-``learning.json``, ``behaviour.md`` (:func:`behaviour_table`: what the traced evaluations'
-policies did) and ``curves_*.png``. They are computed in full before any is written, then
-replace the old ones together (:func:`build_report`): ``out`` never mixes two reports.
+Outputs in ``out``: ``tables.md`` (the paper's Table 1, its per-seed table, Table 2, with
+the oracle's rows and, given ``--probe``, the probe's T6 per birth cell; and a list of every
+evaluation group), ``summary.json`` (the aggregated numbers, with each row's runs, training
+seeds, training env ids, steps, pooled numbers and runs one by one), ``runs.md``,
+``learning.md`` with ``learning.json`` (and the extension rule per cell,
+:func:`extension_rule`), ``behaviour.md`` (:func:`behaviour_table`: what the traced
+evaluations' policies did), ``comparison.md`` with ``comparison.json`` (does DAVS beat PPO,
+:func:`davs_vs_ppo`), ``shapes.md`` with ``shapes.json`` (the unseen shapes each policy
+fails on, :func:`shape_results`), given ``--compare`` ``compare.md`` with ``compare.json``
+(the budget check, :func:`compare_groups`), and ``curves_*.png``. They are computed in full
+before any is written, then replace the old ones together (:func:`build_report`): ``out``
+never mixes two reports. A runs folder without a single evaluation is
+:class:`NoEvaluations`, and nothing is written.
 
 Inputs are checked where they are read: an evaluation JSON (:func:`find_evals`), a run's
 ``config.json`` (:func:`find_runs`) or a ``monitor.csv``
@@ -81,8 +88,11 @@ summary, and its method's pooled row is ``–``.
 ``learning.md`` and ``learning.json`` (:func:`learning_stats`, one entry per run directory)
 read the training episodes of ``monitor.csv``:
 
-* ``final_steps``, ``episodes``, ``sim_failures``: the last episode's ``timesteps``, the
-  number of episodes and of episodes ended by a simulation failure;
+* ``final_steps``: the step count of the run's final checkpoint (``final/meta.json``; None
+  while it has none); ``last_episode_step``: the last finished episode's ``timesteps`` (the
+  steps of the episodes unfinished at the end are in the one, not the other);
+* ``episodes``, ``sim_failures``: the number of episodes and of episodes ended by a
+  simulation failure;
 * ``first_success_step`` / ``first_success_episode``: ``timesteps`` and monitor ``episode``
   index of the first successful episode (None if none);
 * ``steps_to_50`` / ``steps_to_90``: the first ``timesteps`` at which the trailing moving
@@ -98,9 +108,17 @@ read the training episodes of ``monitor.csv``:
   ("still improving") when either interval lies wholly above 0, False otherwise, None (with
   ``reason``) when a window holds fewer than 2 episodes.
 
-Cells read ``Episode Length / Reward / Success %`` (the paper's ``↓ / ↑ / ↑``), with the number
-of runs averaged in brackets. Table 2's birth mode is not stated in the paper; here
-it is random camera + random end-effector, seen dynamics, training shape.
+The paper's tables (:func:`table1`, :func:`table2`) read ``Episode Length / Reward /
+Success %`` (the paper's ``↓ / ↑ / ↑``) pooled over the evaluation episodes of each
+entry's runs (:func:`pool`), the number of runs in brackets, their 95 % intervals under
+them (Student t for the means, Wilson for the success rate) and the paper's entry on the
+row below. Table 1's rows are seen / new dynamics / new shapes x {w/o DAVS, w/ DAVS
+(ω = 1)}; a per-seed table follows it. Table 2's births are not stated in the paper;
+here they are random camera + random end-effector, seen dynamics, training shape (an
+assumption the table states), so that its CubeBagClean w/o DAVS and ω = 1 rows are
+Table 1's random/random runs; its Total is the mean of the two success rates, as the
+paper's. A ``static`` row on an env with the obstacle carries
+:data:`STATIC_OBSTACLE_NOTE`.
 """
 
 from __future__ import annotations
@@ -109,8 +127,9 @@ import json
 import logging
 import math
 import os
+import textwrap
 from collections import defaultdict
-from dataclasses import asdict, dataclass, fields
+from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path, PurePath
 from typing import Any, NamedTuple
 
@@ -122,9 +141,13 @@ from davs.experiments.config import method_label
 from davs.experiments.evaluate import EvalEpisode, summarize, wilson_interval
 
 __all__ = ["BEHAVIOUR_COLUMNS", "IMPROVEMENT_WINDOW_STEPS", "PAPER_TABLE1", "PAPER_TABLE2",
-           "SUCCESS_WINDOW_EPISODES", "Improvement", "LearningStats", "behaviour_table",
-           "build_report", "find_evals", "find_runs",
-           "learning_stats", "learning_table", "runs_table", "still_improving", "variant"]
+           "STATIC_OBSTACLE_NOTE", "SUCCESS_WINDOW_EPISODES", "T6_EXPLORATION", "Extension",
+           "Improvement", "LearningStats", "MethodDiff", "NoEvaluations", "Pooled", "Probe",
+           "SeedDiff", "ShapeResults", "behaviour_table", "build_report", "compare_groups",
+           "comparison_table", "curve_figures", "davs_vs_ppo", "extension_rule", "find_evals",
+           "find_runs", "kept_groups", "learning_stats", "learning_table", "pool",
+           "read_probe", "read_probes", "runs_table", "shape_name", "shape_results",
+           "shapes_table", "steps_label", "still_improving", "variant"]
 
 log = logging.getLogger(__name__)
 
@@ -174,6 +197,11 @@ PAPER_TABLE2: dict[str, tuple[tuple[float, float, float], tuple[float, float, fl
 
 
 # ---------------------------------------------------------------------------- discovery
+class NoEvaluations(ValueError):  # noqa: N818 - "no evaluations" reads as the CLI says it
+    """A report's runs folder holds no evaluation JSON at all: nothing for its tables (the
+    CLI's exit 1, "the work itself failed"; a partial grid with some evaluations reports)."""
+
+
 _KNOWN_IDS = frozenset(ALL_ENV_IDS)
 
 
@@ -233,6 +261,7 @@ _EVAL_EPISODE = {
     "seed": (False, _INT), "success": (False, _BOOL), "length": (False, _COUNT),
     "reward": (False, _NUM), "discounted_return": (False, _NUM),
     "sim_failure": (False, _OPT_STR), "davs_fallback": (False, _INT),
+    "shape_index": (False, _OPT_COUNT),
 }
 #: a run's ``config.json`` (:meth:`davs.experiments.config.TrainConfig.to_dict`) and its
 #: ``env``
@@ -646,17 +675,24 @@ def _run_order(e: dict[str, Any]) -> tuple:
     return (s is None, s or 0, e["_run"], e["_path"])
 
 
-def aggregate(evals: list[dict[str, Any]]) -> dict[GroupKey, dict[str, Any]]:
-    """Group placed evaluations (:func:`find_evals`) and average their summaries over the
-    group's runs (one evaluation per run: :func:`_one_per_run`)."""
+def kept_groups(evals: list[dict[str, Any]]) -> dict[GroupKey, list[dict[str, Any]]]:
+    """Placed evaluations (:func:`find_evals`) by group, one per run (:func:`_one_per_run`);
+    a group whose evaluations are all of other checkpoints than the final ones is left
+    out."""
     groups: dict[GroupKey, list[dict[str, Any]]] = defaultdict(list)
     for e in evals:
         groups[_key(e)].append(e)
+    return {k: kept for k, es in groups.items() if (kept := _one_per_run(es))}
+
+
+def aggregate(evals: list[dict[str, Any]],
+              kept: dict[GroupKey, list[dict[str, Any]]] | None = None
+              ) -> dict[GroupKey, dict[str, Any]]:
+    """Group placed evaluations (:func:`find_evals`) and average their summaries over the
+    group's runs (one evaluation per run: :func:`_one_per_run`); ``kept`` is
+    :func:`kept_groups` of ``evals`` when already computed."""
     out = {}
-    for k, es in groups.items():
-        es = _one_per_run(es)
-        if not es:  # only evaluations of other checkpoints than the final ones
-            continue
+    for k, es in (kept_groups(evals) if kept is None else kept).items():
         sr = [float(e["summary"]["success_rate"]) for e in es]
         ml = [float(e["summary"]["mean_length"]) for e in es]
         mr = [float(e["summary"]["mean_reward"]) for e in es]
@@ -676,8 +712,77 @@ def aggregate(evals: list[dict[str, Any]]) -> dict[GroupKey, dict[str, Any]]:
             "mean_length": float(np.mean(ml)),
             "mean_reward": float(np.mean(mr)),
             "files": [e["_path"] for e in es],
+            "pooled": asdict(pool(es)),
+            "per_run": [{"run": e["_run"], "seed": e["meta"].get("train_seed"),
+                         "step": e["_step"], **_run_summary(e)} for e in es],
         }
     return out
+
+
+@dataclass(frozen=True)
+class Pooled:
+    """A table entry: a group's final evaluations (one per run, :func:`_one_per_run`)
+    pooled over their episodes (paper Tables 1-2: length ↓ / reward ↑ / success ↑).
+
+    Attributes:
+        runs: runs pooled.
+        episodes: episodes pooled.
+        successes: successful episodes among them.
+        success_rate: ``successes / episodes``.
+        success_ci95: its Wilson 95 % interval.
+        mean_length, mean_reward: means over the pooled episodes (reward undiscounted).
+        length_ci95, reward_ci95: their Student t 95 % intervals (None for one episode).
+        from_episodes: False when an evaluation has no per-episode rows: the entry is then
+            the mean of the runs' summaries, without intervals.
+    """
+
+    runs: int
+    episodes: int
+    successes: int | None
+    success_rate: float
+    success_ci95: tuple[float, float] | None
+    mean_length: float
+    length_ci95: tuple[float, float] | None
+    mean_reward: float
+    reward_ci95: tuple[float, float] | None
+    from_episodes: bool
+
+
+def _interval(ci: Any) -> tuple[float, float] | None:
+    if isinstance(ci, list | tuple) and len(ci) == 2 and None not in ci:
+        return float(ci[0]), float(ci[1])
+    return None
+
+
+def pool(es: list[dict[str, Any]]) -> Pooled:
+    """:class:`Pooled` of a group's kept evaluations ``es`` (at least one)."""
+    eps_per_run = [_episodes(e) for e in es]
+    if all(eps is not None for eps in eps_per_run):
+        st = summarize([ep for eps in eps_per_run for ep in eps])
+        return Pooled(len(es), st["episodes"], st["successes"], st["success_rate"],
+                      _interval(st["success_rate_ci95"]), st["mean_length"],
+                      _interval(st["mean_length_ci95"]), st["mean_reward"],
+                      _interval(st["mean_reward_ci95"]), True)
+    sums = [e["summary"] for e in es]
+    return Pooled(len(es), int(sum(int(x.get("episodes", 0)) for x in sums)), None,
+                  float(np.mean([x["success_rate"] for x in sums])), None,
+                  float(np.mean([x["mean_length"] for x in sums])), None,
+                  float(np.mean([x["mean_reward"] for x in sums])), None, False)
+
+
+def _run_summary(e: dict[str, Any]) -> dict[str, Any]:
+    """One kept evaluation's episodes, successes, success rate, mean length and reward,
+    with their 95 % intervals (from its episodes, else its stored summary: the intervals
+    it stored, if any), and its file."""
+    eps = _episodes(e)
+    st = summarize(eps) if eps is not None else e["summary"]
+    return {"episodes": int(st.get("episodes", 0)), "successes": st.get("successes"),
+            "success_rate": float(st["success_rate"]),
+            "success_ci95": _interval(st.get("success_rate_ci95")),
+            "mean_length": float(st["mean_length"]),
+            "length_ci95": _interval(st.get("mean_length_ci95")),
+            "mean_reward": float(st["mean_reward"]),
+            "reward_ci95": _interval(st.get("mean_reward_ci95")), "file": e["_path"]}
 
 
 def _cell(a: dict[str, Any] | None) -> str:
@@ -741,46 +846,154 @@ def _pool_note(envs: tuple[str, ...], agg: dict[GroupKey, dict]) -> str:
     return " ".join(notes)
 
 
-def table1(agg: dict[GroupKey, dict], version: int = LATEST_VERSION) -> str:
-    """Table 1 layout (CubeBagClean's task at task ``version``, :func:`task_id`): rows
-    dynamics x method, columns birth modes."""
+#: Table 1's two rows per condition: w/o DAVS (ppo) and w/ DAVS (davs, ω = 1)
+TABLE1_METHODS: tuple[tuple[str, float | None], ...] = (("ppo", None), ("davs", 1.0))
+#: Table 2's rows, in the paper's order (other learned methods found follow them)
+TABLE2_METHODS: tuple[tuple[str, float | None], ...] = (
+    ("ppo", None), ("davs", 0.0), ("davs", 0.5), ("davs", 1.0), ("vs", None))
+#: Table 2's births, dynamics and shape: the paper does not state them (an assumption,
+#: said under the table)
+TABLE2_SETTING = ("random", "random", "seen", "train")
+#: what the report says beside a ``static`` row on an env with the obstacle
+STATIC_OBSTACLE_NOTE = (
+    "a static camera cannot succeed on CubeBagObst: by the probe's T4 its fixed birth is "
+    "at least 15 camera actions from any pose that succeeds, and by T5 the actor alone "
+    "succeeds in no scene (docs/task.md); its row is the baseline that must fail")
+
+
+def _static_on_obstacle(method: str, env: str) -> bool:
+    """Whether a ``method`` row on task ``env`` gets :data:`STATIC_OBSTACLE_NOTE`."""
+    return method == "static" and env in _KNOWN_IDS and env_spec(env).obstacle
+
+
+def _table1_label(m: str, w: float | None) -> str:
+    return {"ppo": "w/o DAVS", "davs": "w/ DAVS (ω=1)"}[m] if (m, w) in TABLE1_METHODS \
+        else method_label(m, w)
+
+
+def _ci_text(ci: Any, fmt) -> str:
+    ci = _interval(ci)
+    return "–" if ci is None else f"[{fmt(ci[0])}, {fmt(ci[1])}]"
+
+
+def _entry(a: dict[str, Any] | None) -> str:
+    """A paper-table entry of group ``a``: ``L / R / S [runs]`` pooled over its runs'
+    episodes, its 95 % intervals on a second line (t, t, Wilson); ``–`` for no group."""
+    if a is None:
+        return "–"
+    p = a["pooled"]
+    top = (f"{p['mean_length']:.1f} / {p['mean_reward']:.1f} / {_pct(p['success_rate'])} "
+           f"[{a['n_seeds']}]" + (" †" if a["steps_differ"] else ""))
+    if not p["from_episodes"]:
+        return top + "<br>(no per-episode rows: no intervals)"
+    return (top + "<br>" + " / ".join((_ci_text(p["length_ci95"], lambda x: f"{x:.1f}"),
+                                       _ci_text(p["reward_ci95"], lambda x: f"{x:.1f}"),
+                                       _ci_text(p["success_ci95"], _pct))))
+
+
+def _run_entry(r: dict[str, Any]) -> str:
+    return (f"{r['mean_length']:.1f} / {r['mean_reward']:.1f} / {_pct(r['success_rate'])}")
+
+
+#: the scripted policy whose row shows that a setting is solvable
+ORACLE = "oracle"
+
+
+def _oracle_run(a: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Of an oracle group's evaluations (each its own run), the one with the most
+    episodes (the first file of a tie): the scripted oracle is deterministic, so a 20-scene
+    trace beside a 100-scene evaluation repeats scenes, and the two are not pooled."""
+    if a is None:
+        return None
+    return min(a["per_run"], key=lambda r: (-r["episodes"], r["file"]))
+
+
+def _oracle_entry(a: dict[str, Any] | None) -> str:
+    """``success S % [Wilson], length L [t] (N scenes)`` of :func:`_oracle_run`."""
+    r = _oracle_run(a)
+    if r is None:
+        return "–"
+    length = f"{r['mean_length']:.1f}"
+    if _interval(r["length_ci95"]) is not None:
+        length += " " + _ci_text(r["length_ci95"], lambda x: f"{x:.1f}")
+    n = r["episodes"]
+    return (f"success {_pct(r['success_rate'])} % {_ci_text(r['success_ci95'], _pct)}, "
+            f"length {length} ({n} scene{'' if n == 1 else 's'})")
+
+
+_ORACLE_LINE = ("*oracle*: the scripted oracle (`davs evaluate --policy oracle`) on the same "
+                "env, births, dynamics and shape: success and mean length with their 95 % "
+                "intervals (Wilson, Student t), from the evaluation with the most scenes; "
+                "it shows that the setting is solvable (– where none was found).")
+
+
+def table1(agg: dict[GroupKey, dict], version: int = LATEST_VERSION,
+           probes: dict[str, Probe] | None = None) -> str:
+    """The paper's Table 1 on CubeBagClean's task at task ``version`` (:func:`task_id`):
+    rows seen / new dynamics / new shapes x {w/o DAVS, w/ DAVS}, columns the four birth
+    cells, each entry pooled over its runs with 95 % intervals, the paper's entry on the
+    row under it; a first row of the probe's T6 per cell when ``probes`` holds this task's;
+    then the same entries run by run (:func:`table1_per_seed`)."""
     env = task_id(env_id_for(False, version))
-    methods = _methods_present(agg, lambda a: _in_layout(a, env))
     note = _pool_note((env,), agg)
+    source = _probe_source(probes, (env,))
+    head = ("| Condition | Method | " + " | ".join(BIRTH_LABELS) + " |",
+            "|---|---|" + "---|" * len(BIRTHS))
     lines = [
-        f"**Table 1 layout: {env}.** Episode Length ↓ / Reward ↑ / Success % ↑ "
-        "[runs averaged]; evaluation scenes as recorded in each JSON." + (f" {note}" if note
-                                                                          else ""),
-        "",
-        "| Dynamics | Method | " + " | ".join(BIRTH_LABELS) + " |",
-        "|---|---|" + "---|" * len(BIRTHS),
-    ]
-    any_row = False
+        f"**Table 1: {env}** (the paper's Table 1). Each entry is Episode Length ↓ / Reward "
+        "↑ / Success % ↑ over the pooled evaluation episodes of its runs, [runs] pooled; "
+        "under it the 95 % intervals (Student t for the two means, Wilson for the success "
+        "rate); the row under it is the paper's entry." + (f" {note}" if note else "")
+        + (f" {source}" if source else ""),
+        "", *head]
+    if source:
+        lines.append("| T6 | probe | " + " | ".join(_t6_text(_t6(probes, env, cam, ee))
+                                                    for cam, ee in BIRTHS) + " |")
     notes = []
     for label, dyn, shape in CONDITIONS:
-        for m, w in methods:
+        for m, w in TABLE1_METHODS:
             groups = [agg.get(GroupKey(env, "", cam, ee, dyn, shape, "", m, w))
                       for cam, ee in BIRTHS]
-            if all(a is None for a in groups):
-                continue
-            any_row = True
-            lines.append(f"| {label} | {method_label(m, w)} | "
-                         + " | ".join(_cell(a) for a in groups) + " |")
-            notes += [f"† {label}, {method_label(m, w)}, {birth}: {_budget_note(a['steps'])}."
+            lines.append(f"| {label} | {_table1_label(m, w)} | "
+                         + " | ".join(_entry(a) for a in groups) + " |")
+            lines.append("| | paper | " + " | ".join(
+                _paper_cell(t) for t in PAPER_TABLE1[label][m]) + " |")
+            notes += [f"† {label}, {_table1_label(m, w)}, {birth}: "
+                      f"{_budget_note(a['steps'])}."
                       for a, birth in zip(groups, BIRTH_LABELS, strict=True)
                       if a is not None and a["steps_differ"]]
-    if not any_row:
-        lines.append("| – | – | " + " | ".join("–" for _ in BIRTHS) + " |")
+        lines.append(f"| {label} | oracle | " + " | ".join(
+            _oracle_entry(agg.get(GroupKey(env, "", cam, ee, dyn, shape, "", ORACLE, None)))
+            for cam, ee in BIRTHS) + " |")
+    lines += ["", _ORACLE_LINE]
     if notes:
         lines += ["", *notes]
-    lines += ["", "Paper (Table 1), for comparison:", "",
-              "| Dynamics | Method | " + " | ".join(BIRTH_LABELS) + " |",
-              "|---|---|" + "---|" * len(BIRTHS)]
-    for label, _, _ in CONDITIONS:
-        for m in ("ppo", "davs"):
-            row = PAPER_TABLE1[label][m]
-            lines.append(f"| {label} | {method_label(m, 1.0)} | "
-                         + " | ".join(_paper_cell(t) for t in row) + " |")
+    return "\n".join(lines + ["", table1_per_seed(agg, env)])
+
+
+def table1_per_seed(agg: dict[GroupKey, dict], env: str) -> str:
+    """Table 1's entries run by run: a row per condition, method and training seed (runs
+    of one seed in one cell, e.g. of two clones, side by side), each entry that run's
+    evaluation of its final checkpoint."""
+    lines = [f"**Table 1 per seed: {env}.** Length / Reward / Success % of each run's "
+             "evaluation (its final checkpoint), the runs that Table 1 pools.", "",
+             "| Condition | Method | Seed | " + " | ".join(BIRTH_LABELS) + " |",
+             "|---|---|---|" + "---|" * len(BIRTHS)]
+    any_row = False
+    for label, dyn, shape in CONDITIONS:
+        for m, w in TABLE1_METHODS:
+            groups = [agg.get(GroupKey(env, "", cam, ee, dyn, shape, "", m, w))
+                      for cam, ee in BIRTHS]
+            seeds = sorted({r["seed"] for a in groups if a is not None for r in a["per_run"]},
+                           key=lambda x: (x is None, x or 0))
+            for seed in seeds:
+                any_row = True
+                cells = ["<br>".join(_run_entry(r) for r in a["per_run"] if r["seed"] == seed)
+                         or "–" if a is not None else "–" for a in groups]
+                lines.append(f"| {label} | {_table1_label(m, w)} | "
+                             f"{'–' if seed is None else seed} | " + " | ".join(cells) + " |")
+    if not any_row:
+        lines.append("| – | – | – | " + " | ".join("–" for _ in BIRTHS) + " |")
     return "\n".join(lines)
 
 
@@ -788,48 +1001,76 @@ def _table2_envs(version: int) -> tuple[str, str]:
     return task_id(env_id_for(False, version)), task_id(env_id_for(True, version))
 
 
-def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION) -> str:
-    """Table 2 layout: methods x envs (the tasks of CubeBagClean and CubeBagObst at task
-    ``version``, :func:`task_id`), random camera + random EE, seen dynamics, train
-    shape."""
+def _table2_methods(agg: dict[GroupKey, dict], envs: tuple[str, ...]
+                    ) -> list[tuple[str, float | None]]:
+    """Table 2's rows: the paper's five, then every other learned method found in its
+    cells (``static``, ...); scripted policies are not rows."""
+    from davs.experiments.config import SCRIPTED_POLICIES
+
+    found = _methods_present(agg, lambda a: any(_in_layout(a, e) for e in envs) and (
+        a["camera_birth"], a["ee_birth"], a["dynamics"], a["shape"]) == TABLE2_SETTING)
+    return list(TABLE2_METHODS) + [mw for mw in found if mw not in TABLE2_METHODS
+                                   and mw[0] not in SCRIPTED_POLICIES]
+
+
+def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION,
+           probes: dict[str, Probe] | None = None) -> str:
+    """The paper's Table 2 at task ``version``: a row per method, the CubeBagClean and
+    CubeBagObst halves (:data:`TABLE2_SETTING`), the Total (the mean of the two success
+    rates, as the paper's) and each half's run count; the paper's row under each; a first
+    row of each half's T6 (random/random) when ``probes`` holds one."""
     envs = _table2_envs(version)
-
-    def pred(a):
-        return any(_in_layout(a, e) for e in envs) and (
-            a["camera_birth"], a["ee_birth"], a["dynamics"], a["shape"]
-        ) == ("random", "random", "seen", "train")
-
-    methods = _methods_present(agg, pred)
     note = _pool_note(envs, agg)
+    source = _probe_source(probes, envs)
+    # the paper's random/random entries of the two rows Table 2 shares with Table 1
+    p1, pc = PAPER_TABLE1["Seen"]["ppo"][3], PAPER_TABLE2["w/o DAVS"][0]
+    p2, pr = PAPER_TABLE1["Seen"]["davs"][3], PAPER_TABLE2["DAVS (ω=1)"][0]
     lines = [
-        f"**Table 2 layout: {envs[0]}, {envs[1]}.** Episode Length ↓ / Reward ↑ / "
-        "Success % ↑ [runs averaged]. The paper does not state Table 2's birth "
-        "mode: these cells use a **random camera and a random end-effector** birth (seen "
-        "dynamics, training shape). Total is the mean of the two success rates."
-        + (f" {note}" if note else ""),
+        f"**Table 2: {envs[0]}, {envs[1]}** (the paper's Table 2). Entries as in Table 1 "
+        "(pooled, [runs], 95 % intervals under them); *Total* is the mean of the two "
+        "success rates, as the paper's; the row under each is the paper's."
+        + (f" {note}" if note else "") + (f" {source}" if source else ""),
         "",
-        "| Method | CubeBagClean | CubeBagObst | Total (%) ↑ |",
-        "|---|---|---|---|",
+        f"*Assumption.* The paper does not state Table 2's births. Here both halves are "
+        f"**random camera, random EE** (seen dynamics, training shape), and the "
+        f"{envs[0]} w/o DAVS and DAVS (ω=1) rows are Table 1's random/random runs, the same "
+        f"evaluations as its Seen row. The paper's own two tables differ there: w/o DAVS "
+        f"{_paper_cell(p1)} in Table 1, {_paper_cell(pc)} in Table 2; DAVS (ω=1) "
+        f"{_paper_cell(p2)} and {_paper_cell(pr)}.",
+        "",
+        f"| Method | {envs[0]} | {envs[1]} | Total (%) ↑ | runs ({envs[0]} / {envs[1]}) |",
+        "|---|---|---|---|---|",
     ]
-    if not methods:
-        lines.append("| – | – | – | – |")
+    if source:
+        lines.append("| T6 (probe) | " + " | ".join(
+            _t6_text(_t6(probes, e, *TABLE2_SETTING[:2])) for e in envs) + " | | |")
     notes = []
-    for m, w in methods:
-        cells = [agg.get(GroupKey(e, "", "random", "random", "seen", "train", "", m, w))
-                 for e in envs]
-        total = ("–" if any(c is None for c in cells)
-                 else f"{100 * np.mean([c['success_rate'] for c in cells]):.1f}")
-        lines.append(f"| {method_label(m, w)} | {_cell(cells[0])} | {_cell(cells[1])} | "
-                     f"{total} |")
+    static = False
+    for m, w in _table2_methods(agg, envs):
+        cells = [agg.get(GroupKey(e, "", *TABLE2_SETTING, "", m, w)) for e in envs]
+        total = ("–" if any(c is None for c in cells) else
+                 _pct(float(np.mean([c["pooled"]["success_rate"] for c in cells]))))
+        mark = any(c is not None and _static_on_obstacle(m, e)
+                   for c, e in zip(cells, envs, strict=True))
+        static = static or mark
+        runs = " / ".join("–" if c is None else str(c["n_seeds"]) for c in cells)
+        lines.append(f"| {method_label(m, w)}{' §' if mark else ''} | {_entry(cells[0])} | "
+                     f"{_entry(cells[1])} | {total} | {runs} |")
+        paper = PAPER_TABLE2.get(method_label(m, w))
+        if paper is not None:
+            c, o, t = paper
+            lines.append(f"| | paper | {_paper_cell(c)} | {_paper_cell(o)} | {t:g} | |")
         notes += [f"† {method_label(m, w)}, {e}: {_budget_note(a['steps'])}."
                   for a, e in zip(cells, envs, strict=True) if a is not None
                   and a["steps_differ"]]
+    lines.append("| oracle | " + " | ".join(
+        _oracle_entry(agg.get(GroupKey(e, "", *TABLE2_SETTING, "", ORACLE, None)))
+        for e in envs) + " | | |")
+    lines += ["", _ORACLE_LINE]
+    if static:
+        notes.append(f"§ static: {STATIC_OBSTACLE_NOTE}.")
     if notes:
         lines += ["", *notes]
-    lines += ["", "Paper (Table 2), for comparison:", "",
-              "| Method | CubeBagClean | CubeBagObst | Total (%) ↑ |", "|---|---|---|---|"]
-    for label, (c, o, t) in PAPER_TABLE2.items():
-        lines.append(f"| {label} | {_paper_cell(c)} | {_paper_cell(o)} | {t:g} |")
     return "\n".join(lines)
 
 
@@ -848,19 +1089,578 @@ def all_groups_table(agg: dict[GroupKey, dict]) -> str:
         lines.append(
             f"| {env} | {a['camera_birth']} | {a['ee_birth']} | {a['dynamics']} | "
             f"{a['shape']} | {a['variant'] or 'default'} | "
-            f"{method_label(a['method'], a['omega'])} | {seeds} | "
+            f"{method_label(a['method'], a['omega'])}"
+            f"{' §' if _static_on_obstacle(a['method'], a['evaluated_on']) else ''} | {seeds} | "
             f"{a['episodes']} | {a['mean_length']:.1f} | {a['mean_reward']:.1f} | "
             f"{100 * a['success_rate']:.1f} ± {100 * a['success_rate_std']:.1f} | "
             f"{_steps_text(a['steps'])} |")
     if any(a["steps_differ"] for a in agg.values()):
         lines += ["", "† budgets differ: the row's runs trained different step counts (each "
                       "run's is in summary.json, `steps`)."]
+    if any(_static_on_obstacle(a["method"], a["evaluated_on"]) for a in agg.values()):
+        lines += ["", f"§ static: {STATIC_OBSTACLE_NOTE}."]
     return "\n".join(lines)
 
 
+# ---------------------------------------------------------------------------- budget check
+def _overlap(a: tuple[float, float] | None, b: tuple[float, float] | None) -> bool | None:
+    if a is None or b is None:
+        return None
+    return a[0] <= b[1] and b[0] <= a[1]
+
+
+def compare_groups(agg: dict[GroupKey, dict], other: dict[GroupKey, dict]
+                   ) -> list[dict[str, Any]]:
+    """The groups of learned policies found in both reports (the same task, births,
+    dynamics, shape, variant and method): each side's pooled success and length with
+    their intervals and step counts, whether the two intervals overlap, and the success
+    difference (this minus other) with Newcombe's 95 % interval."""
+    from davs.experiments.config import SCRIPTED_POLICIES
+
+    rows = []
+    for k in sorted(set(agg) & set(other), key=lambda k: (_cell_order(k.cell),
+                                                          _method_order((k.method, k.omega)))):
+        if k.method in SCRIPTED_POLICIES:
+            continue
+        a, b = agg[k]["pooled"], other[k]["pooled"]
+        diff = None
+        if a["successes"] is not None and b["successes"] is not None:
+            d, lo, hi = _newcombe_diff(a["successes"], a["episodes"], b["successes"],
+                                       b["episodes"])
+            diff = {"diff": d, "ci95": (lo, hi), "agree": lo <= 0 <= hi}
+        rows.append({
+            "key": k._asdict(), "this": {"steps": agg[k]["steps"], **a},
+            "other": {"steps": other[k]["steps"], **b},
+            "success_overlap": _overlap(_interval(a["success_ci95"]),
+                                        _interval(b["success_ci95"])),
+            "length_overlap": _overlap(_interval(a["length_ci95"]),
+                                       _interval(b["length_ci95"])),
+            "success_diff": diff})
+    return rows
+
+
+def compare_table(rows: list[dict[str, Any]], root: Path, other_root: Path) -> str:
+    """``compare.md``: :func:`compare_groups` as a table (the budget check: the same cells
+    trained to another budget in another runs folder)."""
+    yes = {True: "yes", False: "**no**", None: "–"}
+    lines = [f"# Budget check: `{root}` against `{other_root}`", "",
+             f"Every group of learned policies found in both folders (the same task, births, "
+             f"dynamics, shape and method), each side pooled over its runs' evaluation "
+             f"episodes as in Table 1: its runs' step counts, success % with a Wilson 95 % "
+             f"interval and mean length with a Student t 95 % interval. *Overlap*: whether "
+             f"the two intervals overlap. *Success diff*: `{root}` minus `{other_root}` "
+             f"with Newcombe's 95 % interval; *agree* when it holds 0.", ""]
+    if not rows:
+        lines.append("No group found in both folders.")
+        return "\n".join(lines)
+    lines += ["| Task | Condition | Births | Method | steps | success | length | "
+              "steps (other) | success (other) | length (other) | success overlap | "
+              "length overlap | success diff [95 %] | agree |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        k = GroupKey(**r["key"])
+        sides = []
+        for side in (r["this"], r["other"]):
+            succ = _pct(side["success_rate"]) + " % " + _ci_text(side["success_ci95"], _pct)
+            length = f"{side['mean_length']:.1f} " + _ci_text(side["length_ci95"],
+                                                              lambda x: f"{x:.1f}")
+            sides += [_steps_text(side["steps"]), succ, length]
+        d = r["success_diff"]
+        lines.append(
+            f"| {k.env}{f' [{k.variant}]' if k.variant else ''} | "
+            f"{_condition_label(k.dynamics, k.shape)} | "
+            f"{_birth_label(k.camera_birth, k.ee_birth)} | {method_label(k.method, k.omega)} "
+            f"| " + " | ".join(sides) + f" | {yes[r['success_overlap']]} | "
+            f"{yes[r['length_overlap']]} | "
+            + ("–" if d is None else f"{_pp(d['diff'])} {_pp_ci(d['ci95'])}")
+            + f" | {'–' if d is None else yes[d['agree']]} |")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- unseen shapes
+@dataclass(frozen=True)
+class ShapeResults:
+    """One group's evaluation episodes on the unseen shapes, shape by shape.
+
+    Attributes:
+        key: the group.
+        files: the evaluations read (the oracle's: the one with the most episodes).
+        episodes: their episodes; ``indexed`` of them record their shape.
+        per_shape: shape index -> ``(successes, episodes)``.
+        failed: the shapes with at least one failed episode, ascending.
+        never: those with no success at all.
+    """
+
+    key: GroupKey
+    files: tuple[str, ...]
+    episodes: int
+    indexed: int
+    per_shape: dict[int, tuple[int, int]]
+    failed: tuple[int, ...]
+    never: tuple[int, ...]
+
+
+def shape_name(k: int) -> str:
+    """Unseen shape ``k`` by its height and depth scales of the training tote (the grid
+    of :func:`davs.sim.bag_mesh.unseen_shapes`): ``"7 (h×0.64, d×0.64)"``."""
+    from davs.sim.bag_mesh import training_shape, unseen_shapes
+
+    shapes, base = unseen_shapes(), training_shape()
+    if not 0 <= k < len(shapes):
+        return f"{k} (not one of the {len(shapes)})"
+    sh = shapes[k]
+    return f"{k} (h×{sh.height / base.height:.2f}, d×{sh.depth / base.depth:.2f})"
+
+
+def shape_results(kept: dict[GroupKey, list[dict[str, Any]]]) -> list[ShapeResults]:
+    """:class:`ShapeResults` of every group evaluated on the unseen shapes."""
+    out = []
+    for k, es in kept.items():
+        if k.shape != "unseen":
+            continue
+        if k.method == ORACLE:  # deterministic: the largest evaluation, as in the tables
+            es = [min(es, key=lambda e: (-int(e["summary"].get("episodes", 0)),
+                                         e["_path"]))]
+        eps = [ep for e in es for ep in (_episodes(e) or ())]
+        per: dict[int, list[int]] = defaultdict(lambda: [0, 0])
+        for ep in eps:
+            if ep.shape_index is not None:
+                per[ep.shape_index][0] += int(ep.success)
+                per[ep.shape_index][1] += 1
+        shapes = {i: (a, n) for i, (a, n) in sorted(per.items())}
+        out.append(ShapeResults(k, tuple(e["_path"] for e in es), len(eps),
+                                sum(n for _, n in shapes.values()), shapes,
+                                tuple(i for i, (a, n) in shapes.items() if a < n),
+                                tuple(i for i, (a, _) in shapes.items() if a == 0)))
+    return sorted(out, key=lambda r: (_cell_order(r.key.cell),
+                                      r.key.method == ORACLE,
+                                      _method_order((r.key.method, r.key.omega))))
+
+
+def shapes_table(results: list[ShapeResults]) -> str:
+    """``shapes.md``: per cell evaluated on the unseen shapes, a row per method (learned
+    runs pooled, the oracle's largest evaluation): the shapes (of the 36) it fails on."""
+    lines = ["# The unseen shapes", "",
+             "Evaluations with `--shape unseen`: each scene's shape is one of the 36 held-out "
+             "totes, drawn from its seed (`shape_index` of each episode; h and d are its "
+             "height and depth scales of the training tote). *Failed on* lists every shape "
+             "with a failed episode, successes / episodes; *never solved*, those with no "
+             "success. An evaluation written before episodes recorded their shape counts in "
+             "*episodes* but not in *with a shape*.", ""]
+    if not results:
+        lines.append("No evaluation on the unseen shapes found.")
+    cells: dict[tuple, list[ShapeResults]] = defaultdict(list)
+    for r in results:
+        cells[r.key.cell].append(r)
+    for cell, rows in cells.items():
+        lines += [_cell_title(cell), "",
+                  "| policy | runs | episodes | with a shape | shapes seen | failed on | "
+                  "never solved |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        for r in rows:
+            failed = "; ".join(f"{shape_name(i)}: {r.per_shape[i][0]}/{r.per_shape[i][1]}"
+                               for i in r.failed)
+            lines.append(
+                f"| {_method_name(r.key.method, r.key.omega)} | {len(r.files)} | "
+                f"{r.episodes} | {r.indexed} | {len(r.per_shape)} | "
+                f"{failed or ('none' if r.indexed else '–')} | "
+                f"{', '.join(str(i) for i in r.never) or ('none' if r.indexed else '–')} |")
+        lines.append("")
+    return "\n".join(lines).rstrip("\n")
+
+
+# ---------------------------------------------------------------------------- the probe's T6
+#: T6 above this (blind replay succeeds in most scenes): the cell tests exploration, not
+#: active perception
+T6_EXPLORATION = 0.5
+#: what the report says of such a cell
+T6_NOTE = "blind replay succeeds in most scenes: the cell tests exploration, not perception"
+
+
+@dataclass(frozen=True)
+class Probe:
+    """The T6 of a committed probe JSON (``davs probe-task --out``), by birth cell.
+
+    Attributes:
+        path: the file.
+        env_id: the env id it probed (its ``summary.env_id``).
+        episodes: its scenes (``summary.episodes``; None if not recorded).
+        t6_by_cell: ``(camera_birth, ee_birth)`` -> the success rate of the oracle's
+            actions replayed blind (``summary.t6_blind_replay_success_by_cell``, its cells
+            :data:`davs.probe.T6_CELLS`).
+    """
+
+    path: str
+    env_id: str
+    episodes: int | None
+    t6_by_cell: dict[tuple[str, str], float]
+
+    @property
+    def task(self) -> str:
+        return task_id(self.env_id)
+
+
+def read_probe(path: str | Path) -> Probe:
+    """The T6 by cell of probe JSON ``path``.
+
+    Raises:
+        ValueError: unreadable, or a missing or mistyped field (naming the file and it).
+    """
+    from davs.probe import T6_CELLS
+
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text())
+    except (OSError, ValueError, RecursionError) as exc:
+        raise ValueError(f"--probe {p}: not a readable JSON ({exc})") from None
+    st = d.get("summary") if isinstance(d, dict) else None
+    if not isinstance(st, dict):
+        raise ValueError(f"--probe {p}: no summary object (not a `davs probe-task` JSON)")
+    _check(st, {"env_id": (True, _STR), "episodes": (False, _OPT_COUNT)}, "summary", p)
+    if st["env_id"] not in _KNOWN_IDS:
+        raise ValueError(f"{p}: summary.env_id {st['env_id']!r} is not an env id of davs")
+    cells = st.get("t6_blind_replay_success_by_cell")
+    if not isinstance(cells, dict):
+        raise ValueError(f"{p}: summary.t6_blind_replay_success_by_cell must be an object "
+                         f"of the four birth cells (a probe of T6 by cell), got "
+                         f"{_show(cells)}")
+    _check(cells, {k: (True, _RATE) for k in T6_CELLS},
+           "summary.t6_blind_replay_success_by_cell", p)
+    return Probe(str(p), st["env_id"], st.get("episodes"),
+                 {T6_CELLS[k]: float(cells[k]) for k in T6_CELLS})
+
+
+def read_probes(paths: list[str | Path] | tuple = ()) -> dict[str, Probe]:
+    """:func:`read_probe` of each path, by task (:func:`task_id` of its env id).
+
+    Raises:
+        ValueError: a bad file, or two of one task.
+    """
+    out: dict[str, Probe] = {}
+    for path in paths:
+        pr = read_probe(path)
+        if pr.task in out:
+            raise ValueError(f"--probe {path} and {out[pr.task].path} are both probes of "
+                             f"{pr.task}: give one")
+        out[pr.task] = pr
+    return out
+
+
+def _t6(probes: dict[str, Probe] | None, env: str, cam: str | None, ee: str | None
+        ) -> float | None:
+    pr = (probes or {}).get(env)
+    return None if pr is None else pr.t6_by_cell.get((cam, ee))
+
+
+def _t6_text(t6: float | None) -> str:
+    return "–" if t6 is None else f"{t6:.2f}" + (" ‡" if t6 > T6_EXPLORATION else "")
+
+
+def _probe_source(probes: dict[str, Probe] | None, envs: tuple[str, ...]) -> str:
+    """The sentence naming the probe files a table's T6 came from (``""`` for none)."""
+    used = [(probes or {})[e] for e in envs if e in (probes or {})]
+    if not used:
+        return ""
+    files = "; ".join(f"`{pr.path}` ({pr.env_id}"
+                      + (f", {pr.episodes} scenes)" if pr.episodes is not None else ")")
+                      for pr in used)
+    return (f"*T6*: the probe's success of the oracle's actions replayed blind in the birth "
+            f"cell, from {files}; ‡ marks a cell where it is above {T6_EXPLORATION:g}: "
+            f"{T6_NOTE}.")
+
+
+# ---------------------------------------------------------------------------- DAVS against PPO
+#: the two methods :func:`davs_vs_ppo` compares: w/ DAVS (ω = 1) and w/o DAVS
+VS_PAIR = (("davs", 1.0), ("ppo", None))
+#: said once in ``comparison.md``: what the pooled interval leaves out, and what the seeds
+#: can tell
+SEED_CAVEAT = (
+    "The pooled interval treats every evaluation episode as independent: it leaves out how "
+    "much a policy depends on its training seed. The seed-level comparison (the per-seed "
+    "success rates, Welch t over seeds) includes that, but with three seeds a method (two "
+    "in Table 2) it has two to four degrees of freedom: only a weak test, which can miss "
+    "a real difference and whose interval is wide.")
+
+
+@dataclass(frozen=True)
+class SeedDiff:
+    """DAVS against PPO on one training seed (both methods' runs of that seed pooled).
+
+    Attributes:
+        seed: the training seed.
+        davs, ppo: ``(successes, episodes)`` of each.
+        success_diff, success_diff_ci95: DAVS minus PPO success rate, Newcombe 95 %.
+        length_diff, length_diff_ci95: DAVS minus PPO mean length, Welch t 95 % (None
+            with fewer than 2 episodes a side).
+    """
+
+    seed: int | None
+    davs: tuple[int, int]
+    ppo: tuple[int, int]
+    success_diff: float
+    success_diff_ci95: tuple[float, float]
+    length_diff: float | None
+    length_diff_ci95: tuple[float, float] | None
+
+
+@dataclass(frozen=True)
+class MethodDiff:
+    """Does DAVS beat PPO in one cell (:func:`davs_vs_ppo`)?
+
+    Attributes:
+        cell: the cell (:attr:`GroupKey.cell`).
+        davs, ppo: ``(successes, episodes)`` pooled over each method's runs.
+        success_diff, success_diff_ci95: DAVS minus PPO success rate over the pooled
+            episodes, Newcombe's hybrid score 95 % interval.
+        length_diff, length_diff_ci95: DAVS minus PPO mean episode length, Welch t 95 %.
+        per_seed: each training seed present for both methods, apart.
+        davs_seed_rates, ppo_seed_rates: each method's success rate seed by seed (every
+            run of the method, seed order): the seed-to-seed spread.
+        seed_level_diff, seed_level_ci95: the difference of the means of those rates with
+            a Welch t 95 % interval over seeds (None with fewer than 2 seeds a side).
+        paper_diffs: ``(source, DAVS minus PPO success in percentage points)`` of the paper's
+            tables for this cell (empty when the paper has no such cell).
+        verdict: ``"DAVS ahead"`` (the pooled interval above 0), ``"PPO ahead"`` (below)
+            or ``"no difference shown"``.
+        t6: the probe's T6 for the cell's births (None without a probe of its task).
+    """
+
+    cell: tuple
+    davs: tuple[int, int]
+    ppo: tuple[int, int]
+    success_diff: float
+    success_diff_ci95: tuple[float, float]
+    length_diff: float | None
+    length_diff_ci95: tuple[float, float] | None
+    per_seed: tuple[SeedDiff, ...]
+    davs_seed_rates: tuple[float, ...]
+    ppo_seed_rates: tuple[float, ...]
+    seed_level_diff: float | None
+    seed_level_ci95: tuple[float, float] | None
+    paper_diffs: tuple[tuple[str, float], ...]
+    verdict: str
+    t6: float | None = None
+
+
+def _pooled_eps(es: list[dict[str, Any]]) -> list[EvalEpisode] | None:
+    eps = [_episodes(e) for e in es]
+    return None if any(x is None for x in eps) else [ep for x in eps for ep in x]
+
+
+def _diff_of(a: list[EvalEpisode], b: list[EvalEpisode]
+             ) -> tuple[tuple[int, int], tuple[int, int], tuple[float, float, float],
+                        tuple[float, float, float] | None]:
+    """Counts, Newcombe success difference and Welch length difference of ``a - b``."""
+    ka, kb = sum(e.success for e in a), sum(e.success for e in b)
+    sd = _newcombe_diff(ka, len(a), kb, len(b))
+    ld = (_welch_diff(np.array([e.length for e in a], dtype=float),
+                      np.array([e.length for e in b], dtype=float))
+          if len(a) >= 2 and len(b) >= 2 else None)
+    return (ka, len(a)), (kb, len(b)), sd, ld
+
+
+def _condition_label(dynamics: str, shape: str) -> str:
+    for label, dyn, sh in CONDITIONS:
+        if (dyn, sh) == (dynamics, shape):
+            return label
+    return f"{dynamics} dynamics, {shape} shape"
+
+
+def _birth_label(cam: str | None, ee: str | None) -> str:
+    return BIRTH_LABELS[BIRTHS.index((cam, ee))] if (cam, ee) in BIRTHS else f"{cam}/{ee}"
+
+
+def _paper_diffs(cell: tuple) -> tuple[tuple[str, float], ...]:
+    """The paper's DAVS (ω = 1) minus w/o DAVS success (points) for ``cell``: Table 1's
+    on CubeBagClean, Table 2's for its random/random cells (both for CubeBagClean)."""
+    env, on, cam, ee, dyn, shape, var = cell
+    if on or var or env not in _KNOWN_IDS:
+        return ()
+    obstacle = env_spec(env).obstacle
+    out = []
+    label = _condition_label(dyn, shape)
+    if not obstacle and label in PAPER_TABLE1 and (cam, ee) in BIRTHS:
+        i = BIRTHS.index((cam, ee))
+        out.append(("Table 1", PAPER_TABLE1[label]["davs"][i][2]
+                    - PAPER_TABLE1[label]["ppo"][i][2]))
+    if (cam, ee, dyn, shape) == TABLE2_SETTING:
+        half = 1 if obstacle else 0
+        out.append(("Table 2", PAPER_TABLE2["DAVS (ω=1)"][half][2]
+                    - PAPER_TABLE2["w/o DAVS"][half][2]))
+    return tuple(out)
+
+
+def _by_seed(es: list[dict[str, Any]]) -> dict[int | None, list[dict[str, Any]]]:
+    out: dict[int | None, list[dict[str, Any]]] = defaultdict(list)
+    for e in es:
+        out[e["meta"].get("train_seed")].append(e)
+    return out
+
+
+def davs_vs_ppo(kept: dict[GroupKey, list[dict[str, Any]]],
+                probes: dict[str, Probe] | None = None) -> list[MethodDiff]:
+    """Per cell holding both DAVS (ω = 1) and PPO final evaluations with per-episode rows:
+    the difference in success over the pooled episodes (Newcombe) and in mean length
+    (Welch), seed by seed, the seed-to-seed spread and the seed-level test."""
+    cells: dict[tuple, dict[tuple, list[dict[str, Any]]]] = defaultdict(dict)
+    for k, es in kept.items():
+        if (k.method, k.omega) in VS_PAIR:
+            cells[k.cell][(k.method, k.omega)] = es
+    out = []
+    for cell, pair in cells.items():
+        if len(pair) < 2:
+            continue
+        d_es, p_es = pair[VS_PAIR[0]], pair[VS_PAIR[1]]
+        d_eps, p_eps = _pooled_eps(d_es), _pooled_eps(p_es)
+        if not d_eps or not p_eps:
+            log.info("report: %s: an evaluation without per-episode rows, no DAVS-PPO "
+                     "difference", _cell_title(cell))
+            continue
+        dk, pk, (sd, slo, shi), ld = _diff_of(d_eps, p_eps)
+        per_seed = []
+        d_seeds, p_seeds = _by_seed(d_es), _by_seed(p_es)
+        for seed in sorted(set(d_seeds) & set(p_seeds), key=lambda x: (x is None, x or 0)):
+            a, b = _pooled_eps(d_seeds[seed]), _pooled_eps(p_seeds[seed])
+            ak, bk, (x, xlo, xhi), lx = _diff_of(a, b)
+            per_seed.append(SeedDiff(seed, ak, bk, x, (xlo, xhi),
+                                     None if lx is None else lx[0],
+                                     None if lx is None else (lx[1], lx[2])))
+        d_rates = tuple(_run_summary(e)["success_rate"] for e in d_es)
+        p_rates = tuple(_run_summary(e)["success_rate"] for e in p_es)
+        seed_level = (_welch_diff(np.array(d_rates), np.array(p_rates))
+                      if len(d_rates) >= 2 and len(p_rates) >= 2 else None)
+        verdict = ("DAVS ahead" if slo > 0 else "PPO ahead" if shi < 0
+                   else "no difference shown")
+        out.append(MethodDiff(
+            cell, dk, pk, sd, (slo, shi), None if ld is None else ld[0],
+            None if ld is None else (ld[1], ld[2]), tuple(per_seed), d_rates, p_rates,
+            None if seed_level is None else seed_level[0],
+            None if seed_level is None else (seed_level[1], seed_level[2]),
+            _paper_diffs(cell), verdict, _t6(probes, cell[0], cell[2], cell[3])))
+    return sorted(out, key=lambda d: _cell_order(d.cell))
+
+
+def _cell_order(cell: tuple) -> tuple:
+    env, on, cam, ee, dyn, shape, var = cell
+    cond = [(d, s) for _, d, s in CONDITIONS]
+    return (env, on, var, cond.index((dyn, shape)) if (dyn, shape) in cond else 9, dyn,
+            shape, BIRTHS.index((cam, ee)) if (cam, ee) in BIRTHS else 9, str(cam), str(ee))
+
+
+def _pp(x: float | None) -> str:
+    """A difference of rates in signed percentage points."""
+    return "–" if x is None else _signed(x, 1, 100.0)
+
+
+def _pp_ci(ci: tuple[float, float] | None) -> str:
+    return "–" if ci is None else f"[{_pp(ci[0])}, {_pp(ci[1])}]"
+
+
+def _reading(d: MethodDiff) -> str:
+    """The cell's verdict in words, beside the paper's."""
+    lo, hi = d.success_diff_ci95
+    parts = [f"{d.verdict} ({_pp(d.success_diff)} points)"]
+    for source, pd in d.paper_diffs:
+        sign = (lo > 0) - (hi < 0)
+        psign = (pd > 0) - (pd < 0)
+        if lo <= pd / 100 <= hi:
+            how = "agrees: the paper's difference lies in our interval"
+        elif sign == psign != 0:
+            how = "the same direction, but the paper's difference lies outside our interval"
+        else:
+            how = "differs from the paper"
+        parts.append(f"paper ({source}) {_signed(pd, 1)} points: {how}")
+    if d.t6 is not None and d.t6 > T6_EXPLORATION:
+        parts.append(f"T6 {d.t6:.2f}, {T6_NOTE}")
+    return "; ".join(parts)
+
+
+def comparison_table(diffs: list[MethodDiff], probes: dict[str, Probe] | None = None) -> str:
+    """``comparison.md``: :func:`davs_vs_ppo` cell by cell, then seed by seed, then the
+    seed-to-seed spread and the seed-level test."""
+    lines = ["# Does DAVS beat PPO?", "",
+             "Per cell, DAVS (ω=1) against w/o DAVS (PPO) on their final checkpoints' "
+             "evaluation episodes, pooled over each method's runs: the difference in success "
+             "rate (DAVS minus PPO, percentage points) with Newcombe's hybrid score 95 % "
+             "interval, and in mean episode length (DAVS minus PPO, actions; below 0 is "
+             "DAVS faster) with a Welch t 95 % interval. *Reading*: DAVS ahead when the "
+             "success interval lies above 0, PPO ahead when below; beside it the paper's "
+             "difference in the same cell (Table 1; Table 2 for its random/random cells) and "
+             "whether it lies in our interval.", "", SEED_CAVEAT, ""]
+    source = _probe_source(probes, tuple(sorted({d.cell[0] for d in diffs})))
+    if source:
+        lines += [source, ""]
+    if not diffs:
+        lines.append("No cell holds final evaluations of both DAVS (ω=1) and PPO.")
+        return "\n".join(lines)
+    lines += ["| Task | Condition | Births | T6 | DAVS success | PPO success | success diff "
+              "[95 %] | length diff [95 %] | reading |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for d in diffs:
+        env, on, cam, ee, dyn, shape, var = d.cell
+        task = env + (f" [{var}]" if var else "") + (f" → {on}" if on else "")
+        lines.append(
+            f"| {task} | {_condition_label(dyn, shape)} | {_birth_label(cam, ee)} | "
+            f"{_t6_text(d.t6)} | {d.davs[0]}/{d.davs[1]} | {d.ppo[0]}/{d.ppo[1]} | "
+            f"{_pp(d.success_diff)} {_pp_ci(d.success_diff_ci95)} | "
+            + ("–" if d.length_diff is None else
+               f"{_signed(d.length_diff, 1)} [{_signed(d.length_diff_ci95[0], 1)}, "
+               f"{_signed(d.length_diff_ci95[1], 1)}]")
+            + f" | {_reading(d)} |")
+    lines += ["", "**Seed by seed.** Each training seed present for both methods apart "
+              "(successes / episodes; the same two intervals).", "",
+              "| Task | Condition | Births | seed | DAVS | PPO | success diff [95 %] | "
+              "length diff [95 %] |", "|---|---|---|---|---|---|---|---|"]
+    for d in diffs:
+        env, on, cam, ee, dyn, shape, var = d.cell
+        for x in d.per_seed:
+            lines.append(
+                f"| {env}{f' [{var}]' if var else ''} | {_condition_label(dyn, shape)} | "
+                f"{_birth_label(cam, ee)} | {'–' if x.seed is None else x.seed} | "
+                f"{x.davs[0]}/{x.davs[1]} | {x.ppo[0]}/{x.ppo[1]} | {_pp(x.success_diff)} "
+                f"{_pp_ci(x.success_diff_ci95)} | "
+                + ("–" if x.length_diff is None else
+                   f"{_signed(x.length_diff, 1)} [{_signed(x.length_diff_ci95[0], 1)}, "
+                   f"{_signed(x.length_diff_ci95[1], 1)}]") + " |")
+    lines += ["", "**Seed to seed.** Each method's success rate run by run (seed order), "
+              "their standard deviation over seeds, and the seed-level difference of the "
+              "means with a Welch t 95 % interval over seeds (– with fewer than 2 seeds a "
+              "side).", "",
+              "| Task | Condition | Births | DAVS per seed | SD | PPO per seed | SD | "
+              "seed-level diff [95 %] |", "|---|---|---|---|---|---|---|---|"]
+    for d in diffs:
+        env, on, cam, ee, dyn, shape, var = d.cell
+        lines.append(
+            f"| {env}{f' [{var}]' if var else ''} | {_condition_label(dyn, shape)} | "
+            f"{_birth_label(cam, ee)} | {', '.join(_pct(r) for r in d.davs_seed_rates)} | "
+            f"{_seed_sd(d.davs_seed_rates)} | {', '.join(_pct(r) for r in d.ppo_seed_rates)}"
+            f" | {_seed_sd(d.ppo_seed_rates)} | "
+            + ("–" if d.seed_level_diff is None else
+               f"{_pp(d.seed_level_diff)} {_pp_ci(d.seed_level_ci95)}") + " |")
+    return "\n".join(lines)
+
+
+def _seed_sd(rates: tuple[float, ...]) -> str:
+    """The sample standard deviation of per-seed rates, in points (– for one seed)."""
+    return "–" if len(rates) < 2 else f"{100 * float(np.std(rates, ddof=1)):.1f}"
+
+
 # ---------------------------------------------------------------------------- curves
-#: monitor.csv columns of the three curve panels, left to right
-CURVE_COLUMNS = ("success", "length", "discounted_return")
+#: monitor.csv columns of the three curve panels, left to right: ``return`` is the
+#: undiscounted episode reward, the number every table prints (evaluations' ``reward``)
+CURVE_COLUMNS = ("success", "length", "return")
+#: the panels' y labels, in :data:`CURVE_COLUMNS`' order
+CURVE_LABELS = ("success rate ↑", "episode length ↓", "episode reward ↑ (undiscounted)")
+#: x ticks per panel at most, so that long runs' labels never run together
+CURVE_MAX_TICKS = 6
+
+
+def steps_label(x: float, _pos: Any = None) -> str:
+    """An env-step tick label: ``0``, ``500``, ``50k``, ``125k``, ``1.5M``."""
+    if abs(x) >= 1e6:
+        return f"{x / 1e6:g}M"
+    if abs(x) >= 1e3:
+        return f"{x / 1e3:g}k"
+    return f"{x:g}"
 
 
 def _slug(text: str) -> str:
@@ -883,72 +1683,113 @@ def _smooth(x: np.ndarray, window: int) -> np.ndarray:
 
 def learning_curves(runs: list[tuple[dict, Path]], out_dir: Path, smooth: int) -> list[Path]:
     """One PNG per (env, births, dynamics, shape, variant): success rate, episode length and
-    total discounted reward against env steps (:func:`_curve_pngs`), written in
+    undiscounted episode reward against env steps (:func:`curve_figures`), written in
     ``out_dir``."""
     pngs = _curve_pngs(runs, smooth)
     _write_files(Path(out_dir), dict(pngs))
     return [Path(out_dir) / name for name, _ in pngs]
 
 
-def _curve_pngs(runs: list[tuple[dict, Path]], smooth: int) -> list[tuple[str, bytes]]:
-    """``(file name, PNG bytes)`` of :func:`learning_curves`, rendered in memory so that
-    nothing is written before the whole report is computed."""
-    import io
+def _few_episodes_note(methods: dict[tuple, list[tuple[Any, list[dict]]]],
+                       smooth: int) -> tuple[str, bool]:
+    """What a curves figure says of its runs' episode counts: ``(text, nothing drawn)``;
+    ``""`` when every run has at least ``smooth`` episodes."""
+    few = [(m, w, seed, len(rows)) for (m, w), seeds in methods.items()
+           for seed, rows in seeds if len(rows) < smooth]
+    if not few:
+        return "", False
+    drawable = any(len(rows) >= 2 for seeds in methods.values() for _, rows in seeds)
+    runs = "; ".join(f"{_method_name(m, w)} seed {'–' if s is None else s}: {n}"
+                     for m, w, s, n in sorted(few, key=lambda f: (_method_order(f[:2]),
+                                                                 str(f[2]))))
+    if not drawable:
+        return (f"too few episodes to draw a curve (each run needs 2): {runs}", True)
+    return (f"few episodes, fewer than the {smooth}-episode moving average: {runs}", False)
 
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+def curve_figures(runs: list[tuple[dict, Path]], smooth: int) -> list[tuple[str, Any]]:
+    """``(file name, matplotlib Figure)`` per training cell (:func:`_train_cell`): every
+    method of the cell (each ω apart) in each of the three panels (:data:`CURVE_COLUMNS`),
+    mean ± std over its runs of the ``smooth``-episode moving average. A run with fewer
+    than 2 episodes draws no line; a figure with a run of fewer than ``smooth`` episodes
+    says so in its axes (and one with nothing to draw says why, in place of the curves)."""
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
 
     from davs.experiments.monitor_csv import read_monitor
 
-    groups: dict[tuple, dict[tuple, list[list[dict]]]] = defaultdict(lambda: defaultdict(list))
+    groups: dict[tuple, dict[tuple, list[tuple[Any, list[dict]]]]] = defaultdict(
+        lambda: defaultdict(list))
     for cfg, mon in runs:
-        rows = read_monitor(mon)
-        if len(rows) < 2:
-            continue
-        groups[_train_cell(cfg)][(cfg["method"], cfg.get("omega"))].append(rows)
-    pngs = []
+        groups[_train_cell(cfg)][(cfg["method"], cfg.get("omega"))].append(
+            (cfg.get("seed"), read_monitor(mon)))
+    figs = []
     for gk, methods in sorted(groups.items(), key=lambda kv: str(kv[0])):
         fig = Figure(figsize=(14, 3.8))
-        FigureCanvasAgg(fig)
         axes = fig.subplots(1, 3)
-        for (m, w), seeds in sorted(methods.items(), key=lambda kv: str(kv[0])):
-            t_max = min(r[-1]["timesteps"] for r in seeds)
-            t_min = max(r[0]["timesteps"] for r in seeds)
+        for (m, w), seeds in sorted(methods.items(), key=lambda kv: _method_order(kv[0])):
+            drawn = [rows for _, rows in seeds if len(rows) >= 2]
+            if not drawn:
+                continue
+            t_max = min(r[-1]["timesteps"] for r in drawn)
+            t_min = max(r[0]["timesteps"] for r in drawn)
             grid = np.linspace(t_min, max(t_max, t_min), 200)
+            point = t_max <= t_min  # every episode at one step (2 workers, 1 episode each)
             for ax, col in zip(axes, CURVE_COLUMNS, strict=True):
                 curves = []
-                for rows in seeds:
+                for rows in drawn:
                     t = np.array([r["timesteps"] for r in rows], dtype=float)
                     y = _smooth(np.array([r[col] for r in rows], dtype=float), smooth)
                     curves.append(np.interp(grid, t, y))
                 c = np.array(curves)
                 mu = c.mean(axis=0)
                 sd = c.std(axis=0) if len(c) > 1 else np.zeros_like(mu)
-                label = f"{method_label(m, w)} (n={len(seeds)})"
-                line, = ax.plot(grid, mu, label=label)
+                label = f"{method_label(m, w)} (n={len(drawn)})"
+                line, = ax.plot(grid, mu, label=label, marker="o" if point else None,
+                                markevery=[0] if point else None)
                 ax.fill_between(grid, mu - sd, mu + sd, alpha=0.2, color=line.get_color())
-        axes[0].set_ylabel("success rate ↑")
-        axes[0].set_ylim(-0.03, 1.03)
-        axes[1].set_ylabel("episode length ↓")
-        axes[2].set_ylabel("total discounted reward ↑")
-        for ax in axes:
+        for ax, ylabel in zip(axes, CURVE_LABELS, strict=True):
+            ax.set_ylabel(ylabel)
             ax.set_xlabel("env steps")
+            ax.xaxis.set_major_locator(MaxNLocator(CURVE_MAX_TICKS))
+            ax.xaxis.set_major_formatter(FuncFormatter(steps_label))
             ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8)
+        axes[0].set_ylim(-0.03, 1.03)
+        if axes[0].get_legend_handles_labels()[0]:
+            axes[0].legend(fontsize=8)
+        note, empty = _few_episodes_note(methods, smooth)
+        for ax in axes if note else ():
+            ax.text(0.5, 0.5 if empty else 0.96, textwrap.fill(note, 48),
+                    transform=ax.transAxes, ha="center", va="center" if empty else "top",
+                    fontsize=8, color="0.2",
+                    bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "0.6"})
         env, _, cam, ee, dyn, shape, var = gk
         fig.suptitle(f"{env}{f' [{var}]' if var else ''}: {cam} camera, {ee} EE, {dyn} "
-                     f"dynamics, {shape} shape "
-                     f"(moving average over {smooth} episodes, mean ± std over seeds)",
-                     fontsize=9)
-        fig.tight_layout()
+                     f"dynamics, {shape} shape (moving average over {smooth} episodes, mean "
+                     f"± std over seeds; reward undiscounted, as in the tables)", fontsize=9)
+        fig.tight_layout(rect=(0, 0, 1, 0.95))
         name = f"curves_{env}_{cam}cam_{ee}ee"
         if (dyn, shape) != ("seen", "train"):
             name += f"_{dyn}_{shape}"
         if var:
             name += "_" + _slug(var)
+        figs.append((f"{name}.png", fig))
+    return figs
+
+
+def _curve_pngs(runs: list[tuple[dict, Path]], smooth: int) -> list[tuple[str, bytes]]:
+    """``(file name, PNG bytes)`` of :func:`curve_figures`, rendered in memory so that
+    nothing is written before the whole report is computed."""
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    pngs = []
+    for name, fig in curve_figures(runs, smooth):
+        FigureCanvasAgg(fig)
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=110)
-        pngs.append((f"{name}.png", buf.getvalue()))
+        pngs.append((name, buf.getvalue()))
     return pngs
 
 
@@ -1009,16 +1850,22 @@ def _success_cell(rate: float | None, ci: Any) -> str:
     return f"{_pct(rate)} %"
 
 
-_EPISODE_FIELDS = tuple(f.name for f in fields(EvalEpisode))
+#: the fields of an episode row a pooled row needs; the others (``shape_index``) are optional
+_EPISODE_FIELDS = tuple(f.name for f in fields(EvalEpisode) if f.default is MISSING)
+_OPTIONAL_EPISODE_FIELDS = tuple(f.name for f in fields(EvalEpisode)
+                                 if f.default is not MISSING)
 
 
 def _episodes(e: dict[str, Any]) -> list[EvalEpisode] | None:
-    """The evaluation's per-episode rows, or None when it has none (or unreadable ones)."""
+    """The evaluation's per-episode rows, or None when it has none (or unreadable ones);
+    an optional field a row lacks (an older evaluation) takes its default."""
     rows = e.get("episodes")
     if not isinstance(rows, list) or not rows:
         return None
     try:
-        return [EvalEpisode(**{k: r[k] for k in _EPISODE_FIELDS}) for r in rows]
+        return [EvalEpisode(**{k: r[k] for k in _EPISODE_FIELDS},
+                            **{k: r[k] for k in _OPTIONAL_EPISODE_FIELDS if k in r})
+                for r in rows]
     except (KeyError, TypeError):
         return None
 
@@ -1087,6 +1934,8 @@ def runs_table(evals: list[dict[str, Any]]) -> str:
                     notes.append(f"† {name}: {_budget_note(steps)}.")
             for e in others:
                 lines.append(_run_row(name, e, f"{_step(e)} (not final)"))
+        if any(_static_on_obstacle(m, cell[1] or cell[0]) for m, _ in cells[cell]):
+            notes.append(f"static: {STATIC_OBSTACLE_NOTE}.")
         if notes:
             lines += ["", *notes]
         lines.append("")
@@ -1144,7 +1993,11 @@ class LearningStats:
     """What one run's ``monitor.csv`` says about its learning (module docstring).
 
     Attributes:
-        final_steps: ``timesteps`` of the last episode (0 for an empty monitor).
+        final_steps: the step count of the run's final checkpoint (``final/meta.json``);
+            None while the run has none (still training, or an old run without it).
+        last_episode_step: ``timesteps`` of the last finished episode (0 for an empty
+            monitor): below ``final_steps`` by the steps of the episodes unfinished at the
+            end (a 512-step run whose episodes ended at 400 says 512 and 400).
         episodes: training episodes.
         sim_failures: episodes ended by a simulation failure.
         first_success_step: ``timesteps`` of the first successful episode (None if none).
@@ -1155,7 +2008,8 @@ class LearningStats:
         improvement: :func:`still_improving`.
     """
 
-    final_steps: int
+    final_steps: int | None
+    last_episode_step: int
     episodes: int
     sim_failures: int
     first_success_step: int | None
@@ -1225,15 +2079,18 @@ def _steps_to(t: np.ndarray, avg: np.ndarray, level: float, window: int) -> int 
 
 
 def learning_stats(rows: list[dict[str, Any]], window: int = SUCCESS_WINDOW_EPISODES,
-                   window_steps: int = IMPROVEMENT_WINDOW_STEPS) -> LearningStats:
-    """The learning numbers of one run from its monitor rows (module docstring)."""
+                   window_steps: int = IMPROVEMENT_WINDOW_STEPS,
+                   final_steps: int | None = None) -> LearningStats:
+    """The learning numbers of one run from its monitor rows (module docstring);
+    ``final_steps`` is the step count of its final checkpoint (None: none yet)."""
     if window < 1:
         raise ValueError(f"window must be >= 1, got {window}")
     t = np.array([r["timesteps"] for r in rows], dtype=np.int64)
     avg = _smooth(np.array([float(r["success"]) for r in rows]), window)
     first = next((r for r in rows if r["success"]), None)
     return LearningStats(
-        final_steps=int(t[-1]) if len(t) else 0,
+        final_steps=final_steps,
+        last_episode_step=int(t[-1]) if len(t) else 0,
         episodes=len(rows),
         sim_failures=sum(r["sim_failure"] is not None for r in rows),
         first_success_step=None if first is None else int(first["timesteps"]),
@@ -1258,29 +2115,96 @@ def _diff_cell(last: float | None, prev: float | None, d: float | None,
             f"{_signed(ci[1], nd, scale)}])")
 
 
+@dataclass(frozen=True)
+class Extension:
+    """The plan's one extension rule for a training cell (docs/experiments.md): once every
+    run of the cell has finished, if any run's success difference (its last
+    :data:`IMPROVEMENT_WINDOW_STEPS` steps minus the ones before, :func:`still_improving`)
+    has a 95 % lower bound above 0, every run of the cell continues to the extended budget.
+    The return does not count.
+
+    Attributes:
+        fires: True (it fires), False (it does not), None (not decided yet).
+        reason: the sentence the report prints.
+        by: the runs whose lower bound is above 0.
+        unfinished: the runs without a whole ``final/`` at their budget
+            (:func:`run_finished`).
+        undecided: the runs with fewer than 2 episodes in a window (no interval).
+    """
+
+    fires: bool | None
+    reason: str
+    by: tuple[str, ...]
+    unfinished: tuple[str, ...]
+    undecided: tuple[str, ...]
+
+
+def _run_label(en: dict[str, Any]) -> str:
+    return f"{_method_name(en['method'], en['omega'])} seed " \
+           f"{'–' if en['seed'] is None else en['seed']}"
+
+
+def extension_rule(entries: list[dict[str, Any]]) -> Extension:
+    """:class:`Extension` of one cell's ``learning.json`` entries (each with
+    ``finished``)."""
+    by, undecided = [], []
+    for en in entries:
+        ci = en["improvement"]["success_diff_ci95"]
+        if ci is None:
+            undecided.append(en)
+        elif ci[0] > 0:
+            by.append(en)
+    unfinished = [en for en in entries if not en["finished"]]
+    above = "; ".join(
+        f"{_run_label(en)} ({_pp(en['improvement']['success_diff'])} "
+        f"{_pp_ci(en['improvement']['success_diff_ci95'])} points)" for en in by)
+    if unfinished:
+        fires = None
+        reason = (f"not decided yet: {len(unfinished)} of {len(entries)} run(s) have not "
+                  f"finished ({', '.join(_run_label(en) for en in unfinished)})"
+                  + (f"; above 0 already: {above}" if by else ""))
+    elif by:
+        fires, reason = True, (f"fires: {above}; every run of this cell continues to the "
+                               f"extended budget")
+    elif undecided:
+        fires = None
+        reason = (f"not decided: {', '.join(_run_label(en) for en in undecided)} "
+                  f"with fewer than 2 episodes in a window")
+    else:
+        fires, reason = False, "does not fire: no run's lower bound is above 0"
+    return Extension(fires, reason, tuple(en["run"] for en in by),
+                     tuple(en["run"] for en in unfinished),
+                     tuple(en["run"] for en in undecided))
+
+
 def learning_table(runs: list[tuple[dict[str, Any], Path]],
                    window: int = SUCCESS_WINDOW_EPISODES,
                    window_steps: int = IMPROVEMENT_WINDOW_STEPS
-                   ) -> tuple[str, list[dict[str, Any]]]:
-    """``learning.md`` and the entries of ``learning.json``: :func:`learning_stats` of every
-    run, one table per cell."""
+                   ) -> tuple[str, list[dict[str, Any]], list[dict[str, Any]]]:
+    """``learning.md`` and the run and cell entries of ``learning.json``:
+    :func:`learning_stats` of every run, one table per cell, under it the cell's
+    :func:`extension_rule`."""
     from davs.experiments.monitor_csv import read_monitor
 
     entries = []
     for cfg, mon in runs:
         e = cfg["env"]
-        st = learning_stats(read_monitor(mon), window, window_steps)
+        st = learning_stats(read_monitor(mon), window, window_steps,
+                            final_steps=_final_steps(mon.parent))
         entries.append({
             "run": str(mon.parent), "env_id": cfg["env_id"], "task": task_id(cfg["env_id"]),
             "camera_birth": e["camera_birth"],
             "ee_birth": e["ee_birth"], "dynamics": e.get("dynamics", "seen"),
             "shape": e.get("shape", "train"), "variant": variant(cfg["env_id"], e),
             "method": cfg["method"], "omega": cfg.get("omega"), "seed": cfg.get("seed"),
-            **asdict(st)})
+            "finished": run_finished(mon.parent, cfg), **asdict(st)})
     k = window_steps / 1000
     kk = f"{k:g} k"
     lines = ["# Learning per run", "",
-             f"From each run's `monitor.csv` (training episodes). *First success*: env step "
+             f"From each run's `monitor.csv` (training episodes). *Final steps*: the step "
+             f"count of the run's final checkpoint (`final/`; – while it has none); *last "
+             f"episode*: the step at which its last finished episode ended. *First success*: "
+             f"env step "
              f"and episode index of the first successful episode. *Steps to 50 % / 90 %*: "
              f"first env step where the success rate over the trailing {window} episodes "
              f"reaches it (only once {window} episodes are in). *Last {kk} vs previous "
@@ -1288,19 +2212,23 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
              f"{window_steps} before, difference last − previous with a 95 % interval "
              f"(success: Newcombe's hybrid score, percentage points; return: undiscounted, "
              f"Welch t). *Still improving*: yes if either interval lies wholly above 0; – if "
-             f"a window has fewer than 2 episodes.", ""]
+             f"a window has fewer than 2 episodes. Under each cell, the plan's *extension "
+             f"rule*, which reads the success interval alone (docs/experiments.md), at each "
+             f"run's last episode.", ""]
     cells: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     for (cfg, _), en in zip(runs, entries, strict=True):
         cells[_train_cell(cfg)].append(en)
     if not cells:
         lines.append("No run directories (config.json + monitor.csv) found.")
+    cell_entries: list[dict[str, Any]] = []
     for cell in sorted(cells, key=lambda c: tuple(str(x) for x in c)):
         lines += [_cell_title(cell), "",
-                  f"| method | seed | final steps | episodes | sim failures | first success "
+                  f"| method | seed | final steps | last episode | episodes | sim failures | "
+                  f"first success "
                   f"(step, episode) | steps to 50 % | steps to 90 % | success last {kk} vs "
                   f"previous {kk} (diff [CI]) | return last {kk} vs previous (diff [CI]) | "
                   f"still improving |",
-                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         rows = sorted(cells[cell], key=lambda en: (*_method_order((en["method"], en["omega"])),
                                                    str(en["seed"]), en["run"]))
         for en in rows:
@@ -1310,8 +2238,9 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
             verdict = {True: "yes", False: "no", None: "–"}[im["verdict"]]
             lines.append(
                 f"| {_method_name(en['method'], en['omega'])} | "
-                f"{'–' if en['seed'] is None else en['seed']} | {en['final_steps']} | "
-                f"{en['episodes']} | {en['sim_failures']} | {first} | "
+                f"{'–' if en['seed'] is None else en['seed']} | "
+                f"{'–' if en['final_steps'] is None else en['final_steps']} | "
+                f"{en['last_episode_step']} | {en['episodes']} | {en['sim_failures']} | {first} | "
                 f"{'–' if en['steps_to_50'] is None else en['steps_to_50']} | "
                 f"{'–' if en['steps_to_90'] is None else en['steps_to_90']} | "
                 + _diff_cell(im["success_last"], im["success_previous"], im["success_diff"],
@@ -1320,8 +2249,18 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
                 + _diff_cell(im["return_last"], im["return_previous"], im["return_diff"],
                              im["return_diff_ci95"], 3, 1.0, "")
                 + f" | {verdict} |")
+        if any(_static_on_obstacle(en["method"], cell[0]) for en in rows):
+            lines += ["", f"static: {STATIC_OBSTACLE_NOTE}."]
+        ext = extension_rule(rows)
+        lines += ["", f"*Extension rule* (success only: a run's success difference, last "
+                      f"{kk} minus previous {kk}, with its 95 % lower bound above 0, once "
+                      f"every run of the cell has finished): **{ext.reason}**."]
+        env, _, cam, ee, dyn, shape, var = cell
+        cell_entries.append({"task": env, "camera_birth": cam, "ee_birth": ee,
+                             "dynamics": dyn, "shape": shape, "variant": var,
+                             "runs": [en["run"] for en in rows], "extension": asdict(ext)})
         lines.append("")
-    return "\n".join(lines).rstrip("\n"), entries
+    return "\n".join(lines).rstrip("\n"), entries, cell_entries
 
 
 # ---------------------------------------------------------------------------- behaviour
@@ -1380,23 +2319,31 @@ def behaviour_table(evals: list[dict[str, Any]]) -> str:
     return "\n".join(lines).rstrip("\n")
 
 
-def _layouts(agg: dict[GroupKey, dict]) -> list[str]:
+def _layouts(agg: dict[GroupKey, dict], probes: dict[str, Probe] | None = None
+             ) -> list[str]:
     """The paper's two layouts for each task version that a policy was trained and
     evaluated on (newest first; the latest if none), each drawn once: a version whose table
     shows the same tasks as a newer one's (CubeBagClean-v3's is -v4's) is not drawn
-    again."""
-    versions = sorted({env_spec(i).version for a in agg.values()
+    again, and an older version's table holding no group is not drawn."""
+    # the version of each task's newest id: CubeBagClean-v3's runs are in v5's layouts
+    versions = sorted({env_spec(task_id(i)).version for a in agg.values()
                        if a["evaluated_on"] == a["env_id"]
                        for i in (a["train_env_ids"] or [a["env_id"]]) if i in _KNOWN_IDS}
                       or {LATEST_VERSION}, reverse=True)
     md: list[str] = []
     drawn: set[tuple] = set()
+    shown: dict[str, set[str]] = defaultdict(set)  # table -> the tasks of its drawn columns
     for v in versions:
         for table, envs in ((table1, (task_id(env_id_for(False, v)),)),
                             (table2, _table2_envs(v))):
-            if (table.__name__, envs) not in drawn:
+            # an older version's layout only where a column no newer layout shows holds a
+            # group (v3's Table 2 would be an empty CubeBagObst-v3 beside v5's Clean runs)
+            held = any(_in_layout(a, e) for a in agg.values()
+                       for e in set(envs) - shown[table.__name__])
+            if (table.__name__, envs) not in drawn and (held or v == versions[0]):
                 drawn.add((table.__name__, envs))
-                md += [table(agg, v), ""]
+                shown[table.__name__].update(envs)
+                md += [table(agg, v, probes), ""]
     return md
 
 
@@ -1437,17 +2384,29 @@ def _write_files(out: Path, files: dict[str, bytes]) -> None:
 
 def build_report(runs_dir: str | Path, out_dir: str | Path,
                  smooth: int = SUCCESS_WINDOW_EPISODES,
-                 finished_only: bool = False) -> dict[str, str]:
+                 finished_only: bool = False,
+                 probes: list[str | Path] | tuple = (),
+                 compare: str | Path | None = None) -> dict[str, str]:
     """Write ``tables.md``, ``summary.json``, ``runs.md``, ``learning.md``,
-    ``learning.json``, ``behaviour.md`` and learning-curve PNGs; returns their paths (keys
-    ``tables``, ``summary``, ``runs``, ``learning``, ``learning_json``, ``behaviour``,
-    ``curves0`` ...).
+    ``learning.json``, ``behaviour.md``, ``comparison.md``, ``comparison.json``,
+    ``shapes.md``, ``shapes.json``, with ``compare`` ``compare.md`` and ``compare.json``,
+    and learning-curve PNGs; returns their paths (keys ``tables``, ``summary``, ``runs``,
+    ``learning``, ``learning_json``, ``behaviour``, ``comparison``, ``comparison_json``,
+    ``shapes``, ``shapes_json``, ``compare``, ``compare_json``, ``curves0`` ...).
 
     ``smooth`` is the curves' moving-average window only: the learning numbers use
     :data:`SUCCESS_WINDOW_EPISODES`, so that they do not change with a plotting choice.
     ``finished_only`` leaves out the runs still training (their curves would cut every
     seed's mean short at the youngest run's step); evaluations are written for finished
     runs only, so it changes the curves and ``learning.*``.
+
+    ``probes`` are committed probe JSONs (``davs probe-task --out``) of T6 by birth cell
+    (:func:`read_probe`), each of the task its ``summary.env_id`` names: their T6 stands
+    beside each cell of the paper's tables and of ``comparison.md``.
+
+    ``compare`` is a second runs folder (the budget check: results/v3's cells at 150 k
+    against these at 50 k): ``compare.md`` and ``compare.json`` set every group of learned
+    policies found in both side by side (:func:`compare_groups`).
 
     ``out_dir`` holds the whole old report or the whole new one: every file is computed
     before the first is written, each is written to a temporary file, and the temporary
@@ -1456,9 +2415,11 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
     not draw (a group no longer found) are then deleted.
 
     Raises:
-        ValueError: ``runs_dir`` does not exist or holds neither evaluations nor runs; an
-            evaluation JSON, a run's ``config.json`` or a ``monitor.csv`` is malformed (the
-            message names the file). ``out_dir`` is then unchanged.
+        NoEvaluations: ``runs_dir`` holds no evaluation at all (run folders without one
+            included: a report of their training alone would read as an empty table).
+        ValueError: ``runs_dir`` does not exist; an evaluation JSON, a run's
+            ``config.json`` or a ``monitor.csv`` is malformed (the message names the
+            file). ``out_dir`` is then unchanged.
     """
     root = Path(runs_dir)
     if not root.is_dir():
@@ -1466,18 +2427,34 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
     if smooth < 1:
         raise ValueError(f"smooth must be >= 1, got {smooth}")
     out = Path(out_dir)
+    probes = read_probes(list(probes))  # bad input first, before the tree is searched
+    other = None
+    if compare is not None:
+        other_root = Path(compare)
+        if not other_root.is_dir():
+            raise ValueError(f"--compare {other_root} is not a directory")
+        other_evals = find_evals(other_root)
+        if not other_evals:
+            raise ValueError(f"--compare {other_root}: no evaluation there to compare with")
+        other = aggregate(other_evals)
     evals = find_evals(root)
     runs = find_runs(root, finished_only=finished_only)
-    if not evals and not runs:
-        raise ValueError(f"no evaluation JSONs or run directories (config.json + monitor.csv) "
-                         f"under {root}")
-    agg = aggregate(evals)
+    if not evals:
+        n_json = sum(1 for _ in root.rglob("*.json"))
+        raise NoEvaluations(
+            f"no evaluation under {root} (searched {n_json} *.json file(s), found "
+            f"{len(runs)} run folder(s)): write one with `davs evaluate --checkpoint RUN "
+            f"--out RUN/eval.json`")
+    kept = kept_groups(evals)
+    agg = aggregate(evals, kept)
     md = ["# DAVS reproduction: results", "",
           f"Built from {len(evals)} evaluation file(s) and {len(runs)} run(s) under `{root}`.",
           ""]
-    md += _layouts(agg)
+    md += _layouts(agg, probes)
     md += [all_groups_table(agg), ""]
-    learning_md, learning = learning_table(runs)
+    learning_md, learning, learning_cells = learning_table(runs)
+    diffs = davs_vs_ppo(kept, probes)
+    shapes = shape_results(kept)
     # key -> (file name, contents); all computed before anything is written
     contents: dict[str, tuple[str, bytes]] = {
         "tables": ("tables.md", "\n".join(md).encode()),
@@ -1486,9 +2463,22 @@ def build_report(runs_dir: str | Path, out_dir: str | Path,
         "learning": ("learning.md", (learning_md + "\n").encode()),
         "learning_json": ("learning.json", _json_bytes({
             "improvement_window_steps": IMPROVEMENT_WINDOW_STEPS,
-            "success_window_episodes": SUCCESS_WINDOW_EPISODES, "runs": learning})),
+            "success_window_episodes": SUCCESS_WINDOW_EPISODES, "runs": learning,
+            "cells": learning_cells})),
         "behaviour": ("behaviour.md", (behaviour_table(evals) + "\n").encode()),
+        "comparison": ("comparison.md", (comparison_table(diffs, probes) + "\n").encode()),
+        "shapes": ("shapes.md", (shapes_table(shapes) + "\n").encode()),
+        "shapes_json": ("shapes.json", _json_bytes([
+            {**asdict(r), "key": r.key._asdict(),
+             "per_shape": {str(i): list(v) for i, v in r.per_shape.items()}}
+            for r in shapes])),
+        "comparison_json": ("comparison.json", _json_bytes([asdict(d) for d in diffs])),
     }
+    if other is not None:
+        rows = compare_groups(agg, other)
+        contents["compare"] = ("compare.md", (compare_table(rows, root, Path(compare))
+                                              + "\n").encode())
+        contents["compare_json"] = ("compare.json", _json_bytes(rows))
     for i, (name, png) in enumerate(_curve_pngs(runs, smooth)):
         contents[f"curves{i}"] = (name, png)
     _write_files(out, dict(contents.values()))

@@ -15,9 +15,13 @@ import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from davs.files import OutputError
 
 __all__ = ["WRITE_FAILED", "add_bag_mesh", "add_verbose", "fail", "int_at_least", "int_between",
-           "out_dir", "out_file", "setup_logging", "write_failure"]
+           "out_dir", "out_file", "setup_logging", "summary_first", "write_failure"]
 
 #: exit code of a command whose output could not be written (a full disk, a folder that
 #: became read-only): one line names the file (docs/layout.md, "The command line")
@@ -38,6 +42,40 @@ def write_failure(exc: BaseException) -> str | None:
     if isinstance(exc, OSError) and exc.errno in _WRITE_ERRNOS:
         return f"could not write {exc.filename or 'the output'}: {exc.strerror or exc}"
     return None
+
+
+def summary_first(run: Callable[[Callable[[dict], None]], dict],
+                  show: Callable[[dict], None]) -> tuple[dict, OutputError | None]:
+    """Run ``run(on_result)`` so that ``show`` prints its summary before its files are
+    written: a full disk then loses no summary (``evaluate``, ``deploy``).
+
+    Args:
+        run: the command's work; it hands its result dict to ``on_result`` before it writes
+            its outputs (a stand-in that never calls it is shown its return value instead).
+        show: prints the result's summary.
+
+    Returns:
+        The result and the :class:`davs.files.OutputError` of a write that failed after
+        the result was shown (None: every write succeeded). A write that failed before it
+        is raised.
+    """
+    from davs.files import OutputError  # noqa: F811  (the CLI imports it only when used)
+
+    shown: dict = {}
+
+    def on_result(res: dict) -> None:
+        shown["result"] = res
+        show(res)
+
+    try:
+        res = run(on_result)
+    except OutputError as exc:
+        if "result" not in shown:
+            raise
+        return shown["result"], exc
+    if "result" not in shown:  # a stand-in that does not call on_result
+        show(res)
+    return res, None
 
 
 def int_at_least(low: int) -> Callable[[str], int]:

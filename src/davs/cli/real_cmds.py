@@ -13,7 +13,15 @@ import argparse
 import json
 import sys
 
-from davs.cli.args import add_verbose, fail, int_at_least, out_file, setup_logging
+from davs.cli.args import (
+    WRITE_FAILED,
+    add_verbose,
+    fail,
+    int_at_least,
+    out_file,
+    setup_logging,
+    summary_first,
+)
 
 
 def _confirm_from_terminal() -> object:
@@ -72,7 +80,6 @@ def _deploy(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(1)
     from davs.experiments.checkpoint import CheckpointError
-    from davs.files import OutputError
     from davs.real.deploy import deploy
     from davs.real.interfaces import DeviceUnavailable
 
@@ -88,10 +95,7 @@ def _deploy(args: argparse.Namespace) -> int:
                   f"{_fmt(c['actor'])}" + (f"  safety: {'; '.join(info['safety'])}"
                                            if info["safety"] else ""))
 
-    shown: dict = {}
-
     def show_result(res: dict) -> None:  # before the write: a full disk loses no summary
-        shown["result"] = res
         m, s = res["meta"], res["summary"]
         if s.get("episodes"):
             line = (f"{m['method']} ({m['env_id']}) on backend {m['backend']}"
@@ -110,24 +114,17 @@ def _deploy(args: argparse.Namespace) -> int:
                          f"{s.get('davs_held_steps', 0)}, prior {s.get('davs_prior_steps', 0)}")
             print(line)
 
-    write_error = None
     try:
-        res = deploy(args.checkpoint, backend=args.backend, config=cfg, episodes=args.episodes,
-                     seed_start=args.seed_start, out=args.out, dry_run=args.dry_run,
-                     soi_source=args.soi_source, on_step=show,
-                     confirm=None if args.dry_run or args.backend == "sim"
-                     else _confirm_from_terminal(), operator_check=_need_terminal,
-                     on_result=show_result)
+        res, write_error = summary_first(lambda on_result: deploy(
+            args.checkpoint, backend=args.backend, config=cfg, episodes=args.episodes,
+            seed_start=args.seed_start, out=args.out, dry_run=args.dry_run,
+            soi_source=args.soi_source, on_step=show,
+            confirm=None if args.dry_run or args.backend == "sim" else _confirm_from_terminal(),
+            operator_check=_need_terminal, on_result=on_result), show_result)
     except DeviceUnavailable as exc:  # no robot or camera at a configured address
         return fail(args, str(exc))
     except (ValueError, CheckpointError) as exc:
         return fail(args, str(exc))
-    except OutputError as exc:
-        if "result" not in shown:
-            raise
-        res, write_error = shown["result"], exc
-    if "result" not in shown:  # a stand-in that does not call on_result
-        show_result(res)
     m, s = res["meta"], res["summary"]
     if write_error is None:
         print(f"wrote {args.out}")
@@ -135,7 +132,7 @@ def _deploy(args: argparse.Namespace) -> int:
     if m["halted"]:
         print(f"halted: {m['halted']['reason']}", file=sys.stderr)
     if write_error is not None:  # the results are lost: said over a halt's own code
-        return fail(args, str(write_error), 4)
+        return fail(args, str(write_error), WRITE_FAILED)
     if m["halted"]:
         return 130 if m["halted"]["kind"] == "interrupted" else 1
     return 0

@@ -29,6 +29,7 @@ from davs.cli.args import (
     out_dir,
     out_file,
     setup_logging,
+    summary_first,
     write_failure,
 )
 from davs.env_specs import ALL_ENV_IDS, ENV_IDS
@@ -204,7 +205,6 @@ def _policy_prelude(args: argparse.Namespace) -> dict | None:
 def _evaluate(args: argparse.Namespace) -> int:
     from davs.experiments.checkpoint import CheckpointError
     from davs.experiments.evaluate import evaluate, same_file
-    from davs.files import OutputError
 
     if args.out and args.trace and same_file(args.out, args.trace):
         return fail(args, f"--out and --trace name the same file {args.out}: the JSON would "
@@ -219,10 +219,7 @@ def _evaluate(args: argparse.Namespace) -> int:
                   f"reward {ep.reward:9.1f}" + (f"  failure: {ep.sim_failure}"
                                                 if ep.sim_failure else ""))
 
-    shown: dict = {}
-
     def show_result(res: dict) -> None:  # before the writes: a full disk loses no summary
-        shown["result"] = res
         m, s = res["meta"], res["summary"]
         lo, hi = s["success_rate_ci95"]
         print(f"{m['method']} on {m['env_id']} [{m['camera_birth']} camera, {m['ee_birth']} "
@@ -237,19 +234,13 @@ def _evaluate(args: argparse.Namespace) -> int:
                 f"{k} {v['mean']:.3g} ± {v['std']:.2g}" if isinstance(v, dict) else f"{k} {v}"
                 for k, v in b.items() if k != "episodes"))
 
-    write_error = None
     try:
-        res = evaluate(args.checkpoint, policy=args.policy, env_id=args.env,
-                       episodes=args.episodes, seed_start=args.seed_start, overrides=overrides,
-                       out=args.out, on_episode=show, trace=args.trace, on_result=show_result)
+        res, write_error = summary_first(lambda on_result: evaluate(
+            args.checkpoint, policy=args.policy, env_id=args.env, episodes=args.episodes,
+            seed_start=args.seed_start, overrides=overrides, out=args.out, on_episode=show,
+            trace=args.trace, on_result=on_result), show_result)
     except (ValueError, CheckpointError) as exc:
         return fail(args, str(exc))
-    except OutputError as exc:
-        if "result" not in shown:
-            raise
-        res, write_error = shown["result"], exc
-    if "result" not in shown:  # a stand-in that does not call on_result
-        show_result(res)
     # The trace failed alone when its error names it: the JSON was written after it.
     if args.trace and "trace" in res["meta"]:
         print(f"wrote {args.trace}")

@@ -235,7 +235,7 @@ class DavsActionWrapper(gym.Wrapper):
         except ValueError as exc:
             self._fallback(info, str(exc))
             return
-        self._held_soi = np.array(pts, dtype=float)
+        self._held_soi = pts  # _finite_points made it: a copy, not the info's array
 
     @staticmethod
     def _usable(soi: Any) -> np.ndarray | None:

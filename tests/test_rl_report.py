@@ -792,13 +792,17 @@ def _eval_of(path, steps, successes, grid_file=None, env="CubeBagClean-v3", fina
         "mean_reward": sum(e["reward"] for e in eps) / n}, "episodes": eps}))
 
 
-def test_tables_use_the_final_checkpoints_evaluation_not_one_of_an_earlier_step(tmp_path):
+@pytest.mark.parametrize("grid_file", ["eval.json", None])
+def test_tables_use_the_final_checkpoints_evaluation_not_one_of_an_earlier_step(tmp_path,
+                                                                              grid_file):
     """eval.json of the final checkpoint (2 episodes) beside eval_quick.json of step 256
-    (3 episodes): the tables reported step 256's, "the one with the most episodes"."""
+    (3 episodes): the tables reported step 256's, "the one with the most episodes". Also
+    when eval.json is no plan's file (``davs train`` then ``davs evaluate``), so that the
+    plan's file coming first does not hide which checkpoint counts."""
     runs = tmp_path / "runs"
     d = runs / "c" / "davs_seed0"
     _grid_run(d, 512)
-    _eval_of(d / "eval.json", 512, [True, True], grid_file="eval.json")
+    _eval_of(d / "eval.json", 512, [True, True], grid_file=grid_file)
     _eval_of(d / "eval_quick.json", 256, [False, False, False])
     out = tmp_path / "out"
     build_report(runs, out)

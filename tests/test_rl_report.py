@@ -1166,6 +1166,36 @@ def _signed(x):
     return f"{100 * x:+.1f}".replace("-", "−")
 
 
+def test_a_comparison_whose_runs_trained_different_step_counts_is_marked(tmp_path):
+    """comparison.md pooled DAVS seeds of 640 and 256 steps against PPO without a word."""
+    runs = tmp_path / "runs"
+    for cell, ee, budgets in (("ff", "fixed", {"davs": (640, 256), "ppo": (640, 640)}),
+                              ("fr", "random", {"davs": (512, 512), "ppo": (512, 512)})):
+        for method, steps in budgets.items():
+            for seed, n in enumerate(steps):
+                p = runs / cell / f"{method}_seed{seed}" / "eval.json"
+                _ev(p, method, 1.0 if method == "davs" else None, seed, [OK, FAIL], ee=ee)
+                d = json.loads(p.read_text())
+                d["meta"]["num_timesteps"] = n
+                p.write_text(json.dumps(d))
+    res = build_report(runs, tmp_path / "out")
+    md = Path(res["comparison"]).read_text()
+    rows = [x for x in md.splitlines() if x.startswith("| CubeBagClean-v5")]
+    assert [x.split(" | ")[:3] for x in rows] == [
+        ["| CubeBagClean-v5 †", "Seen", "Fix Cam, Fix EE"],
+        ["| CubeBagClean-v5", "Seen", "Fix Cam, Rand EE"]] + [
+        ["| CubeBagClean-v5 †", "Seen", "Fix Cam, Fix EE"]] * 2 + [
+        ["| CubeBagClean-v5", "Seen", "Fix Cam, Rand EE"]] * 2 + [
+        ["| CubeBagClean-v5 †", "Seen", "Fix Cam, Fix EE"],
+        ["| CubeBagClean-v5", "Seen", "Fix Cam, Rand EE"]]
+    assert ("† CubeBagClean-v5, Seen, Fix Cam, Fix EE: budgets differ: 256–640 steps (DAVS "
+            "256–640, PPO 640).") in md
+    assert "Fix Cam, Rand EE: budgets" not in md
+    diffs = json.loads(Path(res["comparison_json"]).read_text())
+    assert [(d["davs_steps"], d["ppo_steps"]) for d in diffs] == [
+        ([640, 256], [640, 640]), ([512, 512], [512, 512])]
+
+
 # ---------------------------------------------------------------------------- the probe's T6
 def _probe(path, env, cells, episodes=20):
     path.parent.mkdir(parents=True, exist_ok=True)

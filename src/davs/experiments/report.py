@@ -42,9 +42,11 @@
   retrained) appears only in ``runs.md``, in a row of its own labelled with its step.
 * *Budgets*: a cell whose runs trained different step counts (the step of each run's
   evaluated final checkpoint) is marked ``†`` in every table that shows it (Table 1,
-  Table 2, the list of every group, ``runs.md``'s pooled row), with a line naming the
-  range ("budgets differ: 256–640 steps"); ``summary.json`` gives each row's ``steps``, run
-  by run. A run whose evaluation records no step count is not compared.
+  Table 2, the list of every group, ``runs.md``'s pooled row, ``comparison.md``'s rows,
+  whose runs are both methods'), with a line naming the range ("budgets differ: 256–640
+  steps"); ``summary.json`` gives each row's ``steps``, run by run, and
+  ``comparison.json`` each method's (``davs_steps``, ``ppo_steps``). A run whose
+  evaluation records no step count is not compared.
 * The paper's two layouts are drawn for each task version that a policy was trained and
   evaluated on, each once (:func:`_layouts`); a layout's column is the task of that
   version's id (Table 1 of v3 is CubeBagClean-v4's, and is drawn once).
@@ -801,12 +803,17 @@ def _known(steps: list[int | None]) -> list[int]:
     return sorted({s for s in steps if s is not None})
 
 
-def _steps_text(steps: list[int | None]) -> str:
-    """``512``, ``256–640 †`` (they differ) or ``–`` (none recorded)."""
+def _span(steps: list[int | None]) -> str:
+    """``512``, ``256–640`` (they differ) or ``–`` (none recorded)."""
     k = _known(steps)
     if not k:
         return "–"
-    return str(k[0]) if len(k) == 1 else f"{k[0]}–{k[-1]} †"
+    return str(k[0]) if len(k) == 1 else f"{k[0]}–{k[-1]}"
+
+
+def _steps_text(steps: list[int | None]) -> str:
+    """``512``, ``256–640 †`` (they differ) or ``–`` (none recorded)."""
+    return _span(steps) + (" †" if len(_known(steps)) > 1 else "")
 
 
 def _budget_note(steps: list[int | None]) -> str:
@@ -1422,6 +1429,8 @@ class MethodDiff:
         verdict: ``"DAVS ahead"`` (the pooled interval above 0), ``"PPO ahead"`` (below)
             or ``"no difference shown"``.
         t6: the probe's T6 for the cell's births (None without a probe of its task).
+        davs_steps, ppo_steps: the step count of each run's evaluated checkpoint, run by
+            run as in ``davs_seed_rates`` and ``ppo_seed_rates`` (None: not recorded).
     """
 
     cell: tuple
@@ -1439,6 +1448,13 @@ class MethodDiff:
     paper_diffs: tuple[tuple[str, float], ...]
     verdict: str
     t6: float | None = None
+    davs_steps: tuple[int | None, ...] = ()
+    ppo_steps: tuple[int | None, ...] = ()
+
+    @property
+    def budgets_differ(self) -> bool:
+        """Whether the row's runs (both methods') trained different step counts."""
+        return len(_known([*self.davs_steps, *self.ppo_steps])) > 1
 
 
 def _pooled_eps(es: list[dict[str, Any]]) -> list[EvalEpisode] | None:
@@ -1535,7 +1551,8 @@ def davs_vs_ppo(kept: dict[GroupKey, list[dict[str, Any]]],
             None if ld is None else (ld[1], ld[2]), tuple(per_seed), d_rates, p_rates,
             None if seed_level is None else seed_level[0],
             None if seed_level is None else (seed_level[1], seed_level[2]),
-            _paper_diffs(cell), verdict, _t6(probes, cell[0], cell[2], cell[3])))
+            _paper_diffs(cell), verdict, _t6(probes, cell[0], cell[2], cell[3]),
+            tuple(e["_step"] for e in d_es), tuple(e["_step"] for e in p_es)))
     return sorted(out, key=lambda d: _cell_order(d.cell))
 
 
@@ -1597,7 +1614,8 @@ def comparison_table(diffs: list[MethodDiff], probes: dict[str, Probe] | None = 
               "|---|---|---|---|---|---|---|---|---|"]
     for d in diffs:
         env, on, cam, ee, dyn, shape, var = d.cell
-        task = env + (f" [{var}]" if var else "") + (f" → {on}" if on else "")
+        task = (env + (f" [{var}]" if var else "") + (f" → {on}" if on else "")
+                + _dagger(d))
         lines.append(
             f"| {task} | {_condition_label(dyn, shape)} | {_birth_label(cam, ee)} | "
             f"{_t6_text(d.t6)} | {d.davs[0]}/{d.davs[1]} | {d.ppo[0]}/{d.ppo[1]} | "
@@ -1606,6 +1624,14 @@ def comparison_table(diffs: list[MethodDiff], probes: dict[str, Probe] | None = 
                f"{_signed(d.length_diff, 1)} [{_signed(d.length_diff_ci95[0], 1)}, "
                f"{_signed(d.length_diff_ci95[1], 1)}]")
             + f" | {_reading(d)} |")
+    budgets = [f"† {d.cell[0]}{f' [{d.cell[6]}]' if d.cell[6] else ''}, "
+               f"{_condition_label(d.cell[4], d.cell[5])}, "
+               f"{_birth_label(d.cell[2], d.cell[3])}: "
+               f"{_budget_note([*d.davs_steps, *d.ppo_steps])} (DAVS "
+               f"{_span(list(d.davs_steps))}, PPO {_span(list(d.ppo_steps))})."
+               for d in diffs if d.budgets_differ]
+    if budgets:
+        lines += [""] + budgets
     lines += ["", "**Seed by seed.** Each training seed present for both methods apart "
               "(successes / episodes; the same two intervals).", "",
               "| Task | Condition | Births | seed | DAVS | PPO | success diff [95 %] | "
@@ -1614,7 +1640,8 @@ def comparison_table(diffs: list[MethodDiff], probes: dict[str, Probe] | None = 
         env, on, cam, ee, dyn, shape, var = d.cell
         for x in d.per_seed:
             lines.append(
-                f"| {env}{f' [{var}]' if var else ''} | {_condition_label(dyn, shape)} | "
+                f"| {env}{f' [{var}]' if var else ''}{_dagger(d)} | "
+                f"{_condition_label(dyn, shape)} | "
                 f"{_birth_label(cam, ee)} | {'–' if x.seed is None else x.seed} | "
                 f"{x.davs[0]}/{x.davs[1]} | {x.ppo[0]}/{x.ppo[1]} | {_pp(x.success_diff)} "
                 f"{_pp_ci(x.success_diff_ci95)} | "
@@ -1630,13 +1657,19 @@ def comparison_table(diffs: list[MethodDiff], probes: dict[str, Probe] | None = 
     for d in diffs:
         env, on, cam, ee, dyn, shape, var = d.cell
         lines.append(
-            f"| {env}{f' [{var}]' if var else ''} | {_condition_label(dyn, shape)} | "
+            f"| {env}{f' [{var}]' if var else ''}{_dagger(d)} | "
+            f"{_condition_label(dyn, shape)} | "
             f"{_birth_label(cam, ee)} | {', '.join(_pct(r) for r in d.davs_seed_rates)} | "
             f"{_seed_sd(d.davs_seed_rates)} | {', '.join(_pct(r) for r in d.ppo_seed_rates)}"
             f" | {_seed_sd(d.ppo_seed_rates)} | "
             + ("–" if d.seed_level_diff is None else
                f"{_pp(d.seed_level_diff)} {_pp_ci(d.seed_level_ci95)}") + " |")
     return "\n".join(lines)
+
+
+def _dagger(d: MethodDiff) -> str:
+    """`` †`` after a comparison row whose runs trained different step counts."""
+    return " †" if d.budgets_differ else ""
 
 
 def _seed_sd(rates: tuple[float, ...]) -> str:

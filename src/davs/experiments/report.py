@@ -28,7 +28,7 @@
 * *Cells are tasks, by training*: a run is grouped by the env id it was *trained* on (its
   ``config.json``; without a run folder ``meta.train_env_id``), mapped through
   :func:`davs.env_specs.task_id`, not by the env id it was evaluated on. Ids declared one
-  task (:data:`davs.env_specs.SAME_TASK`: CubeBagClean-v3 and -v4) pool, labelled with the
+  task (:data:`davs.env_specs.SAME_TASK`: CubeBagClean-v3, -v4, -v5) pool, labelled with the
   newest id of their set, so that the paper's layouts of that version find them; any other
   id is another task. A policy evaluated on another task than it trained on is a group of
   its own (``on``, "evaluated on ..."), never in the paper's layouts.
@@ -49,7 +49,7 @@
   evaluation records no step count is not compared.
 * The paper's two layouts are drawn for each task version that a policy was trained and
   evaluated on, each once (:func:`_layouts`); a layout's column is the task of that
-  version's id (Table 1 of v3 is CubeBagClean-v4's, and is drawn once).
+  version's id (Table 1 of v3 is CubeBagClean-v5's, and is drawn once).
 
 The *variant* of a run is every env option it trained with that differs from its env id's
 defaults, other than the birth modes, dynamics and shape (which have their own columns), e.g.

@@ -792,13 +792,17 @@ def _eval_of(path, steps, successes, grid_file=None, env="CubeBagClean-v3", fina
         "mean_reward": sum(e["reward"] for e in eps) / n}, "episodes": eps}))
 
 
-def test_tables_use_the_final_checkpoints_evaluation_not_one_of_an_earlier_step(tmp_path):
+@pytest.mark.parametrize("grid_file", ["eval.json", None])
+def test_tables_use_the_final_checkpoints_evaluation_not_one_of_an_earlier_step(tmp_path,
+                                                                              grid_file):
     """eval.json of the final checkpoint (2 episodes) beside eval_quick.json of step 256
-    (3 episodes): the tables reported step 256's, "the one with the most episodes"."""
+    (3 episodes): the tables reported step 256's, "the one with the most episodes". Also
+    when eval.json is no plan's file (``davs train`` then ``davs evaluate``), so that the
+    plan's file coming first does not hide which checkpoint counts."""
     runs = tmp_path / "runs"
     d = runs / "c" / "davs_seed0"
     _grid_run(d, 512)
-    _eval_of(d / "eval.json", 512, [True, True], grid_file="eval.json")
+    _eval_of(d / "eval.json", 512, [True, True], grid_file=grid_file)
     _eval_of(d / "eval_quick.json", 256, [False, False, False])
     out = tmp_path / "out"
     build_report(runs, out)
@@ -1160,6 +1164,36 @@ def test_davs_against_ppo_per_cell_per_seed_and_seed_to_seed(tmp_path):
 
 def _signed(x):
     return f"{100 * x:+.1f}".replace("-", "−")
+
+
+def test_a_comparison_whose_runs_trained_different_step_counts_is_marked(tmp_path):
+    """comparison.md pooled DAVS seeds of 640 and 256 steps against PPO without a word."""
+    runs = tmp_path / "runs"
+    for cell, ee, budgets in (("ff", "fixed", {"davs": (640, 256), "ppo": (640, 640)}),
+                              ("fr", "random", {"davs": (512, 512), "ppo": (512, 512)})):
+        for method, steps in budgets.items():
+            for seed, n in enumerate(steps):
+                p = runs / cell / f"{method}_seed{seed}" / "eval.json"
+                _ev(p, method, 1.0 if method == "davs" else None, seed, [OK, FAIL], ee=ee)
+                d = json.loads(p.read_text())
+                d["meta"]["num_timesteps"] = n
+                p.write_text(json.dumps(d))
+    res = build_report(runs, tmp_path / "out")
+    md = Path(res["comparison"]).read_text()
+    rows = [x for x in md.splitlines() if x.startswith("| CubeBagClean-v5")]
+    assert [x.split(" | ")[:3] for x in rows] == [
+        ["| CubeBagClean-v5 †", "Seen", "Fix Cam, Fix EE"],
+        ["| CubeBagClean-v5", "Seen", "Fix Cam, Rand EE"]] + [
+        ["| CubeBagClean-v5 †", "Seen", "Fix Cam, Fix EE"]] * 2 + [
+        ["| CubeBagClean-v5", "Seen", "Fix Cam, Rand EE"]] * 2 + [
+        ["| CubeBagClean-v5 †", "Seen", "Fix Cam, Fix EE"],
+        ["| CubeBagClean-v5", "Seen", "Fix Cam, Rand EE"]]
+    assert ("† CubeBagClean-v5, Seen, Fix Cam, Fix EE: budgets differ: 256–640 steps (DAVS "
+            "256–640, PPO 640).") in md
+    assert "Fix Cam, Rand EE: budgets" not in md
+    diffs = json.loads(Path(res["comparison_json"]).read_text())
+    assert [(d["davs_steps"], d["ppo_steps"]) for d in diffs] == [
+        ([640, 256], [640, 640]), ([512, 512], [512, 512])]
 
 
 # ---------------------------------------------------------------------------- the probe's T6

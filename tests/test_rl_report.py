@@ -1499,6 +1499,22 @@ def test_compare_sets_the_cells_of_two_runs_folders_side_by_side(tmp_path, capsy
                                 f"| **no** |")
 
 
+def test_compare_explains_its_dagger_when_a_sides_runs_differ_in_steps(tmp_path):
+    new, old = tmp_path / "v5", tmp_path / "v3"
+    _ev(new / "ff" / "davs_seed0" / "eval.json", "davs", 1.0, 0, [OK, FAIL])
+    _steps(new / "ff" / "davs_seed0" / "eval.json", 50_000)
+    for seed, n in ((0, 150_016), (1, 100_000)):
+        p = old / "ff" / f"davs_seed{seed}" / "eval.json"
+        _ev(p, "davs", 1.0, seed, [OK, OK], env="CubeBagClean-v3")
+        _steps(p, n)
+    out = tmp_path / "out"
+    assert main(["report", "--runs", str(new), "--out", str(out), "--compare", str(old)]) == 0
+    md = (out / "compare.md").read_text()
+    assert "| 100000–150016 † |" in md
+    assert md.rstrip().endswith("† budgets differ: the side's runs trained different step "
+                                "counts (the range is shown).")
+
+
 @pytest.mark.parametrize("make,message", [
     (lambda p: None, "--compare {p} is not a directory"),
     (lambda p: p.mkdir(), "--compare {p}: no evaluation there to compare with"),

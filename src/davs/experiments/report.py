@@ -1181,6 +1181,9 @@ def compare_table(rows: list[dict[str, Any]], root: Path, other_root: Path) -> s
             f"{yes[r['length_overlap']]} | "
             + ("–" if d is None else f"{_pp(d['diff'])} {_pp_ci(d['ci95'])}")
             + f" | {'–' if d is None else yes[d['agree']]} |")
+    if any(len(_known(side["steps"])) > 1 for r in rows for side in (r["this"], r["other"])):
+        lines += ["", "† budgets differ: the side's runs trained different step counts (the "
+                  "range is shown)."]
     return "\n".join(lines)
 
 

@@ -64,8 +64,10 @@ def test_train_resume_refuses_a_fine_tuning_run(run_copy, capsys):
     (run_copy / "config.json").write_text(json.dumps(cfg))
     before = _files(run_copy)
     assert _code(["train", "--resume", "--out", str(run_copy), "--no-progress"]) == 2
-    err = _err_lines(capsys)
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
     assert len(err) == 1 and "is a fine-tuning run" in err[0], err
+    assert captured.out == ""  # refused before the line that says training starts
     assert "davs finetune --resume" in err[0]
     assert _files(run_copy) == before  # the finetune block and the run untouched
 

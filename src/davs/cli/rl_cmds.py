@@ -155,9 +155,11 @@ def _train(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     from davs.experiments.checkpoint import CheckpointError
     from davs.experiments.runlock import RunLock, RunLocked
-    from davs.experiments.train import check_init_from, train
+    from davs.experiments.train import _refuse_finetune_run, check_init_from, train
 
     try:
+        if args.resume:  # before the line that says training starts, as finetune refuses
+            _refuse_finetune_run(Path(args.out))
         saved, source = _saved_run(args.out) if args.resume else (None, None)
         cfg = _new_config(args) if saved is None else _resumed_config(args, saved, source)
         if args.init_from is not None:  # before the run folder and the workers

@@ -147,6 +147,29 @@ def test_release_history_is_cut_at_the_step_a_resume_starts_from():
         {"version": __version__, "from_step": 0, "to_step": 0}]
 
 
+def test_the_resume_of_an_init_from_run_without_a_checkpoint_logs_only_its_restart(
+        ppo_run, tmp_path, monkeypatch, caplog):
+    import davs.experiments.train as train_mod
+    from davs.experiments.train import read_config
+
+    out = tmp_path / "ft"  # an --init-from run stopped before its first checkpoint
+    out.mkdir()
+    cfg = json.loads((ppo_run / "config.json").read_text())
+    (out / "config.json").write_text(json.dumps({**cfg, "init_from": str(ppo_run / "final")}))
+
+    class Built(Exception):
+        pass
+
+    def make_vec_env(*a, **k):  # the start is logged before the workers: stop there
+        raise Built
+
+    monkeypatch.setattr(train_mod, "make_vec_env", make_vec_env)
+    with caplog.at_level("WARNING", logger="davs"), pytest.raises(Built):
+        train(read_config(out), out, resume=True)
+    assert f"no checkpoint in {out}: restarting from its --init-from" in caplog.text
+    assert "starting from scratch" not in caplog.text  # what it does not do
+
+
 # ------------------------------------------------------------------------ refusals
 def test_init_from_a_checkpoint_of_another_method_is_refused_before_anything_is_written(
         ppo_run, tmp_path, capsys):

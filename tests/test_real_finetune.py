@@ -431,6 +431,36 @@ def test_resume_with_its_budget_met_is_nothing_to_do_and_opens_no_rig(source, tm
     assert after == before  # no checkpoint, no config.json rewritten
 
 
+def test_a_met_budget_is_checked_before_the_rig_opens(source, tmp_path, monkeypatch, capsys):
+    """The fast twin of the test above: the finished fine-tuning run is the source's own
+    folder under a ``finetune`` block of one episode (its 32 steps end a 24-step one)."""
+    import davs.real.deploy as deploy_mod
+    from davs.real.finetune import _rig_dict
+    from davs.real.finetune_config import FinetuneConfig
+
+    out = tmp_path / "done"
+    shutil.copytree(source, out)
+    raw = json.loads((out / "config.json").read_text())
+    raw["finetune"] = FinetuneConfig(source=str(source), source_num_timesteps=32,
+                                     episodes=1, n_steps=N_STEPS,
+                                     rig=_rig_dict(load_config())).to_dict()
+    (out / "config.json").write_text(json.dumps(raw))
+    before = {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
+              if p.is_file()}
+
+    def open_rig(*a, **k):
+        raise AssertionError("the rig was opened")
+
+    monkeypatch.setattr(deploy_mod, "open_rig", open_rig)
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))  # nobody there to reset the bag
+    assert main(["finetune", "--resume", "--episodes", "1", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.startswith("nothing to do: ") and captured.err == "", captured
+    after = {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
+             if p.is_file()}
+    assert after == before  # nothing moved, nothing written
+
+
 @pytest.mark.slow  # the default run's time budget: see README.md, Set-up
 def test_a_sim_failure_ends_the_episode_and_training_goes_on(source, tmp_path, monkeypatch):
     from davs.real import sim

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import ast
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -169,6 +171,40 @@ def test_evaluate_refuses_one_file_for_out_and_trace(tmp_path, capsys, monkeypat
     assert x.read_bytes() == b"old trace"
     with pytest.raises(ValueError, match="out and trace are the same file"):
         ev.evaluate(policy="oracle", episodes=1, out=x, trace=tmp_path / "." / "x")
+
+
+_HOLD_ALONE = """
+import importlib.util, os, signal, sys
+spec = importlib.util.spec_from_file_location("boot", sys.argv[1])
+boot = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(boot)
+boot._started_as_command = lambda: True
+before = set(sys.modules)
+boot.hold_if_command()
+print(sorted(set(sys.modules) - before))
+os.kill(os.getpid(), signal.SIGINT)  # held: no KeyboardInterrupt
+flag = boot.take()
+print(flag.requested, flag.signal == signal.SIGINT)
+flag.uninstall()
+print(signal.getsignal(signal.SIGINT) is signal.default_int_handler)
+"""
+
+
+def test_the_commands_hold_on_ctrl_c_imports_nothing_and_hands_its_signal_over():
+    """``davs._boot``'s hold comes before any import of the command: an import before it
+    (``logging`` and ``signal`` for the stop flag, some 50 ms on a loaded machine) was a
+    window in which Ctrl-C was a traceback. The signal it caught reaches the command's stop
+    flag, whose uninstall restores the handler from before the hold."""
+    import davs._boot
+
+    p = subprocess.run([sys.executable, "-c", _HOLD_ALONE, davs._boot.__file__],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.splitlines() == ["[]", "True True", "True"], p.stdout
+    # the package's first statement installs it
+    body = ast.parse(Path(davs._boot.__file__).with_name("__init__.py").read_text()).body
+    assert ast.unparse(body[1]) == "from davs import _boot"  # body[0]: the docstring
+    assert ast.unparse(body[2]) == "_boot.hold_if_command()"
 
 
 def _sig_caught(pid: int, signum: int) -> bool:

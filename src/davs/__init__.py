@@ -4,11 +4,10 @@ Importing the package registers the Gymnasium environments ``CubeBagClean-v5`` a
 ``CubeBagObst-v5``, and the deprecated v4, v3, v2, v1 and v0 of both (:mod:`davs.env_specs`).
 """
 
-from __future__ import annotations
-
+# The first statement (no ``from __future__`` import before it, which imports a module):
+# before numpy and Gymnasium import, a Ctrl-C while they do is the command's to handle.
 from davs import _boot
 
-# Before numpy and Gymnasium import: a Ctrl-C while they do is the command's to handle.
 _boot.hold_if_command()
 
 from gymnasium.envs.registration import register, registry  # noqa: E402

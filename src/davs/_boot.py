@@ -3,26 +3,46 @@
 ``import davs`` takes a third of a second or more (numpy and Gymnasium, for the env
 registration) before :func:`davs.cli.main` runs, and a Ctrl-C then was a
 ``KeyboardInterrupt`` traceback from inside an import. When this process was started as
-the command (the ``davs`` script, ``python -m davs``), :func:`hold_if_command` installs the
-same stop flag that :func:`davs.cli.main` installs first, and the command takes it over
-(:func:`take`), with any signal it has caught. A program that imports the package is left
-alone. Standard library only.
+the command (the ``davs`` script, ``python -m davs``), :func:`hold_if_command` installs a
+hold that records the signal, and the command takes it over (:func:`take`): the stop flag
+that :func:`davs.cli.main` installs, with any signal the hold caught. A program that imports
+the package is left alone.
+
+The hold imports nothing: it uses only modules the interpreter loads before any program
+runs (``sys``, ``_signal``, the C module under :mod:`signal`, and ``os``, which ``site``
+imports). Even
+:mod:`davs.experiments.stop` (``logging``, ``signal``) takes some 50 ms to import on a
+loaded machine, a window in which a Ctrl-C was still a traceback; it is imported by
+:func:`take`, while the hold catches.
 """
 
-from __future__ import annotations
-
+import _signal  # loaded at the interpreter's start, where signal is not
 import os
 import sys
-from typing import Any
 
 __all__ = ["hold_if_command", "take"]
 
-_held: Any = None
 #: ``python -m NAME`` that runs the command
 _MODULES = ("davs", "davs.__main__", "davs.cli", "davs.cli.__main__")
 
 
-def _started_as_command() -> bool:
+class _Hold:
+    """Records the first SIGINT or SIGTERM while installed; ``old``: the handlers it
+    replaced."""
+
+    def __init__(self):
+        self.signal = None
+        self.old = {}
+
+    def handler(self, signum, frame):
+        if self.signal is None:
+            self.signal = signum
+
+
+_held = None
+
+
+def _started_as_command():
     main = sys.modules.get("__main__")
     path = getattr(main, "__file__", None) or ""
     if os.path.basename(path) in ("davs", "davs-script.py"):  # the installed script
@@ -44,17 +64,34 @@ def _started_as_command() -> bool:
     return False
 
 
-def hold_if_command() -> None:
-    """Install the command's stop flag now if this process is the ``davs`` command."""
+def hold_if_command():
+    """Install the hold now if this process is the ``davs`` command (nothing is imported)."""
     global _held
     if _held is None and _started_as_command():
-        from davs.experiments.stop import StopFlag  # standard library only
+        hold = _Hold()
+        for s in (_signal.SIGTERM, _signal.SIGINT):
+            hold.old[s] = _signal.signal(s, hold.handler)
+        _held = hold
 
-        _held = StopFlag(escalate=False, announce=False).install()
 
+def take():
+    """The command's stop flag in place of the hold, requested if the hold caught a signal.
 
-def take() -> Any:
-    """The flag :func:`hold_if_command` installed (None: none, or taken already)."""
+    Returns:
+        A :class:`davs.experiments.stop.StopFlag` (``escalate=False, announce=False``)
+        whose ``uninstall`` restores the handlers from before the hold; None: there was no
+        hold, or it was taken already.
+    """
     global _held
-    flag, _held = _held, None
+    hold, _held = _held, None
+    if hold is None:
+        return None
+    from davs.experiments.stop import StopFlag  # the hold still catches while this imports
+
+    flag = StopFlag(escalate=False, announce=False).install()
+    for s, h in hold.old.items():  # installed over the hold: restore what it replaced
+        if s in flag._old:
+            flag._old[s] = h
+    if hold.signal is not None and not flag.requested:
+        flag.requested, flag.signal = True, hold.signal
     return flag

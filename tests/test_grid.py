@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -823,19 +824,28 @@ time.sleep(120)
 
 class _StartingRay:
     """A ``ray`` whose ``init`` starts a process that starts another (the raylet and an
-    agent) and then is interrupted (a Ctrl-C while Ray starts) or comes up with no CPU (a
-    failure after the start); its ``shutdown`` ends nothing, as Ray leaves its agents."""
+    agent) and then is interrupted (a Ctrl-C or a SIGTERM while Ray starts) or comes up with
+    no CPU (a failure after the start); its ``shutdown`` ends nothing, as Ray leaves its
+    agents."""
 
-    def __init__(self, interrupt: bool) -> None:
+    def __init__(self, interrupt: str | None) -> None:
         self.interrupt, self.procs, self.pids = interrupt, [], []
 
     def init(self, **kwargs):
+        import time
+
         p = subprocess.Popen([sys.executable, "-c", _RAYLET], stdout=subprocess.PIPE,
                              text=True)
         self.procs.append(p)
         self.pids = [p.pid, int(p.stdout.readline())]
-        if self.interrupt:
+        if self.interrupt == "ctrl-c":
             raise KeyboardInterrupt
+        if self.interrupt == "sigterm":
+            if signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None):
+                # (not sent: it would end the test run) the driver would die on the spot
+                raise AssertionError("a SIGTERM now ends the driver and leaves Ray's processes")
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(10)  # what the handler interrupts
 
     def cluster_resources(self):
         return {"CPU": 0}
@@ -844,7 +854,7 @@ class _StartingRay:
         pass
 
 
-@pytest.mark.parametrize("interrupt", [True, False])
+@pytest.mark.parametrize("interrupt", ["ctrl-c", "sigterm", None])
 def test_every_exit_of_the_grid_ends_the_ray_processes_it_started(tmp_path, monkeypatch,
                                                                   interrupt):
     import time
@@ -852,12 +862,14 @@ def test_every_exit_of_the_grid_ends_the_ray_processes_it_started(tmp_path, monk
     import davs.experiments.grid as grid
 
     fake = _StartingRay(interrupt)
+    term = signal.getsignal(signal.SIGTERM)
     monkeypatch.setattr(grid, "_import_ray", lambda local: fake)
     monkeypatch.setattr(grid, "end_orphans", lambda: [])
     st = grid_status(two_run_plan(), tmp_path)
     try:
         with pytest.raises(KeyboardInterrupt if interrupt else GridError):
             run_grid(st)
+        assert signal.getsignal(signal.SIGTERM) == term  # as before the grid
         assert len(fake.pids) == 2
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and not all(_zombie(p) for p in fake.pids):

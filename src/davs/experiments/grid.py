@@ -71,8 +71,9 @@ installed on every node. A ``HOST:PORT`` must accept a connection within
 (Ray would otherwise connect to the host's external address instead).
 
 **Every exit ends what the grid started.** Whatever ends the grid (done, a failure, a
-signal while Ray starts or runs), Ray is shut down and the processes the driver started that
-are still there (Ray's two agents after an interrupted start) are ended.
+signal while Ray starts or runs; a SIGTERM while Ray starts is a Ctrl-C), Ray is shut down
+and the processes the driver started that are still there (Ray's two agents after an
+interrupted start) are ended.
 
 **A killed driver.** A SIGKILL of the grid's driver takes its trials with it, but Ray's two
 agents outlive it. The grid marks its Ray session with its driver (:data:`DRIVER_FILE`),
@@ -902,6 +903,9 @@ def run_grid(
                             "logging_level": logging.WARNING,
                             "runtime_env": {"env_vars": thread_env(cpus)}}
     before = _descendants()
+    # A SIGTERM while Ray starts interrupts the start as Ctrl-C does: its default action
+    # would end the driver at once and leave what Ray started so far.
+    old_term = _term_interrupts()
     try:
         if local:
             end_orphans()
@@ -911,12 +915,15 @@ def run_grid(
         else:
             ray.init(address=address, **init)
     except BaseException as exc:
-        # A failed or interrupted start (Ctrl-C while Ray starts) leaves what it started.
+        # A failed or interrupted start (Ctrl-C or SIGTERM while Ray starts) leaves what it
+        # started.
+        _restore_term(old_term)
         _shutdown(ray, before)
         if not isinstance(exc, Exception):
             raise
         # connection, version and config errors alike
         raise GridError(f"cannot start Ray ({address or 'local'}): {_one_line(exc)}") from None
+    _restore_term(old_term)
     stop = _DriverStop().install()
     try:
         total_cpus = int(ray.cluster_resources().get("CPU", 0))
@@ -934,6 +941,23 @@ def run_grid(
         result.wall_seconds = time.perf_counter() - t0
         _shutdown(ray, before)
     return result
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def _term_interrupts() -> Any:
+    """Make SIGTERM raise ``KeyboardInterrupt`` (in the main thread); returns the handler it
+    replaced (None: none replaced) for :func:`_restore_term`."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _interrupt)
+
+
+def _restore_term(old: Any) -> None:
+    if old is not None:
+        signal.signal(signal.SIGTERM, old)
 
 
 def _shutdown(ray, before: dict[int, str | None]) -> None:

@@ -64,8 +64,10 @@ def test_train_resume_refuses_a_fine_tuning_run(run_copy, capsys):
     (run_copy / "config.json").write_text(json.dumps(cfg))
     before = _files(run_copy)
     assert _code(["train", "--resume", "--out", str(run_copy), "--no-progress"]) == 2
-    err = _err_lines(capsys)
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
     assert len(err) == 1 and "is a fine-tuning run" in err[0], err
+    assert captured.out == ""  # refused before the line that says training starts
     assert "davs finetune --resume" in err[0]
     assert _files(run_copy) == before  # the finetune block and the run untouched
 
@@ -143,6 +145,29 @@ def test_release_history_is_cut_at_the_step_a_resume_starts_from():
         {"version": __version__, "from_step": 0, "to_step": 96}]
     assert release_history({"versions": old}, None, 0) == [
         {"version": __version__, "from_step": 0, "to_step": 0}]
+
+
+def test_the_resume_of_an_init_from_run_without_a_checkpoint_logs_only_its_restart(
+        ppo_run, tmp_path, monkeypatch, caplog):
+    import davs.experiments.train as train_mod
+    from davs.experiments.train import read_config
+
+    out = tmp_path / "ft"  # an --init-from run stopped before its first checkpoint
+    out.mkdir()
+    cfg = json.loads((ppo_run / "config.json").read_text())
+    (out / "config.json").write_text(json.dumps({**cfg, "init_from": str(ppo_run / "final")}))
+
+    class Built(Exception):
+        pass
+
+    def make_vec_env(*a, **k):  # the start is logged before the workers: stop there
+        raise Built
+
+    monkeypatch.setattr(train_mod, "make_vec_env", make_vec_env)
+    with caplog.at_level("WARNING", logger="davs"), pytest.raises(Built):
+        train(read_config(out), out, resume=True)
+    assert f"no checkpoint in {out}: restarting from its --init-from" in caplog.text
+    assert "starting from scratch" not in caplog.text  # what it does not do
 
 
 # ------------------------------------------------------------------------ refusals

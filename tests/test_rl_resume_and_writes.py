@@ -107,6 +107,16 @@ def test_resume_refuses_run_settings_that_differ_and_takes_budget_workers_interv
     assert (cfg["total_steps"], cfg["checkpoint_minutes"], cfg["method"]) == (64, 5.0, "ppo")
 
 
+def test_a_resume_with_its_budget_met_is_nothing_to_do_and_writes_nothing(run_copy, capsys):
+    before = _files(run_copy)
+    assert _code(["train", "--resume", "--out", str(run_copy), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"nothing to do: {run_copy} has trained 32 steps of its budget of "
+                          "32 (step_000000032)"), out
+    assert "training" not in out
+    assert _files(run_copy) == before  # final/, config.json's versions, no new checkpoint
+
+
 def test_a_resume_under_a_newer_release_records_which_release_trained_which_steps(run_copy):
     from davs.experiments.grid import scan_status
 

@@ -153,7 +153,7 @@ def _train(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from davs.experiments.checkpoint import CheckpointError
+    from davs.experiments.checkpoint import CheckpointError, find_latest
     from davs.experiments.runlock import RunLock, RunLocked
     from davs.experiments.train import _refuse_finetune_run, check_init_from, train
 
@@ -173,6 +173,15 @@ def _train(args: argparse.Namespace) -> int:
         # Held here already (train() holds it again): a run folder in use is refused before
         # the line that says training starts.
         with RunLock(args.out, "davs train"):
+            if args.resume:
+                # A resume with the budget met trains nothing; left to train(), it would
+                # still rewrite final/ and add a checkpoint and a 0-step release entry.
+                latest = find_latest(args.out)
+                if latest is not None and latest.num_timesteps >= cfg.total_steps:
+                    print(f"nothing to do: {args.out} has trained {latest.num_timesteps} "
+                          f"steps of its budget of {cfg.total_steps} ({latest.path.name}); "
+                          "a larger --steps continues it")
+                    return 0
             print(f"training {cfg.method}" + (f" (omega={cfg.omega:g})"
                                               if cfg.omega is not None else "")
                   + f" on {cfg.env_id} [{cfg.env.camera_birth} camera, {cfg.env.ee_birth} "

@@ -7,19 +7,17 @@ import pytest
 from davs.cli import main
 
 
-def test_demo_writes_media_and_ends_with_json(tmp_path, capsys):
-    out = tmp_path / "demo"
-    assert main(["demo", "--episodes", "1", "--seed", "0", "--out", str(out)]) == 0
+def _demo_writes_media_and_ends_with_json(out, capsys, success: bool) -> list[dict]:
     lines = capsys.readouterr().out.strip().splitlines()
     summary = json.loads(lines[-1])
     # the summary of `davs evaluate` (one summary for every command)
     assert {"episodes", "success_rate", "success_rate_ci95", "mean_length", "mean_reward",
             "sim_failures"} <= set(summary)
-    assert lines[0].startswith("seed    0  success 1")
-    assert summary["episodes"] == 1 and summary["success_rate"] == 1.0
+    assert lines[0].startswith(f"seed    0  success {int(success)}")
+    assert summary["episodes"] == 1 and summary["success_rate"] == float(success)
     assert (out / "episodes.json").exists() and (out / "episode0_filmstrip.png").stat().st_size
     rows = json.loads((out / "episodes.json").read_text())["episodes"]
-    assert rows[0]["seed"] == 0 and rows[0]["success"]
+    assert rows[0]["seed"] == 0 and bool(rows[0]["success"]) is success
     # A video a person can watch: an H.264 MP4 every player reads, at least 480 px tall,
     # 12 frames per second, each step a quarter of a second, the last one held for two.
     import imageio.v2 as imageio
@@ -33,6 +31,32 @@ def test_demo_writes_media_and_ends_with_json(tmp_path, capsys):
     assert meta["fps"] == 12
     assert frames[0].shape[0] >= 480 and frames[0].shape[1] >= 2 * 480
     assert len(frames) == 3 * (rows[0]["length"] + 1) + 24
+    return rows
+
+
+def test_demo_writes_media_and_ends_with_json(tmp_path, capsys, monkeypatch):
+    """The command as the README runs it, on an episode cut to 3 actions: each step of the
+    video is rendered at full size, so this keeps the default run short. The whole oracle
+    episode, with its success, is the slow test below."""
+    import davs.demo
+
+    real = davs.demo.run_demo
+
+    def three_actions(**kw):
+        return real(**{**kw, "env_kwargs": {**kw["env_kwargs"], "max_steps": 3}})
+
+    monkeypatch.setattr(davs.demo, "run_demo", three_actions)
+    out = tmp_path / "demo"
+    assert main(["demo", "--episodes", "1", "--seed", "0", "--out", str(out)]) == 0
+    rows = _demo_writes_media_and_ends_with_json(out, capsys, success=False)
+    assert rows[0]["length"] == 3
+
+
+@pytest.mark.slow  # the default run's time budget: see README.md, Set-up
+def test_demo_writes_media_of_a_whole_oracle_episode(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--episodes", "1", "--seed", "0", "--out", str(out)]) == 0
+    _demo_writes_media_and_ends_with_json(out, capsys, success=True)
 
 
 @pytest.mark.slow  # the default run's time budget: see README.md, Set-up

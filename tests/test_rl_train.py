@@ -311,10 +311,11 @@ def test_cli_train_and_record(davs_run, tmp_path, capsys):
     assert (rec / "davs_seed0_filmstrip_seed0.png").read_bytes()[:4] == b"\x89PNG"
     assert any(rec.glob("davs_seed0_episode_seed0.*"))
     assert json.loads((rec / "davs_seed0_episode_seed0.json").read_text())["method"] == "davs"
-    # a second policy into the same folder keeps the first one's files
-    assert main(["record", "--policy", "random", "--seed", "0", "--out", str(rec),
+    # a second policy into the same folder keeps the first one's files (the oracle: it ends
+    # in some 25 actions, where random actions run the whole 200)
+    assert main(["record", "--policy", "oracle", "--seed", "0", "--out", str(rec),
                  "--frames", "3", "--size", "64"]) == 0
-    assert json.loads((rec / "random_episode_seed0.json").read_text())["method"] == "random"
+    assert json.loads((rec / "oracle_episode_seed0.json").read_text())["method"] == "oracle"
     assert json.loads((rec / "davs_seed0_episode_seed0.json").read_text())["method"] == "davs"
 
 

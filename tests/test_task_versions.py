@@ -4,6 +4,7 @@ released versions stay what they were, bit for bit."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import warnings
@@ -47,7 +48,15 @@ GOLDEN = {
 def _fingerprint(env_id: str, kwargs: dict, seed: int) -> str:
     """Reset ``seed``, then 12 actions from ``np.random.default_rng(seed)`` (uniform in
     [-1, 1]^5, float32); hash image, ee and camera of every observation (reset's too) and each
-    reward as float64."""
+    reward as float64. Computed once per session for each (id, kwargs, seed): the tests below
+    ask for several more than once (a golden one is also one side of a comparison), and one
+    process gives one scene and episode per seed (test_env.py's seeded determinism)."""
+    return _fingerprint_once(env_id, tuple(sorted(kwargs.items())), seed)
+
+
+@functools.cache
+def _fingerprint_once(env_id: str, items: tuple, seed: int) -> str:
+    kwargs = dict(items)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         env = gym.make(env_id, **kwargs)

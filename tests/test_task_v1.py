@@ -191,7 +191,11 @@ def test_t1_cube_hidden_from_every_grid_pose_at_rest(clean):
     assert max(px) <= 0.25 * _threshold(cfg)
 
 
-@pytest.mark.parametrize("direction", [0, 4, 6])  # +x (towards the camera), +z, +x+y+z
+# +x (towards the camera), +z, +x+y+z; the last two are slow (the default run's time budget:
+# see README.md, Set-up): the same check on task v2, a history version pinned bit for bit in
+# test_task_versions.py
+@pytest.mark.parametrize("direction", [0, pytest.param(4, marks=pytest.mark.slow),
+                                       pytest.param(6, marks=pytest.mark.slow)])
 def test_t2_small_moves_do_not_open(clean, direction):
     cfg = clean.unwrapped.config
     _, info = clean.reset(seed=1)
@@ -222,6 +226,12 @@ def test_t3_t4_oracle_opening_shows_the_cube_clearly_far_from_the_birth(clean):
     assert dist / math.radians(cfg.camera_max_step_deg) >= 15
 
 
+#: actions the actor alone gets: over three times what the oracle needs (some 25), long
+#: past its EE's arrival at the open pose, after which only the cloth settles (the camera
+#: stays at its birth); the whole 200-action horizon is the probe's T5 (a slow test)
+ACTOR_ALONE_ACTIONS = 80
+
+
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_oracle_solves_v1_and_actor_or_camera_alone_does_not(env_id):
     env = gym.make(env_id)
@@ -232,7 +242,7 @@ def test_oracle_solves_v1_and_actor_or_camera_alone_does_not(env_id):
             pol.move_ee, pol.move_camera = move_ee, move_camera
             obs, info = env.reset(seed=3)
             pol.reset(info)
-            for _t in range(cfg.max_steps):
+            for _t in range(cfg.max_steps if want else ACTOR_ALONE_ACTIONS):
                 obs, _, term, trunc, info = env.step(pol(obs, info))
                 if term or trunc:
                     break
@@ -307,7 +317,7 @@ def test_stability_check_counts_steps_failures_and_stretch(tmp_path, capsys):
     from davs.probe import stability_check
 
     out = tmp_path / "stability.json"
-    assert main(["probe-task", "--env", "CubeBagClean-v2", "--stability", "--episodes", "1",
+    assert main(["probe-task", "--env", "CubeBagClean-v5", "--stability", "--episodes", "1",
                  "--seed", "2", "--actions", "4", "--out", str(out)]) == 0
     printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     st = json.loads(out.read_text())
@@ -315,7 +325,7 @@ def test_stability_check_counts_steps_failures_and_stretch(tmp_path, capsys):
     assert set(st["sim_failures"]) == {"fixed_camera_fixed_ee", "fixed_camera_random_ee",
                                        "random_camera_fixed_ee", "random_camera_random_ee"}
     assert st["steps"] == 16 and st["actions"] == 4 and st["sim_failures_total"] == 0
-    # then the oracle once per scene, from fixed births (it opens v2's flap in ~50 actions)
+    # then the oracle once per scene, from fixed births (it opens v5's lid in ~25 actions)
     assert st["oracle_successes"] == 1
     assert 1.0 < st["max_handle_stretch_oracle"] <= st["max_stretch_oracle"] < 3.0
     assert 0.5 < st["max_handle_stretch_random"] <= st["max_stretch_random"] < 3.0

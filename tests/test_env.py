@@ -76,8 +76,10 @@ def test_the_spec_says_the_200_step_horizon_and_no_time_limit_wraps_the_env(env_
     assert direct.spec is None
 
 
-# One physics substep per action: the horizon is counted in actions, not in physics.
-@pytest.mark.parametrize("max_steps", [50, 200, 300])
+# One physics substep per action: the horizon is counted in actions, not in physics. The
+# default (200) is slow (the default run's time budget: see README.md, Set-up): 50 and 300
+# check the env's own truncation, and the spec test above that 200 is the default.
+@pytest.mark.parametrize("max_steps", [50, pytest.param(200, marks=pytest.mark.slow), 300])
 def test_max_steps_is_the_horizon_shorter_or_longer_than_200(max_steps):
     from davs.methods.wrappers import make_env
 

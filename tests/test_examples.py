@@ -50,9 +50,12 @@ def test_there_are_examples_and_each_has_a_test() -> None:
 
 
 def test_the_docs_link_every_example() -> None:
+    """The README lists every example, and the manual page of its subject links it."""
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    manual = "\n".join(p.read_text(encoding="utf-8") for p in sorted((ROOT / "docs").glob("*.md")))
     for p in EXAMPLES.glob("*.py"):
         assert f"(examples/{p.name})" in readme, f"README.md does not link examples/{p.name}"
+        assert f"(../examples/{p.name})" in manual, f"no page of docs/ links examples/{p.name}"
 
 
 def test_env_benchmark_runs_a_random_episode_and_prints_spaces_and_info_keys() -> None:

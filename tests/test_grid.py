@@ -596,6 +596,48 @@ def test_a_folder_taken_after_the_drivers_check_is_refused_by_the_trial(tmp_path
     assert not (tmp_path / "c" / "ppo_seed0" / ERROR_LOG).exists()
 
 
+def _dying_holder(run_dir: Path, seconds: float) -> subprocess.Popen:
+    """A process of this host that holds ``run_dir`` for ``seconds`` and exits: a crashed
+    trial's worker still on its way out when the driver retries."""
+    p = subprocess.Popen([sys.executable, "-c", f"import time; time.sleep({seconds})"])
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / LOCK_FILE).write_text(json.dumps(
+        {"host": HOST, "pid": p.pid, "start": _start_time(p.pid),
+         "started_at": "2026-01-02T03:04:05", "what": "davs grid (training)",
+         "token": "crashed"}))
+    return p
+
+
+@pytest.mark.parametrize("wait_s,refused", [(30.0, False), (0.2, True)])
+def test_a_retry_waits_for_its_crashed_attempt_to_let_the_folder_go(tmp_path, monkeypatch,
+                                                                    wait_s, refused):
+    import davs.experiments.grid as grid
+    from davs.experiments.grid import eval_trial, train_trial
+
+    _fake_learning(monkeypatch, [])
+    monkeypatch.setattr(grid, "RETRY_LOCK_WAIT_S", wait_s)
+    dying = []
+
+    def crashing_train(config, run_dir, cpus):
+        if config["method"] == "ppo" and not dying:
+            # the worker dies while it holds the folder; Ray reports it before it is gone
+            dying.append(_dying_holder(Path(run_dir), 1.5))
+            raise RuntimeError("WorkerCrashedError: The worker died unexpectedly")
+        return train_trial(config, run_dir, cpus)
+
+    result, events, _ = _drive(tmp_path, two_run_plan(), crashing_train, eval_trial)
+    dying[0].wait()
+    assert result.retries == 1 and result.failed == []
+    if refused:  # a holder that outlives the wait is refused, as before
+        assert [k for k, _ in result.refused] == ["train c/ppo_seed0"]
+        assert f"PID {dying[0].pid} on {HOST}" in result.refused[0][1]
+        assert result.trained == ["train c/vs_seed0"]
+    else:
+        assert result.refused == [] and result.ok
+        assert sorted(result.trained) == ["train c/ppo_seed0", "train c/vs_seed0"]
+        assert len(result.evaluated) == 4
+
+
 def test_a_refusal_wrapped_by_ray_is_still_a_refusal_in_one_line():
     from davs.experiments.grid import _locked
     from davs.experiments.runlock import RunLocked

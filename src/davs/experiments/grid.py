@@ -107,6 +107,7 @@ from davs.experiments.runlock import (
     check_free,
     is_gone,
     live_holder,
+    wait_free,
 )
 from davs.experiments.runlock import process_start_time as _start_time
 from davs.files import write_json_atomic
@@ -143,6 +144,8 @@ RESUMABLE_CHANGES = frozenset({"total_steps", "n_envs", "checkpoint_minutes",
 #: BLAS / OpenMP thread counts set to a trial's CPU share
 THREAD_ENV_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 ERROR_LOG = "grid_errors.log"
+#: seconds a retried trial waits for its crashed attempt's worker to let its run folder go
+RETRY_LOCK_WAIT_S = 60.0
 #: written into a local Ray's session folder: the grid driver's pid and start time, by which
 #: a later grid tells the leftovers of a driver that died (:func:`orphans`)
 DRIVER_FILE = "davs_grid_driver.json"
@@ -1081,8 +1084,12 @@ class _Scheduler:
         job.attempts += 1
         try:
             # Asked here as well as in the trial: a folder in use is refused without
-            # starting a task for it.
-            check_free(job.run.run_dir(self.out))
+            # starting a task for it. A retry first gives its own crashed attempt time to
+            # end (runlock.wait_free).
+            if job.attempts > 1:
+                wait_free(job.run.run_dir(self.out), RETRY_LOCK_WAIT_S)
+            else:
+                check_free(job.run.run_dir(self.out))
         except RunLocked as exc:
             self.refuse(job, exc)
             return

@@ -47,7 +47,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["LOCK_FILE", "LockHolder", "RunLock", "RunLocked", "check_free", "is_gone",
-           "live_holder", "process_start_time", "read_holder"]
+           "live_holder", "process_start_time", "read_holder", "wait_free"]
 
 log = logging.getLogger(__name__)
 
@@ -193,6 +193,21 @@ def check_free(run_dir: str | Path) -> None:
     h = live_holder(run_dir)
     if h is not None:
         raise _refusal(Path(run_dir), h)
+
+
+def wait_free(run_dir: str | Path, timeout_s: float, poll_s: float = 0.2) -> None:
+    """:func:`check_free`, after waiting up to ``timeout_s`` for a live holder to end.
+
+    For a retried grid trial: Ray reports a worker dead (``WorkerCrashedError``) as soon
+    as it stops answering, and the process may still be on its way out, holding the
+    folder, when the retry is submitted (seen after a worker was paused with SIGSTOP and
+    then killed by the raylet). Without the wait the retry was refused by its own first
+    attempt, and the run and its evaluations were dropped.
+    """
+    deadline = time.monotonic() + timeout_s
+    while live_holder(run_dir) is not None and time.monotonic() < deadline:
+        time.sleep(poll_s)
+    check_free(run_dir)
 
 
 def _create(path: Path, data: bytes) -> bool:

@@ -1,16 +1,22 @@
 """``davs bench env`` ends with one JSON line of the issue-11 figures (format only: the
 figures of a tiny run on a loaded machine mean nothing, so no value is bounded in time)."""
 
+import functools
 import json
 import math
 
 from davs.bench import env_bench
 from davs.cli import main
+from davs.sim import reference
 
 
 def test_bench_env_last_line_is_the_summary_json(capsys, monkeypatch):
     # Short episodes so that the run stays tiny; the measurement itself is unchanged.
     monkeypatch.setattr(env_bench, "EPISODE_LENGTHS", (3,))
+    # One untimed DEDO action instead of 20 (the 25 actions were a quarter of the test's
+    # time); the timed ones are those of --dedo-actions, as in a real run.
+    monkeypatch.setattr(reference, "dedo_tote_step",
+                        functools.partial(reference.dedo_tote_step, warmup=1))
     assert main(["bench", "env", "--steps", "2", "--resets", "2", "--dedo-actions", "5"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) > 1  # the human-readable lines come first

@@ -449,12 +449,14 @@ def test_random_camera_birth_is_not_already_solved():
 
 
 def test_unseen_shape_env_uses_held_out_shapes():
+    # Three resets, each of a new shape (an uncached empty-bag settle each): scenes 1-3 draw
+    # three different held-out shapes (scenes 0-4 drew four; 0 and 2 the same one).
     env = make(shape="unseen")
     idx = set()
-    for seed in range(5):
+    for seed in range(1, 4):
         _, info = env.reset(seed=seed)
         idx.add(info["shape"]["shape_index"])
-    assert len(idx) >= 3 and -1 not in idx
+    assert len(idx) == 3 and idx <= set(range(len(env._unseen)))
 
 
 def _elevations(info):
@@ -567,10 +569,9 @@ def test_a_blown_up_empty_bag_is_not_cached(monkeypatch):
     real = cube_bag.CubeBagEnv._relax
 
     def blown_up(self, ee_target, max_steps):
-        nodes, n = real(self, ee_target, max_steps)
-        if self._scene.cube_id < 0:  # the empty bag's settling
-            nodes = nodes * 3.0  # every edge stretched 3x
-        return nodes, n
+        if self._scene.cube_id < 0:  # the empty bag's settling (not run: 3 attempts of it)
+            return self._scene.bag_nodes_world() * 3.0, max_steps  # every edge stretched 3x
+        return real(self, ee_target, max_steps)
 
     monkeypatch.setattr(cube_bag.CubeBagEnv, "_relax", blown_up)
     with pytest.raises(RuntimeError, match="could not build a valid scene: cloth edge stretch"):

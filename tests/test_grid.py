@@ -1013,7 +1013,7 @@ def test_a_run_with_a_torn_final_is_retrained_from_its_checkpoint_and_then_evalu
     from davs.experiments.grid import eval_trial, train_trial
 
     plan = parse_plan({
-        "defaults": {"env": "CubeBagClean-v2", "steps": 64, "seeds": [0], "n_envs": 1,
+        "defaults": {"env": "CubeBagClean-v2", "steps": 32, "seeds": [0], "n_envs": 1,
                      "ppo": {"n_steps": 32, "batch_size": 32, "n_epochs": 1},
                      "env_options": {"image_size": 36, "max_steps": 30}},
         "evaluations": {"seen": {"file": "eval.json", "episodes": 1}},
@@ -1026,10 +1026,10 @@ def test_a_run_with_a_torn_final_is_retrained_from_its_checkpoint_and_then_evalu
     assert grid_status(plan, tmp_path).runs[0].state == "unfinished"
     res = train_trial(run.config.to_dict(), str(d), 1)
     assert res["session_steps"] == 0 and not res["interrupted"]  # nothing left to train
-    assert read_checkpoint(d / "final").num_timesteps == 64
+    assert read_checkpoint(d / "final").num_timesteps == 32
     assert grid_status(plan, tmp_path).runs[0].state == "finished"
     ev = eval_trial(str(d), run.evaluations[0].to_dict(), 1)
-    assert ev["num_timesteps"] == 64
+    assert ev["num_timesteps"] == 32
 
 
 # ------------------------------------------------------------------------ --only

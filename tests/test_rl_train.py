@@ -35,14 +35,14 @@ def tiny_cfg(method: str, steps: int = 128, **kw) -> TrainConfig:
 @pytest.fixture(scope="module")
 def davs_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "davs"
-    res = train(tiny_cfg("davs", steps=192), out)
+    res = train(tiny_cfg("davs", steps=128), out)  # two rollouts, two updates
     return out, res
 
 
 def test_davs_run_layout(davs_run):
     out, res = davs_run
-    assert res.num_timesteps == 192 and not res.interrupted
-    assert res.session_steps == 192 and res.wall_seconds > 0
+    assert res.num_timesteps == 128 and not res.interrupted
+    assert res.session_steps == 128 and res.wall_seconds > 0
     assert res.steps_per_second == pytest.approx(res.session_steps / res.wall_seconds)
     for f in ("config.json", "monitor.csv", "final/model.zip", "final/vecnormalize.pkl",
               "final/meta.json"):
@@ -58,7 +58,7 @@ def test_davs_run_layout(davs_run):
     assert cfg["method"] == "davs" and cfg["omega"] == 1.0 and cfg["ppo"]["n_steps"] == 64
     assert cfg["env"]["image_size"] == 36 and "version" in cfg
     rows = read_monitor(out / "monitor.csv")
-    assert rows, "30-step episodes must finish within 192 steps"
+    assert rows, "30-step episodes must finish within 128 steps"
     header = (out / "monitor.csv").read_text().splitlines()[0].split(",")
     assert tuple(header) == MONITOR_COLUMNS
     r = rows[0]
@@ -279,8 +279,8 @@ def test_a_wrong_pickle_or_an_overflowing_number_is_a_checkpoint_error(davs_run,
     meta["num_timesteps"], meta["kind"] = 999, "periodic"
     (newest / "meta.json").write_text(json.dumps(meta))
     with caplog.at_level("WARNING", logger="davs.experiments.train"):
-        res = train(tiny_cfg("davs", steps=256), run, resume=True)
-    assert res.num_timesteps == 256 and res.session_steps == 64  # from final/'s 192
+        res = train(tiny_cfg("davs", steps=192), run, resume=True)
+    assert res.num_timesteps == 192 and res.session_steps == 64  # from final/'s 128
     assert any("cannot resume from" in r.getMessage() and "step_000000999" in r.getMessage()
                for r in caplog.records)
 

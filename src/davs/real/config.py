@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 
 from davs.real.interfaces import Intrinsics
-from davs.real.transforms import make_transform
 
 __all__ = ["BACKENDS", "EXAMPLE_CONFIG", "HANDEYE_METHODS", "SOI_SOURCES", "ArmConfig",
            "CameraConfig", "ColourConfig", "ConfigError", "HandEyeRecord", "PerceptionConfig",
@@ -49,6 +48,10 @@ class Transform:
     rpy_deg: tuple[float, float, float]
 
     def matrix(self) -> np.ndarray:
+        # Imported here: davs.real.transforms imports SciPy's Rotation (some 0.7 s), and every
+        # davs command imports this module for the deploy parser's choices.
+        from davs.real.transforms import make_transform
+
         return make_transform(self.xyz_m, self.rpy_deg)
 
 

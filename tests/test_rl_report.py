@@ -167,7 +167,8 @@ def test_report_runs_without_torch_or_sb3(tmp_path):
     import sys
     from pathlib import Path
 
-    runs = Path(__file__).resolve().parents[1] / "results" / "v0"
+    # one committed cell (4 runs, one curve figure): the same modules as the whole results/v0
+    runs = Path(__file__).resolve().parents[1] / "results" / "v0" / "clean_fixcam_fixee"
     code = (
         "import sys, importlib.abc\n"
         "class Block(importlib.abc.MetaPathFinder):\n"

@@ -116,7 +116,8 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
 def mean_ci(x: list[float] | np.ndarray, level: float = 0.95) -> tuple[float, float | None,
                                                                           float | None]:
     """``(mean, low, high)`` with a Student-t interval (``None`` bounds when ``n < 2``)."""
-    from scipy import stats
+    # stdtrit is what scipy.stats.t.ppf computes, without importing scipy.stats (some 1 s)
+    from scipy.special import stdtrit
 
     a = np.asarray(x, dtype=float)
     n = len(a)
@@ -126,7 +127,7 @@ def mean_ci(x: list[float] | np.ndarray, level: float = 0.95) -> tuple[float, fl
     if n < 2:
         return m, None, None
     s = float(a.std(ddof=1))
-    h = float(stats.t.ppf(0.5 + level / 2, n - 1)) * s / math.sqrt(n)
+    h = float(stdtrit(n - 1, 0.5 + level / 2)) * s / math.sqrt(n)
     return m, m - h, m + h
 
 

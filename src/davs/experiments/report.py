@@ -2070,7 +2070,7 @@ def _newcombe_diff(k1: int, n1: int, k2: int, n2: int) -> tuple[float, float, fl
 def _welch_diff(x1: np.ndarray, x2: np.ndarray, level: float = 0.95
                 ) -> tuple[float, float, float]:
     """``(mean1 - mean2, lo, hi)``: Welch's t interval (each needs >= 2 values)."""
-    from scipy import stats
+    from scipy.special import stdtrit  # scipy.stats.t.ppf, without importing scipy.stats
 
     n1, n2 = len(x1), len(x2)
     v1, v2 = float(np.var(x1, ddof=1)) / n1, float(np.var(x2, ddof=1)) / n2
@@ -2079,7 +2079,7 @@ def _welch_diff(x1: np.ndarray, x2: np.ndarray, level: float = 0.95
     if se == 0.0:  # both windows constant: no spread, the difference is exact
         return d, d, d
     df = (v1 + v2) ** 2 / (v1 ** 2 / (n1 - 1) + v2 ** 2 / (n2 - 1))
-    h = float(stats.t.ppf(0.5 + level / 2, df)) * se
+    h = float(stdtrit(df, 0.5 + level / 2)) * se
     return d, d - h, d + h
 
 

@@ -201,14 +201,15 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _policy_prelude(args: argparse.Namespace) -> dict | None:
-    """Shared start of ``evaluate`` and ``record``: logging, one torch thread, the env
-    overrides; None if the policy source is ambiguous."""
+    """Shared start of ``evaluate`` and ``record``: logging, one torch thread for a
+    checkpoint's policy, the env overrides; None if the policy source is ambiguous."""
     setup_logging(args.verbose)
-    import torch
-
-    torch.set_num_threads(1)
     if (args.checkpoint is None) == (args.policy is None):
         return None
+    if args.checkpoint is not None:  # a scripted policy needs no torch (some 2 s to import)
+        import torch
+
+        torch.set_num_threads(1)
     return {"camera_birth": args.camera_birth, "ee_birth": args.ee_birth,
             "dynamics": args.dynamics, "shape": args.shape, "bag_mesh": args.bag_mesh}
 

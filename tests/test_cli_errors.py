@@ -179,6 +179,9 @@ spec = importlib.util.spec_from_file_location("boot", sys.argv[1])
 boot = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(boot)
 boot._started_as_command = lambda: True
+# A parent may hand SIGINT down ignored (pytest-xdist's workers, `cmd &` in a script), and
+# Python then installs no default_int_handler: start from what an interactive shell gives.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 before = set(sys.modules)
 boot.hold_if_command()
 print(sorted(set(sys.modules) - before))

@@ -49,6 +49,7 @@ def _t1(md, env="CubeBagClean-v5"):
     {(condition, method, "paper"): [...]})."""
     out, last = {}, None
     for cells in _table_rows(md, f"Table 1: {env}"):
+        assert len(cells) == 6, cells  # the header's: condition, method, four cells
         if cells[0]:
             last = (cells[0], cells[1])
             out[last] = cells[2:]
@@ -58,14 +59,16 @@ def _t1(md, env="CubeBagClean-v5"):
 
 
 def _t2(md, envs="CubeBagClean-v5, CubeBagObst-v5"):
-    """Table 2's rows as {method: [clean, obst, total, runs]} (paper rows apart)."""
+    """Table 2's rows as {method: [clean, obst, total, runs]}, and its paper rows as
+    {(method, "paper"): [...]}; every row has the header's five cells."""
     out, last = {}, None
     for cells in _table_rows(md, f"Table 2: {envs}"):
-        if cells[0]:
+        assert len(cells) == 5, cells
+        if cells[0] == "paper":
+            out[(last, "paper")] = cells[1:]
+        else:
             last = cells[0]
             out[last] = cells[1:]
-        else:
-            out[(last, cells[1])] = cells[2:]
     return out
 
 

@@ -1066,7 +1066,8 @@ def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION,
         paper = PAPER_TABLE2.get(method_label(m, w))
         if paper is not None:
             c, o, t = paper
-            lines.append(f"| | paper | {_paper_cell(c)} | {_paper_cell(o)} | {t:g} | |")
+            # one label column here (Table 1 has two): "paper" is the row's label
+            lines.append(f"| paper | {_paper_cell(c)} | {_paper_cell(o)} | {t:g} | |")
         notes += [f"† {method_label(m, w)}, {e}: {_budget_note(a['steps'])}."
                   for a, e in zip(cells, envs, strict=True) if a is not None
                   and a["steps_differ"]]

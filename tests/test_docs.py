@@ -660,10 +660,13 @@ def test_the_committed_demo_output_is_what_the_demo_writes_today(env_id, policy,
     run_demo(env_id, policy, episodes=20, seed=0, out_dir=str(tmp_path), video=False)
     got = json.loads((tmp_path / "episodes.json").read_text())
     want = json.loads(demo_file(env_id, policy).read_text())
+    # every field, so that a key the demo gained (or lost) since the copy shows
     assert [(e["seed"], e["success"], e["length"]) for e in got["episodes"]] == \
         [(e["seed"], e["success"], e["length"]) for e in want["episodes"]]
     for g, w in zip(got["episodes"], want["episodes"], strict=True):
-        assert g["reward"] == pytest.approx(w["reward"], rel=1e-9, abs=1e-9)
+        assert g.keys() == w.keys()
+        assert g == pytest.approx(w, rel=1e-9, abs=1e-9)
+    assert got["summary"].keys() == want["summary"].keys()
     assert got["summary"]["success_rate"] == want["summary"]["success_rate"]
 
 

@@ -638,6 +638,23 @@ def test_the_readme_demo_output_block_matches_the_committed_oracle_run() -> None
     assert summary and all(demo["summary"][k] == v for k, v in summary.items()), summary
 
 
+def test_the_v5_real_loop_tables_are_what_their_script_prints_from_the_committed_jsons(
+        capsys) -> None:
+    """docs/real/v5/README.md's three tables (deploys, fine-tuning curve, paired differences)
+    are printed by the script beside them from the committed deploy, evaluation and monitor
+    files: a table edited by hand, or a file rewritten without the table, fails here."""
+    import runpy
+
+    runpy.run_path(str(ROOT / "docs" / "real" / "v5" / "deploy_table.py"), run_name="__main__")
+    printed = capsys.readouterr().out.strip().split("\n\n")
+    readme = (ROOT / "docs" / "real" / "v5" / "README.md").read_text()
+    assert len(printed) == 3
+    for table in printed:
+        assert table.count("\n") >= 3 and table in readme, table.splitlines()[0]
+    # six rows of the deploy table, fifteen blocks of 20 fine-tuning episodes, five pairs
+    assert [t.count("\n") - 1 for t in printed] == [6, 15, 5]
+
+
 def test_demo_rows_are_read_as_written() -> None:
     md = "\n".join(["## The main job: the demo", "| env | policy | s | l | r |",
                     "| --- | --- | --- | --- | --- |",

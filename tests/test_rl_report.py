@@ -225,8 +225,8 @@ def test_report_keeps_a_variant_apart_from_the_paper_cell(tmp_path):
     build_report(runs, out, smooth=5)
     md = (out / "tables.md").read_text()
     assert _t1(md, "CubeBagClean-v1")["Seen", "w/ DAVS (ω=1)"][0] == "40.0 / 16000.0 / 100 [1]"
-    assert "| default | DAVS (ω=1) | 0 | 10 | 40.0 | 16000.0 | 100.0 ± 0.0 |" in md
-    assert "| camera_max_step_deg=5 | DAVS (ω=1) | 0 | 10 | 200.0 | 1.0 | 0.0 ± 0.0 |" in md
+    assert "| default | DAVS (ω=1) | 0 | 10 | 40.0 | 16000.0 | 100.0 |" in md
+    assert "| camera_max_step_deg=5 | DAVS (ω=1) | 0 | 10 | 200.0 | 1.0 | 0.0 |" in md
     names = sorted(p.name for p in out.glob("curves_*.png"))
     assert names == ["curves_CubeBagClean-v1_fixedcam_fixedee.png",
                      "curves_CubeBagClean-v1_fixedcam_fixedee_camera_max_step_deg-5.png"]
@@ -670,7 +670,7 @@ def test_a_policy_trained_on_another_task_is_never_pooled_into_a_cell(tmp_path):
     assert "110.5 / 8948.2" not in md
     # the v1 policy is a group of its own: trained on v1, evaluated on v3's task
     assert ("| CubeBagClean-v1 → CubeBagClean-v5 | fixed | fixed | seen | train | default | "
-            "DAVS (ω=1) | 1 | 100 | 200.0 | 0.1 | 0.0 ± 0.0 |") in md
+            "DAVS (ω=1) | 1 | 100 | 200.0 | 0.1 | 0.0 |") in md
     v3 = _summary_row(out, env_id="CubeBagClean-v5", method="davs")
     assert (v3["evaluated_on"], v3["runs"], v3["train_env_ids"], v3["train_seeds"]) == (
         "CubeBagClean-v5", ["v3/davs_seed0"], ["CubeBagClean-v3"], [0])
@@ -742,7 +742,7 @@ def test_the_v3_results_keep_their_cells_traces_of_a_run_are_not_more_runs(tmp_p
         ["Seen", "w/ DAVS (ω=1)", "1", "18.9 / 18116.8 / 100", "–", "–", "–"]]
     # VS is not a Table 1 row: it is in the list of every group
     assert ("| CubeBagClean-v5 | fixed | fixed | seen | train | default | VS | 0 | 100 | "
-            "200.0 | 2.6 | 0.0 ± 0.0 | 150016 |") in md
+            "200.0 | 2.6 | 0.0 | 150016 |") in md
     davs = _summary_row(out, env_id="CubeBagClean-v5", method="davs", ee_birth="fixed")
     assert davs["runs"] == ["clean_fixcam_fixee/davs_seed0", "clean_fixcam_fixee/davs_seed1"]
     assert all(f.endswith("/eval.json") for f in davs["files"])  # the 100-episode ones
@@ -975,13 +975,14 @@ OK, FAIL = (True, 20, 100.0), (False, 200, 1.0)  # (success, length, reward) of 
 
 
 def _ev(path, method, omega, seed, eps, env="CubeBagClean-v5", cam="fixed", ee="fixed",
-        dynamics="seen", shape="train", shapes=None):
-    """An evaluation JSON of ``eps`` ((success, length, reward) each; ``shapes``: their
-    unseen-shape indices) of a run trained on ``env``; a scripted policy's when ``seed``
-    is None."""
+        dynamics="seen", shape="train", shapes=None, seed_start=0):
+    """An evaluation JSON of ``eps`` ((success, length, reward) each, on scenes
+    ``seed_start`` onwards; ``shapes``: their unseen-shape indices) of a run trained on
+    ``env``; a scripted policy's when ``seed`` is None."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    rows = [{"seed": i, "success": ok, "length": n, "reward": r, "discounted_return": r / 2,
-             "sim_failure": None, "davs_fallback": 0} for i, (ok, n, r) in enumerate(eps)]
+    rows = [{"seed": seed_start + i, "success": ok, "length": n, "reward": r,
+             "discounted_return": r / 2, "sim_failure": None, "davs_fallback": 0}
+            for i, (ok, n, r) in enumerate(eps)]
     for r, k in zip(rows, shapes or (), strict=False):
         r["shape_index"] = k
     k = sum(r["success"] for r in rows)
@@ -1057,6 +1058,10 @@ def test_table2_has_both_halves_the_total_each_rows_runs_and_the_paper_under_it(
     # Clean: 4 / 8 pooled, reward (4 x 100 + 4 x 1) / 8; Obst 0 / 4; Total (50 + 0) / 2
     assert t2["w/o DAVS"] == ["110.0 / 50.5 / 50 [2]", "200.0 / 1.0 / 0 [1]", "25", "2 / 1"]
     assert t2["w/o DAVS", "paper"] == ["137.6 / 6248 / 36", "87.2 / 11539.5 / 65", "50.5", ""]
+    # the paper's one Total that is not the mean of its two rates, shown as printed
+    assert t2["DAVS (ω=0.5)", "paper"][2] == "71.5"
+    assert ("The paper's Total for DAVS (ω=0.5) is 71.5 as printed; its two success rates "
+            "give 70.5.") in md and md.count("as printed") == 1
     assert t2["DAVS (ω=0.5)"] == ["–", "20.0 / 100.0 / 100 [1]", "–", "– / 1"]
     assert list(k for k in t2 if isinstance(k, str)) == [
         "w/o DAVS", "DAVS (ω=0)", "DAVS (ω=0.5)", "DAVS (ω=1)", "VS", "static §", "oracle"]
@@ -1324,6 +1329,36 @@ def test_an_oracle_row_under_each_condition_from_the_matching_evaluation(tmp_pat
         f"success 0 % [0, {100 * hi0:.1f}], length 200.0 [200.0, 200.0] (2 scenes)", "", ""]
     assert "it shows that the setting is solvable" in md
     assert lo0 == pytest.approx(0.0, abs=1e-12)
+
+
+def test_a_scripted_policys_scenes_count_once_in_every_pooled_figure(tmp_path):
+    """A 2-scene trace of the oracle beside its 3-scene evaluation of the same scenes is no
+    second run: runs.md's pooled row, the all-groups table and summary.json show the 3
+    scenes alone (before, 5 episodes; and the mean of the two files' means). Scenes that
+    no other file holds do count: 3 more, on scenes 10-12."""
+    runs = tmp_path / "runs"
+    _ev(runs / "oracle" / "ff.json", "oracle", None, None, [OK, FAIL, OK])
+    _ev(runs / "trace" / "oracle_eval20.json", "oracle", None, None, [OK, OK])
+    build_report(runs, tmp_path / "out")
+    (g,) = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert (g["episodes"], g["n_seeds"], g["files"]) == (3, 1, [str(runs / "oracle/ff.json")])
+    assert g["mean_length"] == pytest.approx(80.0) == g["pooled"]["mean_length"]
+    assert g["pooled"]["episodes"] == 3 and g["success_rate"] == pytest.approx(2 / 3)
+    md = (tmp_path / "out" / "tables.md").read_text()
+    assert ("| CubeBagClean-v5 | fixed | fixed | seen | train | default | oracle | – | 3 | "
+            "80.0 | 67.0 | 66.7 | – |") in md
+    runs_md = (tmp_path / "out" / "runs.md").read_text()
+    assert "| oracle | pooled | 1 run(s) | – | 3 | 80.0 " in runs_md
+    _ev(runs / "oracle" / "ff_more.json", "oracle", None, None, [OK, OK, OK], seed_start=10)
+    build_report(runs, tmp_path / "out2")
+    (g,) = json.loads((tmp_path / "out2" / "summary.json").read_text())
+    assert (g["episodes"], g["n_seeds"]) == (6, 2)
+    assert sorted(g["files"]) == [str(runs / "oracle/ff.json"), str(runs / "oracle/ff_more.json")]
+    # the all-groups row: the mean of the two files' rates (2/3 and 1), their sample spread
+    sd = math.sqrt(((2 / 3 - 5 / 6) ** 2 + (1 - 5 / 6) ** 2) / (2 - 1))
+    assert g["success_rate_std"] == pytest.approx(sd)
+    assert (f"| oracle | –,– | 6 | 50.0 | 83.5 | 83.3 ± {100 * sd:.1f} | – |"
+            in (tmp_path / "out2" / "tables.md").read_text())
 
 
 def test_shapes_md_names_the_shapes_a_policy_or_the_oracle_fails_on(tmp_path):

@@ -651,8 +651,10 @@ def _one_per_run(es: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One evaluation per run of a group (``_run``, :func:`_place`), of the run's final
     checkpoint: the plan's file for the setting (``_plan``), else the one with the most
     episodes (then the first path), so that an extra, shorter evaluation of a checkpoint
-    never counts as another run. Two runs are two run folders, even of one training seed;
-    each evaluation of a scripted policy counts. Evaluations of other checkpoints are not
+    never counts as another run. Two runs are two run folders, even of one training seed.
+    Each evaluation of a scripted policy counts, unless it repeats a scene of one with more
+    episodes (then the first path): a 20-scene trace of the oracle beside its 100-scene
+    evaluation would count scenes 0-19 twice. Evaluations of other checkpoints are not
     kept (``runs.md`` lists them apart)."""
     def rank(e: dict[str, Any]) -> tuple[bool, int]:
         return e["_plan"], int(e["summary"].get("episodes", 0))
@@ -669,7 +671,27 @@ def _one_per_run(es: list[dict[str, Any]]) -> list[dict[str, Any]]:
         elif best[e["_run"]] is not e:
             log.info("report: %s is not counted: %s is the evaluation of the run %s in its "
                      "group", e["_path"], best[e["_run"]]["_path"], e["_run"])
+    seen: set[int] = set()
+    for e in sorted((e for e in best.values() if e["_train_env_id"] is None),
+                    key=lambda e: (-int(e["summary"].get("episodes", 0)), e["_path"])):
+        scenes = _scene_seeds(e)
+        if scenes & seen:
+            log.info("report: %s is not counted: it repeats scenes of a longer evaluation of "
+                     "the same scripted policy in its group", e["_path"])
+            del best[e["_run"]]
+        else:
+            seen |= scenes
     return sorted(best.values(), key=_run_order)
+
+
+def _scene_seeds(e: dict[str, Any]) -> set[int]:
+    """The scene seeds of an evaluation: its episodes' ``seed``, else ``seed_start`` and
+    the episode count of its meta and summary (empty when neither says)."""
+    seeds = {ep["seed"] for ep in e.get("episodes") or () if isinstance(ep.get("seed"), int)}
+    if seeds:
+        return seeds
+    start, n = e["meta"].get("seed_start"), e["summary"].get("episodes")
+    return set(range(start, start + n)) if isinstance(start, int) and isinstance(n, int) else set()
 
 
 def _run_order(e: dict[str, Any]) -> tuple:
@@ -710,7 +732,8 @@ def aggregate(evals: list[dict[str, Any]],
             "steps_differ": len(_known([e["_step"] for e in es])) > 1,
             "episodes": int(sum(int(e["summary"].get("episodes", 0)) for e in es)),
             "success_rate": float(np.mean(sr)),
-            "success_rate_std": float(np.std(sr)),
+            # the runs' spread (sample: n - 1, as comparison.md's seed level); None for one
+            "success_rate_std": float(np.std(sr, ddof=1)) if len(sr) > 1 else None,
             "mean_length": float(np.mean(ml)),
             "mean_reward": float(np.mean(mr)),
             "files": [e["_path"] for e in es],
@@ -1068,6 +1091,9 @@ def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION,
             c, o, t = paper
             # one label column here (Table 1 has two): "paper" is the row's label
             lines.append(f"| paper | {_paper_cell(c)} | {_paper_cell(o)} | {t:g} | |")
+            if abs(t - (c[2] + o[2]) / 2) > 0.05:  # the paper's Total as printed
+                notes.append(f"The paper's Total for {method_label(m, w)} is {t:g} as "
+                             f"printed; its two success rates give {(c[2] + o[2]) / 2:g}.")
         notes += [f"† {method_label(m, w)}, {e}: {_budget_note(a['steps'])}."
                   for a, e in zip(cells, envs, strict=True) if a is not None
                   and a["steps_differ"]]
@@ -1085,13 +1111,18 @@ def table2(agg: dict[GroupKey, dict], version: int = LATEST_VERSION,
 def all_groups_table(agg: dict[GroupKey, dict]) -> str:
     lines = ["**All evaluation groups found.** *Env* is the task the policies were trained "
              "on (the newest id of a `davs.env_specs.SAME_TASK` set), with the task they "
-             "were evaluated on after an arrow when that is another.", "",
+             "were evaluated on after an arrow when that is another. Unlike the tables "
+             "above, which pool the episodes, *Length*, *Reward* and *Success* here are "
+             "means over the group's runs of each run's own mean (every run weighs the "
+             "same), and ± is the standard deviation of the runs' success rates (sample, "
+             "n − 1; none for one run).", "",
              "| Env | Camera | EE | Dynamics | Shape | Variant | Method | Seeds | Episodes | "
              "Length ↓ | Reward ↑ | Success % ↑ | Steps |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for k in sorted(agg, key=lambda k: tuple(str(x) for x in k)):
         a = agg[k]
-        seeds = ",".join(str(s) for s in a["train_seeds"])
+        seeds = ",".join("–" if s is None else str(s) for s in a["train_seeds"])
+        sd = a["success_rate_std"]
         env = a["env_id"] + ("" if a["evaluated_on"] == a["env_id"]
                              else f" → {a['evaluated_on']}")
         lines.append(
@@ -1100,7 +1131,7 @@ def all_groups_table(agg: dict[GroupKey, dict]) -> str:
             f"{method_label(a['method'], a['omega'])}"
             f"{' §' if _static_on_obstacle(a['method'], a['evaluated_on']) else ''} | {seeds} | "
             f"{a['episodes']} | {a['mean_length']:.1f} | {a['mean_reward']:.1f} | "
-            f"{100 * a['success_rate']:.1f} ± {100 * a['success_rate_std']:.1f} | "
+            f"{100 * a['success_rate']:.1f}{'' if sd is None else f' ± {100 * sd:.1f}'} | "
             f"{_steps_text(a['steps'])} |")
     if any(a["steps_differ"] for a in agg.values()):
         lines += ["", "† budgets differ: the row's runs trained different step counts (each "

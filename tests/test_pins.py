@@ -118,6 +118,22 @@ def test_methods_import_nothing_from_experiments():
     assert p.stdout.strip().splitlines()[-1] == "[]"
 
 
+def test_the_report_reads_a_probe_without_importing_the_probe():
+    # experiments sit below the probe (which runs episodes through experiments.evaluate):
+    # the birth cells both name live in davs.envs.config
+    probe = Path(__file__).resolve().parents[1] / "docs/probe/CubeBagClean-v5_t6_l5.json"
+    code = ("import sys; from davs.experiments.report import read_probe; "
+            f"t6 = read_probe({str(probe)!r}).t6_by_cell; "
+            "print(t6[('fixed', 'fixed')], t6[('random', 'random')], 'davs.probe' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["1.0", "0.3", "False"]
+    from davs.envs.config import BIRTH_CELLS
+    from davs.probe import T6_CELLS
+
+    assert T6_CELLS is BIRTH_CELLS
+
+
 def test_the_rules_have_one_home():
     from davs.experiments import config
     from davs.methods import rules, wrappers

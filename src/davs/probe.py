@@ -119,7 +119,7 @@ import gymnasium as gym
 import numpy as np
 
 import davs  # noqa: F401 - registers the envs
-from davs.envs.config import CubeBagConfig
+from davs.envs.config import BIRTH_CELLS, CubeBagConfig
 from davs.envs.reward import Visibility, potential
 from davs.experiments.evaluate import Agent, run_episode
 from davs.geometry import sphere
@@ -495,8 +495,7 @@ _NEEDS = {"l4": ("t1_l1", "l4_moves", "t5_l2")}
 #: the parts in their order of work (today's order, so that a whole probe repeats v4's)
 _PART_ORDER = ("t1_l1", "t2", "l4_moves", "t3_t4", "l3", "t5_l2", "l4", "t6", "l5")
 #: T6's birth cells, named as the experiment grid names them: (camera_birth, ee_birth)
-T6_CELLS = {"fixcam_fixee": ("fixed", "fixed"), "randcam_fixee": ("random", "fixed"),
-            "fixcam_randee": ("fixed", "random"), "randcam_randee": ("random", "random")}
+T6_CELLS = BIRTH_CELLS
 #: L5: actions the EE is held at each point of a walk before the grid is measured
 L5_HOLD_ACTIONS = 10
 

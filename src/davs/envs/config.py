@@ -17,8 +17,8 @@ from typing import Any
 
 from davs.envs.camera import SphereCamera
 
-__all__ = ["ALLOWED", "CubeBagConfig", "OPTION_DEFAULTS", "VERSION_DEFAULTS", "VERSION_SETTINGS",
-           "finite_number"]
+__all__ = ["ALLOWED", "BIRTH_CELLS", "CubeBagConfig", "OPTION_DEFAULTS", "VERSION_DEFAULTS",
+           "VERSION_SETTINGS", "finite_number"]
 
 #: allowed values of the string options
 ALLOWED: dict[str, tuple[str, ...]] = {
@@ -29,6 +29,12 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "cube_placement": ("laid", "drop"),
     "tote": ("flap", "lid"),
 }
+
+#: the paper's four birth cells (Table 1's columns) as ``(camera_birth, ee_birth)``, under
+#: the names the probe's T6 and the paper plan's cells use (``clean_fixcam_fixee``)
+BIRTH_CELLS: dict[str, tuple[str, str]] = {
+    "fixcam_fixee": ("fixed", "fixed"), "randcam_fixee": ("random", "fixed"),
+    "fixcam_randee": ("fixed", "random"), "randcam_randee": ("random", "random")}
 
 
 #: smallest vertical field of view (deg). PyBullet's TinyRenderer does not return (over 90 s)

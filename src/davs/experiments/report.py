@@ -138,7 +138,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from davs.env_specs import ALL_ENV_IDS, LATEST_VERSION, env_id_for, env_spec, same_task, task_id
-from davs.envs.config import CubeBagConfig
+from davs.envs.config import BIRTH_CELLS, CubeBagConfig
 from davs.experiments.config import method_label
 from davs.experiments.evaluate import EvalEpisode, summarize, wilson_interval
 
@@ -1328,7 +1328,7 @@ class Probe:
         episodes: its scenes (``summary.episodes``; None if not recorded).
         t6_by_cell: ``(camera_birth, ee_birth)`` -> the success rate of the oracle's
             actions replayed blind (``summary.t6_blind_replay_success_by_cell``, its cells
-            :data:`davs.probe.T6_CELLS`).
+            :data:`davs.envs.config.BIRTH_CELLS`).
     """
 
     path: str
@@ -1347,7 +1347,6 @@ def read_probe(path: str | Path) -> Probe:
     Raises:
         ValueError: unreadable, or a missing or mistyped field (naming the file and it).
     """
-    from davs.probe import T6_CELLS
 
     p = Path(path)
     try:
@@ -1365,10 +1364,10 @@ def read_probe(path: str | Path) -> Probe:
         raise ValueError(f"{p}: summary.t6_blind_replay_success_by_cell must be an object "
                          f"of the four birth cells (a probe of T6 by cell), got "
                          f"{_show(cells)}")
-    _check(cells, {k: (True, _RATE) for k in T6_CELLS},
+    _check(cells, {k: (True, _RATE) for k in BIRTH_CELLS},
            "summary.t6_blind_replay_success_by_cell", p)
     return Probe(str(p), st["env_id"], st.get("episodes"),
-                 {T6_CELLS[k]: float(cells[k]) for k in T6_CELLS})
+                 {BIRTH_CELLS[k]: float(cells[k]) for k in BIRTH_CELLS})
 
 
 def read_probes(paths: list[str | Path] | tuple = ()) -> dict[str, Probe]:

@@ -651,8 +651,8 @@ def test_the_v5_real_loop_tables_are_what_their_script_prints_from_the_committed
     assert len(printed) == 3
     for table in printed:
         assert table.count("\n") >= 3 and table in readme, table.splitlines()[0]
-    # six rows of the deploy table, fifteen blocks of 20 fine-tuning episodes, five pairs
-    assert [t.count("\n") - 1 for t in printed] == [6, 15, 5]
+    # 6 deploy rows; 15 blocks of 20 fine-tuning episodes and the whole run; 5 pairs
+    assert [t.count("\n") - 1 for t in printed] == [6, 16, 5]
 
 
 def test_demo_rows_are_read_as_written() -> None:

@@ -64,7 +64,7 @@ def _row(label: str, data: dict) -> str:
 
 def _curve(monitor: Path, per: int = 20) -> list[str]:
     """Success and mean length per ``per`` episodes of a run's monitor.csv, in the order
-    the episodes ended (a last, partial block is left out)."""
+    the episodes ended (a last, partial block is left out), and over all of them."""
     rows = read_monitor(monitor)
     out = ["| episodes | success | mean length |", "| --- | --- | --- |"]
     for i in range(0, len(rows) - len(rows) % per, per):
@@ -72,6 +72,9 @@ def _curve(monitor: Path, per: int = 20) -> list[str]:
         ok = sum(r["success"] for r in chunk)
         length = sum(r["length"] for r in chunk) / per
         out.append(f"| {i + 1}–{i + per} | {ok}/{per} | {length:.2f} |")
+    n = len(rows)
+    out.append(f"| all {n} | {sum(r['success'] for r in rows)}/{n} | "
+               f"{sum(r['length'] for r in rows) / n:.2f} |")
     return out
 
 

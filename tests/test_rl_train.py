@@ -451,7 +451,7 @@ def test_sigterm_while_torch_imports_is_a_clean_stop(tmp_path):
 
 def test_a_stop_flag_over_one_that_caught_a_signal_starts_requested():
     """The CLI's early flag hands a signal that came before train() installed its own."""
-    from davs.experiments.stop import StopFlag
+    from davs.stop import StopFlag
 
     before = signal.getsignal(signal.SIGTERM)
     early = StopFlag(escalate=False, announce=False).install()

@@ -11,7 +11,7 @@ the package is left alone.
 The hold imports nothing: it uses only modules the interpreter loads before any program
 runs (``sys``, ``_signal``, the C module under :mod:`signal`, and ``os``, which ``site``
 imports). Even
-:mod:`davs.experiments.stop` (``logging``, ``signal``) takes some 50 ms to import on a
+:mod:`davs.stop` (``logging``, ``signal``) takes some 50 ms to import on a
 loaded machine, a window in which a Ctrl-C was still a traceback; it is imported by
 :func:`take`, while the hold catches.
 """
@@ -78,7 +78,7 @@ def take():
     """The command's stop flag in place of the hold, requested if the hold caught a signal.
 
     Returns:
-        A :class:`davs.experiments.stop.StopFlag` (``escalate=False, announce=False``)
+        A :class:`davs.stop.StopFlag` (``escalate=False, announce=False``)
         whose ``uninstall`` restores the handlers from before the hold; None: there was no
         hold, or it was taken already.
     """
@@ -86,7 +86,7 @@ def take():
     hold, _held = _held, None
     if hold is None:
         return None
-    from davs.experiments.stop import StopFlag  # the hold still catches while this imports
+    from davs.stop import StopFlag  # the hold still catches while this imports
 
     flag = StopFlag(escalate=False, announce=False).install()
     for s, h in hold.old.items():  # installed over the hold: restore what it replaced

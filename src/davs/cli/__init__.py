@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from davs import _boot
     from davs.cli.args import WRITE_FAILED, fail, write_failure
-    from davs.experiments.stop import StopFlag  # standard library only
+    from davs.stop import StopFlag  # standard library only
 
     # A SIGTERM or Ctrl-C while the command's modules import is held (since the package's
     # first line when this process is the command: davs._boot): a command that says it can

@@ -28,8 +28,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from davs.experiments.checkpoint import prune_checkpoints, save_checkpoint
 from davs.experiments.config import TrainConfig
 from davs.experiments.monitor_csv import MONITOR_COLUMNS, read_monitor, truncate_monitor
-from davs.experiments.stop import StopFlag
 from davs.files import writing
+from davs.stop import StopFlag
 
 __all__ = [
     "MONITOR_COLUMNS",

@@ -98,9 +98,9 @@ import gymnasium as gym
 from stable_baselines3.common.callbacks import BaseCallback
 
 from davs import __version__
-from davs.experiments.stop import StopFlag
 from davs.real.config import SOI_SOURCES, RealConfig, load_config
 from davs.real.finetune_config import DEFAULT_N_STEPS, RESETS, FinetuneConfig
+from davs.stop import StopFlag
 
 __all__ = ["DEFAULT_N_STEPS", "RESETS", "EpisodeSeeds", "FinetuneConfig", "FinetuneResult",
            "OperatorAfterLab", "RigStopFlag", "ScriptedRigReset", "finetune"]

@@ -1,4 +1,4 @@
-"""The stop flag of a training run: SIGTERM or SIGINT asks the run to stop.
+"""The stop flag of a run (training, fine-tuning): SIGTERM or SIGINT asks the run to stop.
 
 Standard library only, so that ``davs train`` can install a flag on its first line, before
 torch and SB3 import (a few seconds): a signal then is a clean stop, not a kill (exit 143)

@@ -21,7 +21,7 @@ from davs.experiments.checkpoint import find_latest, read_checkpoint
 from davs.experiments.grid import grid_status
 from davs.experiments.monitor_csv import read_monitor
 from davs.experiments.plan import load_plan
-from davs.experiments.report import build_report
+from davs.experiments.report import NoEvaluations, build_report
 from davs.experiments.runlock import LOCK_FILE
 
 pytest.importorskip("ray")
@@ -157,8 +157,10 @@ def test_smoke_grid_killed_then_resumed_then_nothing_left(tmp_path):
     resumed_from = {rs.path: rs.steps for rs in st.runs if rs.checkpoint is not None}
     assert resumed_from and all(0 < s < 512 for s in resumed_from.values())
     assert all(rs.checkpoint in st.files_to_commit() for rs in st.runs if rs.checkpoint)
-    # davs report works on the partial grid
-    assert "tables" in build_report(out, tmp_path / "report")
+    # davs report on the partial grid (no evaluation yet): one clear error that names what
+    # it found, not an empty table
+    with pytest.raises(NoEvaluations, match=r"found 2 run folder\(s\)"):
+        build_report(out, tmp_path / "report")
 
     t0 = time.monotonic()
     second = subprocess.run([sys.executable, "-m", "davs", "grid", "--plan", str(SMOKE),

@@ -655,6 +655,24 @@ def test_the_v5_real_loop_tables_are_what_their_script_prints_from_the_committed
     assert [t.count("\n") - 1 for t in printed] == [6, 16, 5]
 
 
+def test_the_real_robot_pages_v5_table_is_the_committed_deploys() -> None:
+    """docs/real-robot.md's short v5 table (success and mean length of each run) reads the
+    same JSONs as docs/real/v5/README.md."""
+    text = (ROOT / "docs" / "real-robot.md").read_text()
+    d = ROOT / "docs" / "real" / "v5"
+
+    def cell(name: str) -> str:
+        s = json.loads((d / name).read_text())["summary"]
+        return f"{s['successes']}/{s['episodes']}, {s['mean_length']:.2f}"
+
+    for stage, label in [("before", "source checkpoint"),
+                         ("after", "after 300 fine-tuning episodes (overhead SOI)")]:
+        unit = " actions" if stage == "before" else ""  # the table's first entry says it
+        cells = [cell(f"{stage}_evaluate_seeds0-19.json") + unit,
+                 cell(f"{stage}_deploy_overhead.json"), cell(f"{stage}_deploy_perceiver.json")]
+        assert f"| {label} | " + " | ".join(cells) + " |" in text, (label, cells)
+
+
 def test_demo_rows_are_read_as_written() -> None:
     md = "\n".join(["## The main job: the demo", "| env | policy | s | l | r |",
                     "| --- | --- | --- | --- | --- |",

@@ -184,6 +184,9 @@ def test_smoke_grid_killed_then_resumed_then_nothing_left(tmp_path):
     assert not any((d / LOCK_FILE).exists() for d in runs)
     _check_finished(runs, resumed_from)
     print(f"resumed grid: {time.monotonic() - t0:.1f} s")
+    # and on the finished grid, one table entry per run
+    md = (Path(build_report(out, tmp_path / "report")["tables"])).read_text()
+    assert md.count(" [1]<br>") >= 2
 
     third = subprocess.run([sys.executable, "-m", "davs", "grid", "--plan", str(SMOKE),
                             "--out", str(out)], capture_output=True, text=True, env=_env(),

@@ -124,10 +124,12 @@ def test_the_report_reads_a_probe_without_importing_the_probe():
     probe = Path(__file__).resolve().parents[1] / "docs/probe/CubeBagClean-v5_t6_l5.json"
     code = ("import sys; from davs.experiments.report import read_probe; "
             f"t6 = read_probe({str(probe)!r}).t6_by_cell; "
-            "print(t6[('fixed', 'fixed')], t6[('random', 'random')], 'davs.probe' in sys.modules)")
+            "print(*(t6[c] for c in [('fixed', 'fixed'), ('random', 'fixed'), "
+            "('fixed', 'random'), ('random', 'random')]), 'davs.probe' in sys.modules)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
-    assert p.stdout.split() == ["1.0", "0.3", "False"]
+    # the committed probe's four cells, each under its own births
+    assert p.stdout.split() == ["1.0", "0.35", "1.0", "0.3", "False"]
     from davs.envs.config import BIRTH_CELLS
     from davs.probe import T6_CELLS
 

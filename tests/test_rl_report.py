@@ -1349,16 +1349,38 @@ def test_a_scripted_policys_scenes_count_once_in_every_pooled_figure(tmp_path):
             "80.0 | 67.0 | 66.7 | – |") in md
     runs_md = (tmp_path / "out" / "runs.md").read_text()
     assert "| oracle | pooled | 1 run(s) | – | 3 | 80.0 " in runs_md
-    _ev(runs / "oracle" / "ff_more.json", "oracle", None, None, [OK, OK, OK], seed_start=10)
+    _ev(runs / "oracle" / "ff_more.json", "oracle", None, None, [OK], seed_start=10)
     build_report(runs, tmp_path / "out2")
     (g,) = json.loads((tmp_path / "out2" / "summary.json").read_text())
-    assert (g["episodes"], g["n_seeds"]) == (6, 2)
+    assert (g["episodes"], g["n_seeds"]) == (4, 2)
     assert sorted(g["files"]) == [str(runs / "oracle/ff.json"), str(runs / "oracle/ff_more.json")]
-    # the all-groups row: the mean of the two files' rates (2/3 and 1), their sample spread
+    # pooled over the 4 scenes (3 of 4, lengths 20, 200, 20, 20), also in Table 1's oracle row
+    assert g["pooled"]["mean_length"] == pytest.approx(65.0)
+    assert g["pooled"]["success_rate"] == pytest.approx(0.75)
+    md2 = (tmp_path / "out2" / "tables.md").read_text()
+    assert _t1(md2)["Seen", "oracle"][0].startswith("success 75 % [") and "(4 scenes)" in md2
+    # the all-groups row: means over the two files (lengths 80 and 20, rates 2/3 and 1, every
+    # file weighing the same), and the files' sample spread
     sd = math.sqrt(((2 / 3 - 5 / 6) ** 2 + (1 - 5 / 6) ** 2) / (2 - 1))
-    assert g["success_rate_std"] == pytest.approx(sd)
-    assert (f"| oracle | –,– | 6 | 50.0 | 83.5 | 83.3 ± {100 * sd:.1f} | – |"
-            in (tmp_path / "out2" / "tables.md").read_text())
+    assert g["success_rate_std"] == pytest.approx(sd) and g["mean_length"] == 50.0
+    assert f"| oracle | –,– | 4 | 50.0 | 83.5 | 83.3 ± {100 * sd:.1f} | – |" in md2
+
+
+def test_a_scripted_evaluation_without_episode_rows_is_placed_by_its_seed_start(tmp_path):
+    """Without per-episode rows, an evaluation's scenes are ``seed_start`` and its count:
+    a 2-scene file from scene 0 repeats the 3-scene one, a file from scene 5 does not."""
+    runs = tmp_path / "runs"
+    for name, start, eps in [("a", 0, [OK, FAIL, OK]), ("b", 0, [OK, OK]), ("c", 5, [OK])]:
+        f = runs / "oracle" / f"{name}.json"
+        _ev(f, "oracle", None, None, eps)
+        d = json.loads(f.read_text())
+        d["meta"]["seed_start"] = start
+        del d["episodes"]
+        f.write_text(json.dumps(d))
+    build_report(runs, tmp_path / "out")
+    (g,) = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert sorted(Path(f).name for f in g["files"]) == ["a.json", "c.json"]
+    assert g["episodes"] == 4
 
 
 def test_shapes_md_names_the_shapes_a_policy_or_the_oracle_fails_on(tmp_path):

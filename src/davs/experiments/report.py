@@ -24,7 +24,9 @@
   longest shared tail of the two paths (at least the run's folder and its cell's), so that
   a checkpoint path of another clone or machine still finds its run here. One whose run is
   not found is a run of its own, named by its checkpoint's run path (or, naming none, by
-  its own path); each evaluation of a scripted policy is one too.
+  its own path); each evaluation of a scripted policy is one too, unless it repeats a
+  scene of a longer one in its group (the oracle's 20-scene trace beside its 100-scene
+  evaluation): then it is left out whole.
 * *Cells are tasks, by training*: a run is grouped by the env id it was *trained* on (its
   ``config.json``; without a run folder ``meta.train_env_id``), mapped through
   :func:`davs.env_specs.task_id`, not by the env id it was evaluated on. Ids declared one
@@ -654,8 +656,9 @@ def _one_per_run(es: list[dict[str, Any]]) -> list[dict[str, Any]]:
     never counts as another run. Two runs are two run folders, even of one training seed.
     Each evaluation of a scripted policy counts, unless it repeats a scene of one with more
     episodes (then the first path): a 20-scene trace of the oracle beside its 100-scene
-    evaluation would count scenes 0-19 twice. Evaluations of other checkpoints are not
-    kept (``runs.md`` lists them apart)."""
+    evaluation would count scenes 0-19 twice. One that shares any scene is left out whole;
+    one that records no scenes (no episode seeds, no ``seed_start``) counts. Evaluations of
+    other checkpoints are not kept (``runs.md`` lists them apart)."""
     def rank(e: dict[str, Any]) -> tuple[bool, int]:
         return e["_plan"], int(e["summary"].get("episodes", 0))
 
@@ -929,20 +932,12 @@ def _run_entry(r: dict[str, Any]) -> str:
 ORACLE = "oracle"
 
 
-def _oracle_run(a: dict[str, Any] | None) -> dict[str, Any] | None:
-    """Of an oracle group's evaluations (each its own run), the one with the most
-    episodes (the first file of a tie): the scripted oracle is deterministic, so a 20-scene
-    trace beside a 100-scene evaluation repeats scenes, and the two are not pooled."""
-    if a is None:
-        return None
-    return min(a["per_run"], key=lambda r: (-r["episodes"], r["file"]))
-
-
 def _oracle_entry(a: dict[str, Any] | None) -> str:
-    """``success S % [Wilson], length L [t] (N scenes)`` of :func:`_oracle_run`."""
-    r = _oracle_run(a)
-    if r is None:
+    """``success S % [Wilson], length L [t] (N scenes)`` of an oracle group, pooled over
+    its evaluations' scenes (each scene once: :func:`_one_per_run`)."""
+    if a is None:
         return "–"
+    r = a["pooled"]
     length = f"{r['mean_length']:.1f}"
     if _interval(r["length_ci95"]) is not None:
         length += " " + _ci_text(r["length_ci95"], lambda x: f"{x:.1f}")
@@ -953,7 +948,7 @@ def _oracle_entry(a: dict[str, Any] | None) -> str:
 
 _ORACLE_LINE = ("*oracle*: the scripted oracle (`davs evaluate --policy oracle`) on the same "
                 "env, births, dynamics and shape: success and mean length with their 95 % "
-                "intervals (Wilson, Student t), from the evaluation with the most scenes; "
+                "intervals (Wilson, Student t), over its evaluations' scenes, each once; "
                 "it shows that the setting is solvable (– where none was found).")
 
 

@@ -184,9 +184,10 @@ def test_smoke_grid_killed_then_resumed_then_nothing_left(tmp_path):
     assert not any((d / LOCK_FILE).exists() for d in runs)
     _check_finished(runs, resumed_from)
     print(f"resumed grid: {time.monotonic() - t0:.1f} s")
-    # and on the finished grid, one table entry per run
+    # and on the finished grid: both runs, each with its final 512 steps (the smoke plan's
+    # variant keeps them out of the paper's cells, so the all-groups table shows them)
     md = (Path(build_report(out, tmp_path / "report")["tables"])).read_text()
-    assert md.count(" [1]<br>") >= 2
+    assert "Built from 2 evaluation file(s) and 2 run(s)" in md and md.count(" | 512 |") == 2
 
     third = subprocess.run([sys.executable, "-m", "davs", "grid", "--plan", str(SMOKE),
                             "--out", str(out)], capture_output=True, text=True, env=_env(),

@@ -1493,7 +1493,8 @@ def test_the_extension_rule_per_cell(tmp_path):
     assert (f"**fires: davs (ω=1) seed 3 (+100.0 [{lo}, +100.0] points); every run of this "
             f"cell continues to the extended budget**") in md
     assert ext["random", "fixed"]["fires"] is False
-    assert "**does not fire: no run's lower bound is above 0**" in md
+    assert ("**does not fire: no run's lower bound is above 0**. It reads the 1 run(s) found "
+            "here: a run of the plan that has not started is not one of them") in md
     assert [r["improvement"]["verdict"] for r in j["runs"] if r["seed"] == 1] == [True]
     assert ext["fixed", "random"]["fires"] is None
     assert ext["fixed", "random"]["unfinished"] == [str(runs / "c_ppo")]

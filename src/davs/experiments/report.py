@@ -2316,7 +2316,9 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
         ext = extension_rule(rows)
         lines += ["", f"*Extension rule* (success only: a run's success difference, last "
                       f"{kk} minus previous {kk}, with its 95 % lower bound above 0, once "
-                      f"every run of the cell has finished): **{ext.reason}**."]
+                      f"every run of the cell has finished): **{ext.reason}**. It reads the "
+                      f"{len(rows)} run(s) found here: a run of the plan that has not started "
+                      f"is not one of them (`davs grid --status` lists the plan's)."]
         env, _, cam, ee, dyn, shape, var = cell
         cell_entries.append({"task": env, "camera_birth": cam, "ee_birth": ee,
                              "dynamics": dyn, "shape": shape, "variant": var,

@@ -1,6 +1,8 @@
 import builtins
 import errno
 import os
+import subprocess
+import sys
 
 import pytest
 
@@ -53,3 +55,16 @@ def full_disk(monkeypatch):
         monkeypatch.setattr(davs.files, "open", fake_open, raising=False)
 
     return arm
+
+
+@pytest.fixture
+def fresh_python():
+    """``run(code) -> stdout`` of ``python -c code`` in a new interpreter (what a module
+    imports is seen only there); a non-zero exit fails the test with its stderr."""
+    def run(code: str) -> str:
+        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           timeout=120)
+        assert p.returncode == 0, p.stderr
+        return p.stdout
+
+    return run

@@ -1015,7 +1015,7 @@ def test_cli_status_lists_runs_and_the_files_to_commit(tmp_path, capsys):
     assert rc == 0 and "runs: 1 finished, 1 unfinished" in text
 
 
-def test_cli_status_and_nothing_to_do_import_neither_torch_nor_ray(tmp_path):
+def test_cli_status_and_nothing_to_do_import_neither_torch_nor_ray(tmp_path, fresh_python):
     plan = load_plan(SMOKE)
     for run in plan.runs:
         d = write_run(tmp_path, run, final=512)
@@ -1026,15 +1026,13 @@ def test_cli_status_and_nothing_to_do_import_neither_torch_nor_ray(tmp_path):
     meta["meta"]["omega"] = 1.0
     (tmp_path / "smoke/davs_seed0/eval.json").write_text(json.dumps(meta))
     args = f"'--plan', {str(SMOKE)!r}, '--out', {str(tmp_path)!r}"
-    code = ("import sys; from davs.cli import main; "
-            f"rc1 = main(['grid', '--status', {args}]); rc2 = main(['grid', {args}]); "
-            "print('RESULT', rc1, rc2, 'torch' in sys.modules, 'ray' in sys.modules, "
-            "'pybullet' in sys.modules)")
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stderr
-    assert "skipping 2 finished run(s) and 2 finished evaluation(s)" in p.stdout
-    assert "nothing left to do" in p.stdout
-    assert p.stdout.strip().splitlines()[-1] == "RESULT 0 0 False False False"
+    out = fresh_python("import sys; from davs.cli import main; "
+                       f"rc1 = main(['grid', '--status', {args}]); rc2 = main(['grid', {args}]); "
+                       "print('RESULT', rc1, rc2, 'torch' in sys.modules, 'ray' in sys.modules, "
+                       "'pybullet' in sys.modules)")
+    assert "skipping 2 finished run(s) and 2 finished evaluation(s)" in out
+    assert "nothing left to do" in out
+    assert out.strip().splitlines()[-1] == "RESULT 0 0 False False False"
 
 
 def test_cli_status_of_the_paper_plan_on_an_empty_folder(tmp_path, capsys):

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import importlib.util
 import math
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
@@ -108,28 +106,25 @@ def test_run_episode_returns_undiscounted_and_discounted_sums():
     assert ep.discounted_return == pytest.approx(1 + 0.5 * 2 + 0.25 * 3)
 
 
-def test_methods_import_nothing_from_experiments():
+def test_methods_import_nothing_from_experiments(fresh_python):
     # methods sit below experiments: the rules they share live in davs.methods.rules
-    code = ("import sys; import davs.methods.wrappers, davs.methods.servo, "
-            "davs.methods.scripted, davs.methods.rules; "
-            "print(sorted(m for m in sys.modules if m.startswith('davs.experiments')))")
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stderr
-    assert p.stdout.strip().splitlines()[-1] == "[]"
+    out = fresh_python("import sys; import davs.methods.wrappers, davs.methods.servo, "
+                       "davs.methods.scripted, davs.methods.rules; "
+                       "print(sorted(m for m in sys.modules if m.startswith('davs.experiments')))")
+    assert out.strip().splitlines()[-1] == "[]"
 
 
-def test_the_report_reads_a_probe_without_importing_the_probe():
+def test_the_report_reads_a_probe_without_importing_the_probe(fresh_python):
     # experiments sit below the probe (which runs episodes through experiments.evaluate):
     # the birth cells both name live in davs.envs.config
     probe = Path(__file__).resolve().parents[1] / "docs/probe/CubeBagClean-v5_t6_l5.json"
-    code = ("import sys; from davs.experiments.report import read_probe; "
-            f"t6 = read_probe({str(probe)!r}).t6_by_cell; "
-            "print(*(t6[c] for c in [('fixed', 'fixed'), ('random', 'fixed'), "
-            "('fixed', 'random'), ('random', 'random')]), 'davs.probe' in sys.modules)")
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stderr
+    out = fresh_python("import sys; from davs.experiments.report import read_probe; "
+                       f"t6 = read_probe({str(probe)!r}).t6_by_cell; "
+                       "print(*(t6[c] for c in [('fixed', 'fixed'), ('random', 'fixed'), "
+                       "('fixed', 'random'), ('random', 'random')]), "
+                       "'davs.probe' in sys.modules)")
     # the committed probe's four cells, each under its own births
-    assert p.stdout.split() == ["1.0", "0.35", "1.0", "0.3", "False"]
+    assert out.split() == ["1.0", "0.35", "1.0", "0.3", "False"]
     from davs.envs.config import BIRTH_CELLS
     from davs.probe import T6_CELLS
 

@@ -104,7 +104,6 @@ from davs.experiments.runlock import (
     LOCK_FILE,
     RunLock,
     RunLocked,
-    check_free,
     is_gone,
     live_holder,
     wait_free,
@@ -1085,11 +1084,9 @@ class _Scheduler:
         try:
             # Asked here as well as in the trial: a folder in use is refused without
             # starting a task for it. A retry first gives its own crashed attempt time to
-            # end (runlock.wait_free).
-            if job.attempts > 1:
-                wait_free(job.run.run_dir(self.out), RETRY_LOCK_WAIT_S)
-            else:
-                check_free(job.run.run_dir(self.out))
+            # end (runlock.wait_free; with no wait it is check_free).
+            wait_free(job.run.run_dir(self.out),
+                      RETRY_LOCK_WAIT_S if job.attempts > 1 else 0.0)
         except RunLocked as exc:
             self.refuse(job, exc)
             return

@@ -103,6 +103,16 @@ def test_a_bad_header_or_binary_file_is_an_error(tmp_path):
         read_monitor(p)
 
 
+def test_truncate_keeps_every_row_up_to_the_step_as_it_was(tmp_path):
+    # rows end at steps 200, 400, ..., 1000; return and discounted return differ in each
+    p = _write(tmp_path / "monitor.csv", _rows(5))
+    rows = read_monitor(p)
+    assert truncate_monitor(p, 600) == 3  # the episode that ended at step 600 is kept
+    assert read_monitor(p) == rows[:3]
+    assert [r["return"] for r in rows[:3]] == [0.5, 1.5, 2.5]
+    assert [r["discounted_return"] for r in rows[:3]] == [0.25, 1.25, 2.25]
+
+
 def test_truncate_refuses_a_damaged_monitor_and_leaves_it_alone(tmp_path):
     lines = _rows(2) + ['600,2,0,"1,1,200,0,,0,1'] + _rows(2, start=5)
     p = _write(tmp_path / "monitor.csv", lines)

@@ -75,3 +75,26 @@ def test_each_episode_records_its_unseen_shape(shape, index):
     assert ep.shape_index == index
     assert asdict(ep)["shape_index"] == index
     assert (ep.seed, ep.success, ep.length, ep.reward) == (3, True, 1, 1.0)
+
+
+class _Truncated:
+    """An env whose one episode is cut at the horizon after 2 steps (no failure)."""
+
+    def reset(self, seed=None):
+        self.t = 0
+        return np.zeros(1, dtype=np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return (np.zeros(1, dtype=np.float32), 0.5, False, self.t == 2,
+                {"sim_failure": None, "success": False})
+
+
+def test_an_episode_cut_at_the_horizon_is_no_success():
+    from davs.experiments.evaluate import Agent, run_episode, summarize
+
+    agent = Agent("fake", "CubeBagClean-v5", CubeBagConfig(), None,
+                  lambda o, i: np.zeros(1), lambda i: None)
+    ep = run_episode(agent, _Truncated(), seed=0)
+    assert (ep.success, ep.length, ep.reward, ep.sim_failure) == (False, 2, 1.0, None)
+    assert summarize([ep])["successes"] == 0

@@ -327,6 +327,35 @@ def test_static_camera_does_not_move():
         env.close()
 
 
+class _ActionLog(gym.Env):
+    """A (5,)-action env that records the actions it is given."""
+
+    observation_space = spaces.Box(-1, 1, (1,))
+    action_space = spaces.Box(-1, 1, (5,))
+
+    def __init__(self):
+        self.actions = []
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        self.actions.append(np.asarray(action).copy())
+        return np.zeros(1, np.float32), 0.0, False, False, {}
+
+
+def test_static_wrapper_hands_the_ee_axes_on_in_order_with_the_camera_at_zero():
+    from davs.methods.wrappers import StaticCameraWrapper
+
+    log = _ActionLog()
+    env = StaticCameraWrapper(log)
+    env.reset()
+    env.step(np.array([0.25, -0.5, 0.75], dtype=np.float32))
+    env.step(np.array([3.0, 0.0, -1.0]))  # clipped to [-1, 1], as the env would
+    np.testing.assert_array_equal(log.actions[0], [0.25, -0.5, 0.75, 0.0, 0.0])
+    np.testing.assert_array_equal(log.actions[1], [1.0, 0.0, -1.0, 0.0, 0.0])
+
+
 def test_servo_signs_and_sweep():
     law = ServoLaw()
     s = 64

@@ -79,6 +79,38 @@ def test_obs_davs_layout_v0_then_v1_left_then_v2_right():
         env.close()
 
 
+def test_the_rigid_potential_compensates_the_camera_cube_distance():
+    """Eq. 6's ``d`` is the camera's distance to the cube, not to the focus V0 (which is
+    the sphere's radius ``r`` exactly): v0's top-down view sees the cube at reset."""
+    from davs.envs.reward import Visibility, potential
+
+    with pytest.warns(DeprecationWarning):
+        env = gym.make("CubeBagClean-v0", image_size=36, camera_fixed_deg=(-89.0, 120.0))
+    try:
+        cfg = env.unwrapped.config
+        pot = dict(radius=cfg.sphere_radius, cube_threshold=cfg.success_cube_fraction,
+                   shaping_rigid=cfg.shaping_rigid, shaping_ring=cfg.shaping_ring)
+
+        def phi(info):
+            d = float(np.linalg.norm(info["camera_world"] - info["cube_world"]))
+            return d, potential(Visibility(info["cube_fraction"], info["ring_visible"],
+                                           len(info["ring_visible_mask"]), d), **pot)
+
+        _, info0 = env.reset(seed=0)
+        d0, phi0 = phi(info0)
+        assert info0["cube_pixels"] > 0 and abs(d0 / cfg.sphere_radius - 1) > 0.01
+        assert info0["potential"] == pytest.approx(phi0, rel=1e-9)
+        *_, info1 = env.step(np.array([0, 0, 0, 0, 1], dtype=np.float32))
+        d1, phi1 = phi(info1)
+        assert info1["cube_pixels"] > 0 and info1["potential"] == pytest.approx(phi1, rel=1e-9)
+        lam = cfg.shaping_rigid / cfg.success_cube_fraction
+        rigid = lam * ((d1 / cfg.sphere_radius) ** 2 * info1["cube_fraction"]
+                       - (d0 / cfg.sphere_radius) ** 2 * info0["cube_fraction"])
+        assert info1["reward_terms"]["rigid"] == pytest.approx(rigid, rel=1e-9, abs=1e-12)
+    finally:
+        env.close()
+
+
 class _ScriptedRewards(gym.Env):
     """Three steps with rewards 1, 2, 3, then termination."""
 

@@ -102,6 +102,22 @@ def test_perceived_soi_is_close_to_the_true_rim_and_obs_valid():
         env.close()
 
 
+def test_the_real_envs_reward_pays_the_change_from_the_last_view_to_this_one():
+    lab, env = _env("CubeBagClean-v0")
+    try:
+        _, info0 = env.reset(seed=3)
+        # one camera step up: the perceived rim loses a vertex (26 -> 25 of 36)
+        _, r, _, _, info1 = env.step(np.array([0, 0, 0, 1.0, 0.0], np.float32))
+        assert info1["ring_visible"] != info0["ring_visible"]
+        terms = info1["reward_terms"]
+        want = env.env_config.shaping_ring * (info1["ring_fraction"] - info0["ring_fraction"])
+        assert terms["ring"] == pytest.approx(want, rel=1e-9)
+        assert terms["rigid"] == 0.0 == terms["final"]  # the cube is hidden, as in the sim
+        assert r == sum(terms.values())
+    finally:
+        env.close()
+
+
 def test_perceiver_source_sees_a_partial_ring():
     lab, env = _env("CubeBagClean-v0", soi_source="perceiver")
     try:

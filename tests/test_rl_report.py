@@ -264,6 +264,37 @@ def test_curves_plot_success_length_and_return_in_that_order(tmp_path, monkeypat
         "success rate ↑", "episode length ↓", "episode reward ↑ (undiscounted)"]
 
 
+def test_the_curves_are_trailing_moving_averages_over_fewer_episodes_at_the_start(
+        tmp_path, monkeypatch):
+    """Each point averages the ``smooth`` episodes up to it, or all of them before the
+    ``smooth``-th: the first point is the first episode's value, not a third of it."""
+    from matplotlib.axes import Axes
+
+    from davs.experiments import report
+
+    d = tmp_path / "runs" / "ppo_seed0"
+    _run_config(d, "ppo", None, 0)
+    with open(d / "monitor.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(MONITOR_COLUMNS)
+        for i, (ok, n) in enumerate([(1, 10), (0, 20), (0, 30), (0, 40), (1, 50), (1, 60)]):
+            w.writerow([(i + 1) * 100, i, 0, 7.0 * n, 1.0, n, ok, "", 0, i])
+    seen = []
+    orig = Axes.plot
+
+    def spy(self, x, y, *a, **k):
+        seen.append((list(x), list(y)))
+        return orig(self, x, y, *a, **k)
+
+    monkeypatch.setattr(Axes, "plot", spy)
+    report.curve_figures(report.find_runs(tmp_path / "runs"), smooth=3)
+    (x, success), (_, length), (_, ret) = seen
+    assert (x[0], x[-1]) == (100.0, 600.0)
+    assert (success[0], success[-1]) == (pytest.approx(1.0), pytest.approx(2 / 3))
+    assert (length[0], length[-1]) == (pytest.approx(10.0), pytest.approx(50.0))
+    assert (ret[0], ret[-1]) == (pytest.approx(70.0), pytest.approx(350.0))
+
+
 def _checkpoint(path, checkpoint):
     """Name the checkpoint an evaluation JSON evaluated (``meta.checkpoint``)."""
     d = json.loads(path.read_text())
@@ -395,6 +426,21 @@ def test_still_improving_yes_with_newcombe_and_welch_intervals(tmp_path):
     assert im.return_diff == pytest.approx(12.0)
     assert im.return_diff_ci95 == pytest.approx((12.0 - h, 12.0 + h), rel=1e-9)
     assert (im.return_last, im.return_previous) == (pytest.approx(13.0), pytest.approx(1.0))
+
+
+def test_still_improving_compares_the_undiscounted_returns():
+    """The return windows read ``return``, not ``discounted_return``: here the return rose
+    by 12 while the discounted one fell."""
+    from davs.experiments.report import still_improving
+
+    rows = [{"timesteps": (i + 1) * 500, "success": False, "sim_failure": None,
+             "return": (13.0 if i >= 20 else 1.0) + (i % 2) - 0.5,
+             "discounted_return": (1.0 if i >= 20 else 13.0) + (i % 2) - 0.5}
+            for i in range(40)]
+    im = still_improving(rows, window_steps=10_000)
+    assert (im.return_last, im.return_previous) == (pytest.approx(13.0), pytest.approx(1.0))
+    assert im.return_diff == pytest.approx(12.0) and im.return_diff_ci95[0] > 0
+    assert im.verdict is True
 
 
 @pytest.mark.parametrize("which", ["success", "return"])

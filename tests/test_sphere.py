@@ -204,3 +204,52 @@ def test_to_unit_and_from_unit():
         sphere.to_unit(c, c)
     with pytest.raises(ValueError, match="shape"):
         sphere.tangent_to_up_side(np.zeros(2), 0.0, 0.0)
+
+
+# ---- golden values and edge behaviour (each test below kills a planted mutant) ---------------
+SMALL_TO_MODERATE = np.concatenate((np.geomspace(1e-8, 1e-2, 25), [1e-4 * (1 - 1e-9), 0.3, 2.0]))
+
+
+def test_exp_log_and_distance_are_exact_to_rounding_for_small_angles():
+    """On the great circle x = e_z, y = (sin t, 0, cos t): log = (t, 0, 0), exp inverts it,
+    distance = t, to full relative precision on both sides of the series switch at 1e-4
+    (a wrong Taylor term, or arccos instead of atan2, is off by >= 1e-9 relative; ``abs=0``
+    because pytest.approx's default absolute tolerance, 1e-12, would hide that)."""
+    x = np.array([0.0, 0.0, 1.0])
+    for t in SMALL_TO_MODERATE:
+        y = np.array([math.sin(t), 0.0, math.cos(t)])
+        v = sphere.log(x, y)
+        assert v[0] == pytest.approx(t, rel=1e-14, abs=0) and abs(v[1]) + abs(v[2]) <= 1e-16 * t
+        e = sphere.exp(x, np.array([t, 0.0, 0.0]))
+        assert e[0] == pytest.approx(math.sin(t), rel=1e-14, abs=0)
+        assert e[2] == pytest.approx(math.cos(t), rel=1e-15, abs=0) and e[1] == 0.0
+        assert sphere.distance(x, y) == pytest.approx(t, rel=1e-14, abs=0)
+        # Near the antipode the angle is still accurate to rounding of pi.
+        assert sphere.distance(x, y * [1.0, 1.0, -1.0]) == pytest.approx(math.pi - t, abs=2e-15)
+
+
+def test_clip_pitch_yaw_clips_to_the_nearest_yaw_bound():
+    lo, hi = math.radians(-120.0), math.radians(120.0)
+    pl = (-1.5, 0.0)
+    for yaw, want in ((-2.2, lo), (-math.radians(170.0), lo), (2.2, hi), (0.4, 0.4),
+                      (0.4 + 2 * math.pi, 0.4), (-2.2 - 2 * math.pi, lo), (2.2 + 4 * math.pi, hi)):
+        assert sphere.clip_pitch_yaw(-0.5, yaw, pl, (lo, hi))[1] == pytest.approx(want)
+    # The env's one-sided limits: just below 45 deg clips to 45, just above 135 to 135.
+    env = (math.radians(45.0), math.radians(135.0))
+    assert sphere.clip_pitch_yaw(-0.5, math.radians(40.0), pl, env)[1] == pytest.approx(env[0])
+    assert sphere.clip_pitch_yaw(-0.5, math.radians(140.0), pl, env)[1] == pytest.approx(env[1])
+    # A side step past the lower yaw limit stops at it (does not jump to the upper one).
+    _, y = sphere.move_on_sphere(-0.5, lo + 0.01, 0.0, -0.1, pl, (lo, hi))
+    assert y == pytest.approx(lo)
+
+
+def test_moving_up_to_the_pole_keeps_yaw_and_the_way_back():
+    """At the pole yaw is undefined; the move keeps the old one, so the local frame stays
+    continuous and moving back down by the same arc returns to the start."""
+    limits = ((-math.pi / 2, 0.0), (-math.pi, math.pi))
+    for p0 in np.linspace(-1.5, -0.2, 6):
+        for y0 in np.linspace(-3.0, 3.0, 13):
+            p, y = sphere.move_on_sphere(float(p0), float(y0), math.pi / 2 + p0, 0.0, *limits)
+            assert p == pytest.approx(-math.pi / 2, abs=1e-12) and y == pytest.approx(y0, abs=1e-12)
+            pb, yb = sphere.move_on_sphere(p, y, -(math.pi / 2 + p0), 0.0, *limits)
+            assert (pb, yb) == pytest.approx((p0, y0), abs=1e-9)

@@ -404,3 +404,33 @@ def test_build_davs_is_fast_enough():
         build_davs(*scene)
         times.append(time.perf_counter() - t0)
     assert float(np.median(times)) < 3e-3
+
+
+# ---- golden values (each test below kills a planted mutant) ----------------------------------
+def test_min_roundness_is_the_isoperimetric_ratio_4_pi_a_over_l_squared():
+    """A 2a x 2b rectangle on the plane z = 1 above V0 = 0: its gnomonic image about the mean
+    direction (+z) is the same rectangle, so 4 pi A / L^2 = pi a b / (a + b)^2 by hand."""
+    a, b = 0.2, 0.5
+    soi = np.array([[a, b, 1.0], [-a, b, 1.0], [-a, -b, 1.0], [a, -b, 1.0]])
+    ratio = math.pi * a * b / (a + b) ** 2
+    cam = sphere.camera_position(np.zeros(3), 0.6, math.radians(-30.0), 0.0)
+    d = build_davs(soi, cam, np.zeros(3), 0.6, min_roundness=ratio * (1 - 1e-9))
+    assert sorted(d.hull_indices.tolist()) == [0, 1, 2, 3]
+    with pytest.raises(ValueError, match="degenerate"):
+        build_davs(soi, cam, np.zeros(3), 0.6, min_roundness=ratio * (1 + 1e-9))
+
+
+@pytest.mark.parametrize("gap", [3e-5, 9e-5, 2e-4])
+def test_v0_is_accurate_for_a_camera_next_to_the_centroid(gap):
+    """v0 = r log_P0(O0) to full relative precision when P0 is a hair from O0 (either side
+    of the 1e-4 series switch of the log map), checked against sphere.log."""
+    scene = example_ring()
+    d0 = build_davs(*scene)
+    o = unit(d0, d0.centroid)
+    up, _ = sphere.tangent_frame(*(float(a) for a in sphere.pitch_yaw_from_unit(o)))
+    cam = scene.center + scene.radius * sphere.exp(o, gap * up)
+    d = build_davs(scene.soi_world, cam, scene.center, scene.radius)
+    assert not d.at_centroid
+    ref = d.radius * sphere.log(d.normal, unit(d, d.centroid))
+    np.testing.assert_allclose(d.v0, ref, rtol=1e-10, atol=0)
+    assert np.linalg.norm(d.v0) == pytest.approx(gap * d.radius, rel=1e-9, abs=0)

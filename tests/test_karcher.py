@@ -193,3 +193,37 @@ def test_subproblem_satisfies_kkt(g0, g1, h11, h12, h22, radius):
     vals = np.einsum("ij,j->i", grid, g) + 0.5 * np.einsum("ij,jk,ik->i", grid, h, grid)
     scale = 1.0 + np.abs(g).sum() * radius + np.abs(h).sum() * radius**2
     assert model(eta) <= vals.min() + 1e-9 * scale
+
+
+def _elongated_cluster() -> np.ndarray:
+    """20 points about +z, spread 0.8 rad along x and 0.1 rad along y (an anisotropic
+    Hessian, so swapping its diagonal terms matters)."""
+    rng = np.random.default_rng(5)
+    ax, ay = rng.uniform(-0.8, 0.8, 20), rng.uniform(-0.1, 0.1, 20)
+    tangents = np.stack((ax, ay, np.zeros(20)), axis=1)
+    return sphere.exp(np.broadcast_to([0.0, 0.0, 1.0], (20, 3)), tangents)
+
+
+@pytest.mark.parametrize("eps", [1e-2, 1e-3])
+@pytest.mark.parametrize("ang", [0.0, 0.7, 1.6])
+def test_one_step_near_the_mean_converges_quadratically(eps, ang):
+    """With the exact Riemannian Hessian one trust-region (Newton) step from eps away lands
+    within O(eps^2) of the mean; a wrong Hessian only gives O(eps)."""
+    points = _elongated_cluster()
+    ref = karcher_mean(points).point
+    e1 = sphere._perpendicular(ref)
+    e2 = np.cross(ref, e1)
+    start = sphere.exp(ref, eps * (math.cos(ang) * e1 + math.sin(ang) * e2))
+    res = karcher_mean(points, initial=start, max_iterations=1)
+    assert res.iterations == 1
+    assert sphere.distance(res.point, ref) < 1e-2 * eps**2
+
+
+@pytest.mark.parametrize("k", [1, 3, 5, 8])
+def test_no_step_is_longer_than_max_radius(k):
+    points = _elongated_cluster()
+    ref = karcher_mean(points).point
+    far = sphere.exp(ref, 1.0 * sphere._perpendicular(ref))
+    res = karcher_mean(points, initial=far, initial_radius=0.05, max_radius=0.05, max_iterations=k)
+    assert res.iterations == k
+    assert sphere.distance(res.point, far) <= k * 0.05 * (1 + 1e-9)

@@ -46,6 +46,25 @@ def test_perceiver_tcp_pose_golden():
                                                                math.radians(90)), atol=1e-12)
 
 
+def test_perceiver_tcp_pose_golden_with_a_base_that_is_not_its_own_inverse():
+    # The base of the golden test above (180 deg about z through (1, 0, 0)) is its own
+    # inverse, so it cannot tell T_base_tcp = inv(T_world_base) T_world_camera from
+    # T_world_base T_world_camera. Here the base is at (0.5, -0.3, 0.2) turned +90 deg about
+    # z: p_base = Rz(-90) (p_world - t), and Rz(-90) maps (x, y, z) to (y, -x, z).
+    base = T.make_transform([0.5, -0.3, 0.2], [0.0, 0.0, 90.0])
+    c30 = math.cos(math.radians(30))
+    tcp = T.perceiver_tcp_pose(math.radians(-30), math.radians(90), np.zeros(3), 0.6, base)
+    # Camera in the world: (0.6 cos 30, 0, 0.3); minus t: (0.6 cos 30 - 0.5, 0.3, 0.1).
+    np.testing.assert_allclose(tcp[:3, 3], [0.3, 0.5 - 0.6 * c30, 0.1], atol=1e-12)
+    # Optical axis (world (-cos 30, 0, -0.5)) and image right (world side = +y) in the base.
+    np.testing.assert_allclose(tcp[:3, 2], [0.0, c30, -0.5], atol=1e-12)
+    np.testing.assert_allclose(tcp[:3, 0], [1.0, 0.0, 0.0], atol=1e-12)
+    general = T.make_transform([0.3, -0.2, 0.1], [10.0, -20.0, 35.0])
+    tcp = T.perceiver_tcp_pose(-0.7, 1.2, CENTRE, 0.6, general)
+    np.testing.assert_allclose(general @ tcp, T.camera_pose_world(CENTRE, 0.6, -0.7, 1.2),
+                               atol=1e-12)
+
+
 def test_rpy_is_extrinsic_xyz():
     # R = Rz(90) Rx(90): x -> y, y -> z, z -> x.
     r = T.make_transform([0, 0, 0], [90.0, 0.0, 90.0])[:3, :3]

@@ -434,3 +434,18 @@ def test_v0_is_accurate_for_a_camera_next_to_the_centroid(gap):
     ref = d.radius * sphere.log(d.normal, unit(d, d.centroid))
     np.testing.assert_allclose(d.v0, ref, rtol=1e-10, atol=0)
     assert np.linalg.norm(d.v0) == pytest.approx(gap * d.radius, rel=1e-9, abs=0)
+
+
+@pytest.mark.parametrize("omega", [0.0, 0.3, 0.7, 1.0])
+def test_sector_is_the_papers_range_and_the_direction_maps_ends(omega):
+    """[theta2 (1 - omega), theta2 + theta1 omega] with v2 as the zero-degree axis (the
+    paper's omega-range); u = -1 and u = 1 reach its ends. Deterministic, with theta1 !=
+    theta2 so a swapped theta shows."""
+    d = build_davs(*example_ring())
+    assert abs(d.theta1 - d.theta2) > 0.02
+    lo, hi = d.sector(omega)
+    assert (lo, hi) == pytest.approx((d.theta2 * (1 - omega), d.theta2 + d.theta1 * omega),
+                                     abs=1e-15)
+    assert (d.angle(-1.0, omega), d.angle(1.0, omega)) == pytest.approx((lo, hi), abs=1e-15)
+    assert sphere.angle_between(d.direction(-1.0, omega), d.v2) == pytest.approx(lo, abs=1e-9)
+    assert sphere.angle_between(d.direction(1.0, omega), d.v2) == pytest.approx(hi, abs=1e-9)

@@ -227,3 +227,24 @@ def test_no_step_is_longer_than_max_radius(k):
     res = karcher_mean(points, initial=far, initial_radius=0.05, max_radius=0.05, max_iterations=k)
     assert res.iterations == k
     assert sphere.distance(res.point, far) <= k * 0.05 * (1 + 1e-9)
+
+
+def test_frechet_gradient_golden_and_finite_differences():
+    # F(p) = 1/2 sum d(p, x_i)^2 with x = (e_x, e_y) at p = e_x: grad = -log_p(e_y) = -pi/2 e_y.
+    ex, ey = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    np.testing.assert_allclose(frechet_gradient(np.stack((ex, ey)), ex), [0, -math.pi / 2, 0],
+                               atol=1e-15)
+    # Away from the mean: <grad F, u> is the directional derivative of F along exp_p(s u).
+    points = _elongated_cluster()
+    p = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0])
+    g = frechet_gradient(points, p)
+    assert abs(g @ p) < 1e-14 and np.linalg.norm(g) > 1.0
+
+    def cost(q):
+        return 0.5 * float(np.sum(sphere.distance(q, points) ** 2))
+
+    h = 1e-6
+    e1 = sphere._perpendicular(p)
+    for u in (e1, np.cross(p, e1)):
+        fd = (cost(sphere.exp(p, h * u)) - cost(sphere.exp(p, -h * u))) / (2 * h)
+        assert fd == pytest.approx(g @ u, abs=1e-7)

@@ -193,3 +193,58 @@ def test_subproblem_satisfies_kkt(g0, g1, h11, h12, h22, radius):
     vals = np.einsum("ij,j->i", grid, g) + 0.5 * np.einsum("ij,jk,ik->i", grid, h, grid)
     scale = 1.0 + np.abs(g).sum() * radius + np.abs(h).sum() * radius**2
     assert model(eta) <= vals.min() + 1e-9 * scale
+
+
+def _elongated_cluster() -> np.ndarray:
+    """20 points about +z, spread 0.8 rad along x and 0.1 rad along y (an anisotropic
+    Hessian, so swapping its diagonal terms matters)."""
+    rng = np.random.default_rng(5)
+    ax, ay = rng.uniform(-0.8, 0.8, 20), rng.uniform(-0.1, 0.1, 20)
+    tangents = np.stack((ax, ay, np.zeros(20)), axis=1)
+    return sphere.exp(np.broadcast_to([0.0, 0.0, 1.0], (20, 3)), tangents)
+
+
+@pytest.mark.parametrize("eps", [1e-2, 1e-3])
+@pytest.mark.parametrize("ang", [0.0, 0.7, 1.6])
+def test_one_step_near_the_mean_converges_quadratically(eps, ang):
+    """With the exact Riemannian Hessian one trust-region (Newton) step from eps away lands
+    within O(eps^2) of the mean; a wrong Hessian only gives O(eps)."""
+    points = _elongated_cluster()
+    ref = karcher_mean(points).point
+    e1 = sphere._perpendicular(ref)
+    e2 = np.cross(ref, e1)
+    start = sphere.exp(ref, eps * (math.cos(ang) * e1 + math.sin(ang) * e2))
+    res = karcher_mean(points, initial=start, max_iterations=1)
+    assert res.iterations == 1
+    assert sphere.distance(res.point, ref) < 1e-2 * eps**2
+
+
+@pytest.mark.parametrize("k", [1, 3, 5, 8])
+def test_no_step_is_longer_than_max_radius(k):
+    points = _elongated_cluster()
+    ref = karcher_mean(points).point
+    far = sphere.exp(ref, 1.0 * sphere._perpendicular(ref))
+    res = karcher_mean(points, initial=far, initial_radius=0.05, max_radius=0.05, max_iterations=k)
+    assert res.iterations == k
+    assert sphere.distance(res.point, far) <= k * 0.05 * (1 + 1e-9)
+
+
+def test_frechet_gradient_golden_and_finite_differences():
+    # F(p) = 1/2 sum d(p, x_i)^2 with x = (e_x, e_y) at p = e_x: grad = -log_p(e_y) = -pi/2 e_y.
+    ex, ey = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    np.testing.assert_allclose(frechet_gradient(np.stack((ex, ey)), ex), [0, -math.pi / 2, 0],
+                               atol=1e-15)
+    # Away from the mean: <grad F, u> is the directional derivative of F along exp_p(s u).
+    points = _elongated_cluster()
+    p = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0])
+    g = frechet_gradient(points, p)
+    assert abs(g @ p) < 1e-14 and np.linalg.norm(g) > 1.0
+
+    def cost(q):
+        return 0.5 * float(np.sum(sphere.distance(q, points) ** 2))
+
+    h = 1e-6
+    e1 = sphere._perpendicular(p)
+    for u in (e1, np.cross(p, e1)):
+        fd = (cost(sphere.exp(p, h * u)) - cost(sphere.exp(p, -h * u))) / (2 * h)
+        assert fd == pytest.approx(g @ u, abs=1e-7)

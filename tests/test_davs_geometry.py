@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 import pytest
@@ -392,18 +391,6 @@ def test_davs_is_frozen_and_read_only():
     for name in ("projected", "boundary", "centroid", "p1", "v0", "camera"):
         with pytest.raises(ValueError):
             getattr(d, name)[0] = 0.0
-
-
-def test_build_davs_is_fast_enough():
-    """Loose regression guard (the issue's target, 0.5 ms, is measured by `davs bench davs`)."""
-    scene = example_ring(36)
-    build_davs(*scene)
-    times = []
-    for _ in range(50):
-        t0 = time.perf_counter()
-        build_davs(*scene)
-        times.append(time.perf_counter() - t0)
-    assert float(np.median(times)) < 3e-3
 
 
 # ---- golden values (each test below kills a planted mutant) ----------------------------------

@@ -158,13 +158,6 @@ def _log3(x: _Vec, y: _Vec) -> _Vec:
     return _scale3(w, ratio)
 
 
-def _exp3(x: _Vec, v: _Vec) -> _Vec:
-    """``sphere.exp`` for one unit point and tangent vector, in floats."""
-    t = _norm3(v)
-    sc = math.sin(t) / t if t > 1e-8 else 1.0 - t * t / 6.0
-    return _unit3(_comb3(x, math.cos(t), v, sc))
-
-
 # --------------------------------------------------------------------------------------------
 # Stages of Algorithm 2 (separate functions so the benchmark can time each one).
 # --------------------------------------------------------------------------------------------

@@ -1342,7 +1342,6 @@ def read_probe(path: str | Path) -> Probe:
     Raises:
         ValueError: unreadable, or a missing or mistyped field (naming the file and it).
     """
-
     p = Path(path)
     try:
         d = json.loads(p.read_text())

@@ -1221,6 +1221,19 @@ def _signed(x):
     return f"{100 * x:+.1f}".replace("-", "−")
 
 
+def test_a_seed_level_interval_of_no_width_reads_no_spread():
+    """Every seed agreeing (100, 100, 100 against 0, 0, 0) gave "+100.0 [+100.0, +100.0]",
+    which reads as certainty; a spread of seeds keeps its interval."""
+    from types import SimpleNamespace
+
+    from davs.experiments.report import _seed_level_cell
+    agree = SimpleNamespace(seed_level_diff=1.0, seed_level_ci95=(1.0, 1.0))
+    assert _seed_level_cell(agree) == "+100.0 (no spread: every seed of each method agrees)"
+    spread = SimpleNamespace(seed_level_diff=0.5, seed_level_ci95=(-0.25, 1.25))
+    assert _seed_level_cell(spread) == "+50.0 [−25.0, +125.0]"
+    assert _seed_level_cell(SimpleNamespace(seed_level_diff=None, seed_level_ci95=None)) == "–"
+
+
 def test_a_comparison_whose_runs_trained_different_step_counts_is_marked(tmp_path):
     """comparison.md pooled DAVS seeds of 640 and 256 steps against PPO without a word."""
     runs = tmp_path / "runs"

@@ -1679,7 +1679,8 @@ def comparison_table(diffs: list[MethodDiff], probes: dict[str, Probe] | None = 
     lines += ["", "**Seed to seed.** Each method's success rate run by run (seed order), "
               "their standard deviation over seeds, and the seed-level difference of the "
               "means with a Welch t 95 % interval over seeds (– with fewer than 2 seeds a "
-              "side).", "",
+              "side; *no spread* where each method's seeds all agree, so that Welch's "
+              "interval has no width).", "",
               "| Task | Condition | Births | DAVS per seed | SD | PPO per seed | SD | "
               "seed-level diff [95 %] |", "|---|---|---|---|---|---|---|---|"]
     for d in diffs:
@@ -1690,9 +1691,19 @@ def comparison_table(diffs: list[MethodDiff], probes: dict[str, Probe] | None = 
             f"{_birth_label(cam, ee)} | {', '.join(_pct(r) for r in d.davs_seed_rates)} | "
             f"{_seed_sd(d.davs_seed_rates)} | {', '.join(_pct(r) for r in d.ppo_seed_rates)}"
             f" | {_seed_sd(d.ppo_seed_rates)} | "
-            + ("–" if d.seed_level_diff is None else
-               f"{_pp(d.seed_level_diff)} {_pp_ci(d.seed_level_ci95)}") + " |")
+            + _seed_level_cell(d) + " |")
     return "\n".join(lines)
+
+
+def _seed_level_cell(d: MethodDiff) -> str:
+    """The seed-level difference with its Welch interval; when neither method's rates vary
+    from seed to seed the interval has zero width, which says "no spread", not certainty."""
+    if d.seed_level_diff is None:
+        return "–"
+    lo, hi = d.seed_level_ci95
+    if lo == hi:
+        return f"{_pp(d.seed_level_diff)} (no spread: every seed of each method agrees)"
+    return f"{_pp(d.seed_level_diff)} {_pp_ci(d.seed_level_ci95)}"
 
 
 def _dagger(d: MethodDiff) -> str:

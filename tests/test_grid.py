@@ -220,6 +220,78 @@ def test_a_grown_budget_resumes_a_finished_run_and_redoes_its_evaluations(tmp_pa
     assert "eval  c/ppo_seed0/eval.json" in [j.key for j in todo(st)]
 
 
+def _extension(tmp_path):
+    """A run of budget 256 whose final is at step 320, with two evaluations of that final,
+    one of an earlier checkpoint (step 256), and the plan grown to 512."""
+    plan = two_run_plan()
+    d = write_run(tmp_path, plan.runs[0], checkpoints=(320,), final=320)
+    write_eval(d / "eval.json", steps=320)
+    write_eval(d / "eval_newdyn.json", steps=320, dynamics="new")
+    write_eval(d / "eval_early.json", steps=256)
+    bigger = parse_plan({**_plan_dict(), "defaults": {**_plan_dict()["defaults"],
+                                                      "steps": 512}})
+    return d, bigger
+
+
+def test_extending_a_finished_run_keeps_its_final_and_its_evaluations(tmp_path):
+    """Without it a grown budget overwrote final/ and redid the evaluations over the old."""
+    from davs.experiments.checkpoint import budget_label, read_checkpoint
+    from davs.experiments.train import prepare_run_dir
+
+    assert [budget_label(n) for n in (50_000, 100_000, 256)] == ["50k", "100k", "256"]
+    d, bigger = _extension(tmp_path)
+    st = grid_status(bigger, tmp_path)
+    assert "kept as final_256/, eval*_256.json" in st.runs[0].detail
+    old = {p.name: p.read_bytes() for p in d.glob("eval*.json")}
+    # the trial's resume (train(resume=True) calls prepare_run_dir first)
+    latest = prepare_run_dir(bigger.runs[0].config, d, resume=True, init_from=None)
+    assert latest.path == d / "checkpoints" / "step_000000320"
+    kept = read_checkpoint(d / "final_256")
+    assert (kept.num_timesteps, kept.kind, kept.config.total_steps) == (320, "final", 256)
+    assert (d / "final").is_dir()  # left where it was: the resume may still read it
+    # the final's evaluations carry the budget; the earlier checkpoint's stays as it is
+    assert sorted(p.name for p in d.glob("eval*.json")) == [
+        "eval_256.json", "eval_early.json", "eval_newdyn_256.json"]
+    assert (d / "eval_256.json").read_bytes() == old["eval.json"]
+    assert (d / "eval_newdyn_256.json").read_bytes() == old["eval_newdyn.json"]
+    # both evaluations are to run again, and what was kept travels with the run
+    st = grid_status(bigger, tmp_path)
+    assert [e.state for e in st.evals_of(st.runs[0].run)] == ["pending", "pending"]
+    assert st.files_to_commit()[:6] == [d / "config.json", d / "monitor.csv",
+                                        d / "checkpoints" / "step_000000320", d / "final_256",
+                                        d / "eval_256.json", d / "eval_newdyn_256.json"]
+    # a second call (a resumed extension) changes nothing
+    before = sorted(p.name for p in d.iterdir())
+    assert prepare_run_dir(bigger.runs[0].config, d, resume=True, init_from=None).path == \
+        latest.path
+    assert sorted(p.name for p in d.iterdir()) == before
+
+
+def test_a_resume_within_the_budget_keeps_nothing(tmp_path):
+    from davs.experiments.checkpoint import keep_final_before_extension
+
+    d, bigger = _extension(tmp_path)
+    assert keep_final_before_extension(d, 320) == []  # the budget the final already has
+    assert keep_final_before_extension(d, 256) == []
+    assert not (d / "final_256").exists() and (d / "eval.json").exists()
+    assert "kept as" not in grid_status(two_run_plan(), tmp_path).runs[0].detail
+
+
+@pytest.mark.parametrize("taken", ["folder", "eval"])
+def test_an_extension_whose_names_are_taken_moves_nothing(tmp_path, taken):
+    from davs.experiments.checkpoint import CheckpointError, keep_final_before_extension
+
+    d, _ = _extension(tmp_path)
+    if taken == "folder":
+        write_checkpoint(d / "final_256", two_run_plan().runs[0].config, 128, "final")
+    else:
+        write_eval(d / "eval_newdyn_256.json", steps=64)
+    names = sorted(p.name for p in d.iterdir())
+    with pytest.raises(CheckpointError, match="final_256|eval_newdyn_256.json"):
+        keep_final_before_extension(d, 512)
+    assert sorted(p.name for p in d.iterdir()) == names
+
+
 def _plan_dict():
     return {
         "defaults": {"env": "CubeBagClean-v2", "steps": 256, "seeds": [0], "n_envs": 1},

@@ -7,6 +7,8 @@ Layout of a run directory ``OUT``::
     OUT/tb/                               TensorBoard logs
     OUT/checkpoints/step_000123456/       periodic checkpoints (the newest few are kept)
     OUT/final/                            the checkpoint at the end of the budget
+    OUT/final_50k/, OUT/eval*_50k.json    an extended run's earlier final and its
+                                          evaluations (:func:`keep_final_before_extension`)
 
 Each checkpoint directory is self-contained (it can be copied elsewhere and evaluated):
 
@@ -24,6 +26,13 @@ A checkpoint whose ``model.zip`` or ``vecnormalize.pkl`` is torn (cut short or c
 
 A checkpoint is written to a temporary sibling directory and renamed into place, so an
 interruption while saving never leaves a half-written checkpoint under the final name.
+
+**Extending a finished run** (``davs train --resume`` or a grid plan with a larger budget)
+would overwrite ``final/`` and leave its evaluations stale, to be redone. Before it trains on,
+:func:`keep_final_before_extension` copies ``final/`` to ``final_<budget>/`` (the budget it
+was trained for: ``final_50k/``) and renames each evaluation of it, ``eval*.json`` of its
+step count, to ``eval*_<budget>.json``; ``davs report`` lists those beside the new final's
+as evaluations of another checkpoint (``runs.md``, *not final*), never in the tables.
 """
 
 from __future__ import annotations
@@ -43,10 +52,12 @@ from davs.files import writing
 __all__ = [
     "CheckpointError",
     "CheckpointInfo",
+    "budget_label",
     "check_compatible",
     "check_files",
     "clean_torn",
     "find_latest",
+    "keep_final_before_extension",
     "list_checkpoints",
     "load_ppo",
     "load_vecnormalize",
@@ -285,6 +296,83 @@ def clean_torn(run_dir: str | Path) -> list[Path]:
         shutil.rmtree(p, ignore_errors=True)
         log.warning("removed a torn checkpoint folder %s", p)
     return torn
+
+
+def budget_label(steps: int) -> str:
+    """``50000`` -> ``"50k"``; a budget that is no whole thousand keeps its digits."""
+    return f"{steps // 1000}k" if steps % 1000 == 0 else str(steps)
+
+
+def keep_final_before_extension(run_dir: str | Path, total_steps: int) -> list[Path]:
+    """Keep a finished run's ``final/`` and its evaluations before it trains on to
+    ``total_steps`` (module docstring, "Extending a finished run").
+
+    Nothing happens unless ``final/`` is a whole checkpoint trained for a budget below
+    ``total_steps``. It is safe to call again (a resume of an extension): an existing copy of
+    the same step is kept as it is, and an evaluation is renamed only while it is of the
+    final's step count and does not already carry the suffix.
+
+    Args:
+        run_dir: the run directory.
+        total_steps: the budget the run is about to train to.
+
+    Returns:
+        The paths written (the copy of ``final/`` first, then the renamed evaluations).
+
+    Raises:
+        CheckpointError: ``final_<budget>/`` exists and holds another step count, or an
+            evaluation's new name is taken by another file: nothing is moved.
+    """
+    run_dir = Path(run_dir)
+    try:
+        final = read_checkpoint(run_dir / "final")
+    except CheckpointError:
+        return []
+    budget = final.config.total_steps
+    if budget >= total_steps or final.num_timesteps >= total_steps:
+        return []
+    label = budget_label(budget)
+    kept = run_dir / f"final_{label}"
+    renames = []
+    for p in sorted(run_dir.glob("eval*.json")):
+        if p.stem.endswith(f"_{label}") or _eval_steps(p) != final.num_timesteps:
+            continue
+        target = p.with_name(f"{p.stem}_{label}.json")
+        if target.exists():
+            raise CheckpointError(f"cannot keep {p} as {target}: that name is taken; move "
+                                  "one of them before extending the run")
+        renames.append((p, target))
+    if kept.exists():
+        try:
+            same = read_checkpoint(kept).num_timesteps == final.num_timesteps
+        except CheckpointError:
+            same = False
+        if not same:
+            raise CheckpointError(f"cannot keep {final.path} as {kept}: that folder holds "
+                                  "something else; move it before extending the run")
+        written = []
+    else:
+        tmp = kept.with_name(kept.name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(final.path, tmp)
+        os.replace(tmp, kept)
+        written = [kept]
+    for p, target in renames:
+        os.replace(p, target)
+        written.append(target)
+    log.info("extending %s from %d to %d steps: kept %s", run_dir, final.num_timesteps,
+             total_steps, ", ".join(x.name for x in written) or "what was kept before")
+    return written
+
+
+def _eval_steps(path: Path) -> int | None:
+    """``meta.num_timesteps`` of an evaluation JSON (None: not one, or unreadable)."""
+    try:
+        with open(path) as fh:
+            n = json.load(fh)["meta"]["num_timesteps"]
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
+        return None
+    return n if isinstance(n, int) and not isinstance(n, bool) else None
 
 
 def resolve_checkpoint(path: str | Path) -> CheckpointInfo:

@@ -16,7 +16,10 @@ trainable runs in a thread, where no signal handler can be installed). And it st
 **Layout** (what ``davs report`` reads): ``DIR/<cell>/<run>_seed<k>/`` with ``config.json``,
 ``monitor.csv``, ``checkpoints/``, ``final/``, ``eval*.json`` (see
 :mod:`davs.experiments.checkpoint`), plus ``grid_errors.log`` with the full error of each
-failed attempt.
+failed attempt. A plan whose budget grew past a finished run's extends it: the run trains
+on from its newest checkpoint, and its earlier ``final/`` and evaluations are kept as
+``final_<budget>/`` and ``eval*_<budget>.json`` (``final_50k/``, ``eval_50k.json``) before
+it does, so the new evaluations never overwrite them.
 
 **What is finished** (:func:`grid_status`, from the files only, nothing is changed):
 
@@ -97,7 +100,12 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from davs.experiments.checkpoint import CheckpointError, find_latest, read_checkpoint
+from davs.experiments.checkpoint import (
+    CheckpointError,
+    budget_label,
+    find_latest,
+    read_checkpoint,
+)
 from davs.experiments.config import TrainConfig
 from davs.experiments.plan import EvalSpec, Plan, RunSpec, select_keys
 from davs.experiments.runlock import (
@@ -254,9 +262,22 @@ class GridStatus:
                 if (rs.path / name).is_file():
                     out.append(rs.path / name)
             out.append(rs.checkpoint)
+            out += kept_before_extension(rs.path)
             if rs.state == "finished":
                 out += [e.path for e in self.evals_of(rs.run) if e.state == "finished"]
         return out
+
+
+def kept_before_extension(run_dir: Path) -> list[Path]:
+    """What :func:`davs.experiments.checkpoint.keep_final_before_extension` kept in
+    ``run_dir``: each ``final_<budget>/`` and the ``eval*_<budget>.json`` beside it."""
+    out: list[Path] = []
+    for kept in sorted(run_dir.glob("final_*")):
+        if not kept.is_dir() or kept.name.endswith((".tmp", ".old")):
+            continue
+        label = kept.name.removeprefix("final_")
+        out += [kept, *sorted(run_dir.glob(f"eval*_{label}.json"))]
+    return out
 
 
 def _saved_config(run_dir: Path) -> dict[str, Any] | None:
@@ -315,8 +336,13 @@ def _run_state(run: RunSpec, out: Path) -> RunStatus:
     if latest is None:
         return RunStatus(run, d, "unfinished", 0, None,
                          "no intact checkpoint: starts again" + torn)
+    extend = ""
+    if final is not None and final.config.total_steps < run.config.total_steps:
+        label = budget_label(final.config.total_steps)
+        extend = (f"; extends a finished run: its final/ and evaluations are kept as "
+                  f"final_{label}/, eval*_{label}.json")
     return RunStatus(run, d, "unfinished", latest.num_timesteps, latest.path,
-                     f"resumes from {latest.path.relative_to(d)}" + torn)
+                     f"resumes from {latest.path.relative_to(d)}" + extend + torn)
 
 
 def expected_eval_meta(run: RunSpec, spec: EvalSpec) -> dict[str, Any]:

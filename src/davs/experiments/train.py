@@ -52,6 +52,7 @@ from davs.experiments.checkpoint import (
     check_compatible,
     clean_torn,
     find_latest,
+    keep_final_before_extension,
     list_checkpoints,
     load_ppo,
     load_vecnormalize,
@@ -472,6 +473,8 @@ def prepare_run_dir(cfg: TrainConfig, run_dir: Path, resume: bool,
             raise ValueError(f"--resume: the config differs from {source} in {diff}; resume "
                              f"with the saved settings")
     clean_torn(run_dir)
+    # A finished run trained on to a larger budget keeps its final and its evaluations.
+    keep_final_before_extension(run_dir, cfg.total_steps)
     return find_latest(run_dir)
 
 

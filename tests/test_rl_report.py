@@ -1562,6 +1562,38 @@ def test_the_extension_rule_per_cell(tmp_path):
     assert {r["run"]: r["finished"] for r in j["runs"]}[str(runs / "c_ppo")] is False
 
 
+def test_an_extended_cell_spends_the_rule_and_its_50k_evaluations_stay_apart(tmp_path):
+    """After the one extension the rule read "fires" again at 100 k, and a kept 50 k
+    evaluation must not be pooled with the 100 k one."""
+    up = _two_windows(lambda i: False, lambda i: True, lambda i: 0.0, lambda i: 0.0)
+    runs = tmp_path / "runs"
+    d = _monitor(runs / "a_davs", up, "davs", 1.0, 3)
+    _finish(d, steps=100_000)
+    (d / "final_50k").mkdir()  # what keep_final_before_extension leaves
+    _ev(d / "eval.json", "davs", 1.0, 3, [OK, OK], env="CubeBagClean-v1")
+    _ev(d / "eval_50k.json", "davs", 1.0, 3, [FAIL, FAIL], env="CubeBagClean-v1")
+    _steps(d / "eval.json", 100_000)
+    _steps(d / "eval_50k.json", 50_176)
+    _finish(_monitor(runs / "a_ppo", up, seed=0), steps=100_000)  # not extended itself
+    out = tmp_path / "out"
+    build_report(runs, out)
+    j = json.loads((out / "learning.json").read_text())
+    (ext,) = [c["extension"] for c in j["cells"]]
+    assert ext["fires"] is False and ext["extended"] == [str(d)]
+    assert {r["run"]: r["extended_from"] for r in j["runs"]} == {
+        str(d): ["final_50k"], str(runs / "a_ppo"): []}
+    md = (out / "learning.md").read_text()
+    assert ("**spent: the cell was extended once already (1 of 2 run(s) keep final_50k/), "
+            "and the rule allows no other extension (above 0 at this budget: ppo (w/o DAVS) "
+            "seed 0 (+100.0") in md
+    # the tables read the 100 k evaluation; runs.md lists the 50 k one apart
+    runs_md = (out / "runs.md").read_text()
+    assert "| 50176 (not final) |" in runs_md
+    (g,) = [x for x in json.loads((out / "summary.json").read_text())
+            if x["method"] == "davs"]
+    assert (g["episodes"], g["success_rate"]) == (2, 1.0)
+
+
 # ---------------------------------------------------------------------------- budget check
 def _steps(path, n):
     d = json.loads(path.read_text())

@@ -58,6 +58,7 @@ __all__ = [
     "clean_torn",
     "find_latest",
     "keep_final_before_extension",
+    "kept_finals",
     "list_checkpoints",
     "load_ppo",
     "load_vecnormalize",
@@ -363,6 +364,13 @@ def keep_final_before_extension(run_dir: str | Path, total_steps: int) -> list[P
     log.info("extending %s from %d to %d steps: kept %s", run_dir, final.num_timesteps,
              total_steps, ", ".join(x.name for x in written) or "what was kept before")
     return written
+
+
+def kept_finals(run_dir: str | Path) -> list[Path]:
+    """The ``final_<budget>/`` folders :func:`keep_final_before_extension` left in
+    ``run_dir``, in name order (none for a run never extended)."""
+    return [p for p in sorted(Path(run_dir).glob("final_*"))
+            if p.is_dir() and not p.name.endswith((".tmp", ".old"))]
 
 
 def _eval_steps(path: Path) -> int | None:

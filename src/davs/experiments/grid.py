@@ -104,6 +104,7 @@ from davs.experiments.checkpoint import (
     CheckpointError,
     budget_label,
     find_latest,
+    kept_finals,
     read_checkpoint,
 )
 from davs.experiments.config import TrainConfig
@@ -272,9 +273,7 @@ def kept_before_extension(run_dir: Path) -> list[Path]:
     """What :func:`davs.experiments.checkpoint.keep_final_before_extension` kept in
     ``run_dir``: each ``final_<budget>/`` and the ``eval*_<budget>.json`` beside it."""
     out: list[Path] = []
-    for kept in sorted(run_dir.glob("final_*")):
-        if not kept.is_dir() or kept.name.endswith((".tmp", ".old")):
-            continue
+    for kept in kept_finals(run_dir):
         label = kept.name.removeprefix("final_")
         out += [kept, *sorted(run_dir.glob(f"eval*_{label}.json"))]
     return out

@@ -2202,6 +2202,9 @@ class Extension:
         unfinished: the runs without a whole ``final/`` at their budget
             (:func:`run_finished`).
         undecided: the runs with fewer than 2 episodes in a window (no interval).
+        extended: the runs already extended once (a kept ``final_<budget>/``,
+            :func:`davs.experiments.checkpoint.keep_final_before_extension`); with any, the
+            rule is spent: it never fires again, and the reason says what it would read.
     """
 
     fires: bool | None
@@ -2209,6 +2212,7 @@ class Extension:
     by: tuple[str, ...]
     unfinished: tuple[str, ...]
     undecided: tuple[str, ...]
+    extended: tuple[str, ...] = ()
 
 
 def _run_label(en: dict[str, Any]) -> str:
@@ -2244,9 +2248,20 @@ def extension_rule(entries: list[dict[str, Any]]) -> Extension:
                   f"with fewer than 2 episodes in a window")
     else:
         fires, reason = False, "does not fire: no run's lower bound is above 0"
+    extended = [en for en in entries if en.get("extended_from")]
+    if extended:
+        # One extension, by a rule fixed in advance: once it has run, the rule is spent.
+        kept = sorted({k for en in extended for k in en["extended_from"]})
+        now = (f"above 0 at this budget: {above}" if by
+               else "no run's lower bound is above 0 at this budget")
+        fires, reason = False, (
+            f"spent: the cell was extended once already ({len(extended)} of {len(entries)} "
+            f"run(s) keep {', '.join(kept)}/), and the rule allows no other extension ({now}"
+            + (f"; {len(unfinished)} run(s) still training" if unfinished else "") + ")")
     return Extension(fires, reason, tuple(en["run"] for en in by),
                      tuple(en["run"] for en in unfinished),
-                     tuple(en["run"] for en in undecided))
+                     tuple(en["run"] for en in undecided),
+                     tuple(en["run"] for en in extended))
 
 
 def learning_table(runs: list[tuple[dict[str, Any], Path]],
@@ -2256,6 +2271,7 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
     """``learning.md`` and the run and cell entries of ``learning.json``:
     :func:`learning_stats` of every run, one table per cell, under it the cell's
     :func:`extension_rule`."""
+    from davs.experiments.checkpoint import kept_finals
     from davs.experiments.monitor_csv import read_monitor
 
     entries = []
@@ -2269,7 +2285,8 @@ def learning_table(runs: list[tuple[dict[str, Any], Path]],
             "ee_birth": e["ee_birth"], "dynamics": e.get("dynamics", "seen"),
             "shape": e.get("shape", "train"), "variant": variant(cfg["env_id"], e),
             "method": cfg["method"], "omega": cfg.get("omega"), "seed": cfg.get("seed"),
-            "finished": run_finished(mon.parent, cfg), **asdict(st)})
+            "finished": run_finished(mon.parent, cfg),
+            "extended_from": [k.name for k in kept_finals(mon.parent)], **asdict(st)})
     k = window_steps / 1000
     kk = f"{k:g} k"
     lines = ["# Learning per run", "",

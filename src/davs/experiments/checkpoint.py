@@ -56,8 +56,10 @@ __all__ = [
     "check_compatible",
     "check_files",
     "clean_torn",
+    "extension_label",
     "find_latest",
     "keep_final_before_extension",
+    "kept_before_extension",
     "kept_finals",
     "list_checkpoints",
     "load_ppo",
@@ -304,6 +306,16 @@ def budget_label(steps: int) -> str:
     return f"{steps // 1000}k" if steps % 1000 == 0 else str(steps)
 
 
+def extension_label(final: CheckpointInfo, total_steps: int) -> str | None:
+    """The suffix under which :func:`keep_final_before_extension` keeps ``final`` before
+    its run trains on to ``total_steps`` (``"50k"``); None when training to
+    ``total_steps`` is no extension of it (its budget or step count is not below)."""
+    budget = final.config.total_steps
+    if budget >= total_steps or final.num_timesteps >= total_steps:
+        return None
+    return budget_label(budget)
+
+
 def keep_final_before_extension(run_dir: str | Path, total_steps: int) -> list[Path]:
     """Keep a finished run's ``final/`` and its evaluations before it trains on to
     ``total_steps`` (module docstring, "Extending a finished run").
@@ -329,10 +341,9 @@ def keep_final_before_extension(run_dir: str | Path, total_steps: int) -> list[P
         final = read_checkpoint(run_dir / "final")
     except CheckpointError:
         return []
-    budget = final.config.total_steps
-    if budget >= total_steps or final.num_timesteps >= total_steps:
+    label = extension_label(final, total_steps)
+    if label is None:
         return []
-    label = budget_label(budget)
     kept = run_dir / f"final_{label}"
     renames = []
     for p in sorted(run_dir.glob("eval*.json")):
@@ -371,6 +382,16 @@ def kept_finals(run_dir: str | Path) -> list[Path]:
     ``run_dir``, in name order (none for a run never extended)."""
     return [p for p in sorted(Path(run_dir).glob("final_*"))
             if p.is_dir() and not p.name.endswith((".tmp", ".old"))]
+
+
+def kept_before_extension(run_dir: str | Path) -> list[Path]:
+    """Everything :func:`keep_final_before_extension` kept in ``run_dir``: each
+    ``final_<budget>/`` followed by the ``eval*_<budget>.json`` beside it."""
+    out: list[Path] = []
+    for kept in kept_finals(run_dir):
+        label = kept.name.removeprefix("final_")
+        out += [kept, *sorted(Path(run_dir).glob(f"eval*_{label}.json"))]
+    return out
 
 
 def _eval_steps(path: Path) -> int | None:

@@ -102,9 +102,9 @@ from typing import Any
 
 from davs.experiments.checkpoint import (
     CheckpointError,
-    budget_label,
+    extension_label,
     find_latest,
-    kept_finals,
+    kept_before_extension,
     read_checkpoint,
 )
 from davs.experiments.config import TrainConfig
@@ -269,16 +269,6 @@ class GridStatus:
         return out
 
 
-def kept_before_extension(run_dir: Path) -> list[Path]:
-    """What :func:`davs.experiments.checkpoint.keep_final_before_extension` kept in
-    ``run_dir``: each ``final_<budget>/`` and the ``eval*_<budget>.json`` beside it."""
-    out: list[Path] = []
-    for kept in kept_finals(run_dir):
-        label = kept.name.removeprefix("final_")
-        out += [kept, *sorted(run_dir.glob(f"eval*_{label}.json"))]
-    return out
-
-
 def _saved_config(run_dir: Path) -> dict[str, Any] | None:
     """The run's ``config.json`` as :meth:`TrainConfig.to_dict` writes it (None: absent).
     Read here, not with ``train.read_config``, so that status imports neither torch nor
@@ -335,11 +325,10 @@ def _run_state(run: RunSpec, out: Path) -> RunStatus:
     if latest is None:
         return RunStatus(run, d, "unfinished", 0, None,
                          "no intact checkpoint: starts again" + torn)
-    extend = ""
-    if final is not None and final.config.total_steps < run.config.total_steps:
-        label = budget_label(final.config.total_steps)
-        extend = (f"; extends a finished run: its final/ and evaluations are kept as "
-                  f"final_{label}/, eval*_{label}.json")
+    label = None if final is None else extension_label(final, run.config.total_steps)
+    extend = ("" if label is None else
+              f"; extends a finished run: its final/ and evaluations are kept as "
+              f"final_{label}/, eval*_{label}.json")
     return RunStatus(run, d, "unfinished", latest.num_timesteps, latest.path,
                      f"resumes from {latest.path.relative_to(d)}" + extend + torn)
 

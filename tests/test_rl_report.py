@@ -598,11 +598,11 @@ def test_runs_md_without_episodes_shows_the_summary_and_no_pooled_row(tmp_path):
     assert "| davs (ω=1) | pooled | 1 run(s) | – | – | – | – | – | – |" in md
 
 
-def _traced_eval(path, method, omega, seed, successes, behaviour):
+def _traced_eval(path, method, omega, seed, successes, behaviour, **meta):
     path.parent.mkdir(parents=True, exist_ok=True)
     d = {"meta": {"env_id": "CubeBagClean-v3", "camera_birth": "fixed", "ee_birth": "fixed",
                   "dynamics": "seen", "shape": "train", "method": method, "omega": omega,
-                  "train_seed": seed},
+                  "train_seed": seed, **meta},
          "summary": {"episodes": 20, "successes": successes, "success_rate": successes / 20,
                      "mean_length": 30.0, "mean_reward": 1.0},
          "episodes": [],
@@ -620,23 +620,30 @@ def test_behaviour_md_puts_each_figure_in_its_column(tmp_path):
     _traced_eval(tmp_path / "runs" / "davs_seed1" / "trace.json", "davs", 1.0, 1, 19, full)
     old = {k: v for k, v in full.items() if not k.startswith(("potential", "mouth"))}
     _traced_eval(tmp_path / "runs" / "oracle.json", "oracle", None, None, 20, old)
+    # a trace of a checkpoint that is not its run's final (e.g. the 50 k final of a run
+    # extended since): its step is marked
+    _traced_eval(tmp_path / "runs" / "davs_seed2_320.json", "davs", 1.0, 2, 3, full,
+                 num_timesteps=320, checkpoint="x/davs_seed2/checkpoints/step_000000320")
     _eval(tmp_path / "runs" / "untraced.json", "ppo", None, 0, 0.5, 100.0, 2.0,
           env="CubeBagClean-v3")
     md = (tmp_path / "out" / "behaviour.md")
     build_report(tmp_path / "runs", tmp_path / "out")
     rows = [r for r in md.read_text().splitlines() if r.startswith("| ")]
     head = [c.strip() for c in rows[0].strip("|").split("|")]
-    cells = {r.split("|")[1].strip(): [c.strip() for c in r.strip("|").split("|")]
-             for r in rows[2:]}
-    assert set(cells) == {"davs (ω=1)", "oracle"}  # the untraced evaluation has no row
-    davs, oracle = cells["davs (ω=1)"], cells["oracle"]
-    assert davs[1:3] == ["1", "19/20"] and oracle[1:3] == ["–", "20/20"]
-    for (h, ks, nd), cell in zip(BEHAVIOUR_COLUMNS, davs[3:], strict=True):
-        assert head[3 + BEHAVIOUR_COLUMNS.index((h, ks, nd))] == h
+    assert head[:4] == ["policy", "seed", "step", "success"]
+    cells = {tuple(c.strip() for c in r.strip("|").split("|")[:2]):
+             [c.strip() for c in r.strip("|").split("|")] for r in rows[2:]}
+    # the untraced evaluation has no row
+    assert set(cells) == {("davs (ω=1)", "1"), ("davs (ω=1)", "2"), ("oracle", "–")}
+    davs, oracle = cells[("davs (ω=1)", "1")], cells[("oracle", "–")]
+    assert davs[2:4] == ["–", "19/20"] and oracle[2:4] == ["–", "20/20"]
+    assert cells[("davs (ω=1)", "2")][2:4] == ["320 (not final)", "3/20"]
+    for (h, ks, nd), cell in zip(BEHAVIOUR_COLUMNS, davs[4:], strict=True):
+        assert head[4 + BEHAVIOUR_COLUMNS.index((h, ks, nd))] == h
         sep = " → " if "→" in h else ", "
         assert cell == sep.join(f"{full[k]:.{nd}f}" for k in ks), h
     # an old trace without potential and mouth area: those cells are dashes
-    col = {h: c for (h, _, _), c in zip(BEHAVIOUR_COLUMNS, oracle[3:], strict=True)}
+    col = {h: c for (h, _, _), c in zip(BEHAVIOUR_COLUMNS, oracle[4:], strict=True)}
     assert col["Φ drawdown"] == "–" and col["opening: mouth area at birth → most (units²)"] \
         == "– → –"
     assert col["camera path (°)"] == f"{full['camera_path_deg']:.1f}"

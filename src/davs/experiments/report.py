@@ -2373,8 +2373,10 @@ BEHAVIOUR_COLUMNS: tuple[tuple[str, tuple[str, ...], int], ...] = (
 def behaviour_table(evals: list[dict[str, Any]]) -> str:
     """``behaviour.md``: per cell, a row per traced evaluation (``davs evaluate --trace``,
     whose JSON holds ``behaviour``, :func:`davs.experiments.trace.summarize_behaviour`):
-    success and the means over its episodes of :data:`BEHAVIOUR_COLUMNS`. A figure the
-    trace lacks (an old trace, or no episode with a cube pixel) shows ``–``."""
+    its checkpoint's step (*not final* when it is not the run's final one, e.g. the 50 k
+    final of a run extended since), success and the means over its episodes of
+    :data:`BEHAVIOUR_COLUMNS`. A figure the trace lacks (an old trace, or no episode with a
+    cube pixel) shows ``–``."""
     cells: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     for e in evals:
         if isinstance(e.get("behaviour"), dict):
@@ -2387,9 +2389,9 @@ def behaviour_table(evals: list[dict[str, Any]]) -> str:
         lines.append("No traced evaluations found.")
     for cell in sorted(cells, key=lambda c: tuple(str(x) for x in c)):
         lines += [_cell_title(cell), "",
-                  "| policy | seed | success | " + " | ".join(h for h, _, _ in
-                                                            BEHAVIOUR_COLUMNS) + " |",
-                  "| --- | --- | --- |" + " --- |" * len(BEHAVIOUR_COLUMNS)]
+                  "| policy | seed | step | success | "
+                  + " | ".join(h for h, _, _ in BEHAVIOUR_COLUMNS) + " |",
+                  "| --- | --- | --- | --- |" + " --- |" * len(BEHAVIOUR_COLUMNS)]
         rows = sorted(cells[cell], key=lambda e: (_method_order((e["meta"]["method"],
                                                                  e["meta"].get("omega"))),
                                                   e["meta"].get("train_seed") or 0,
@@ -2404,6 +2406,7 @@ def behaviour_table(evals: list[dict[str, Any]]) -> str:
             seed = m.get("train_seed")
             lines.append(f"| {_method_name(m['method'], m.get('omega'))} | "
                          f"{'–' if seed is None else seed} | "
+                         f"{_step(e)}{'' if e['_final'] else ' (not final)'} | "
                          f"{int(st.get('successes', 0))}/{int(st.get('episodes', 0))} | "
                          + " | ".join(cols) + " |")
         lines.append("")

@@ -30,7 +30,13 @@ def test_paper_plan_is_tables_1_and_2_on_the_newest_task():
     plan = load_plan(PLANS / "paper.toml")
     assert len(plan.runs) == 42 and plan.n_evaluations == 90 and plan.retries == 2
     assert {r.config.env_id for r in plan.runs} == set(ENV_IDS)
-    assert all(r.config.total_steps == 50_000 and r.config.n_envs == 2 for r in plan.runs)
+    assert all(r.config.n_envs == 2 for r in plan.runs)
+    # 50 k a run, but for the one cell whose extension rule fired (docs/experiments.md):
+    # all 10 runs of CubeBagObst random/random, the pilot's included, go on to 100 k
+    steps = {r.key: r.config.total_steps for r in plan.runs}
+    extended = {k for k, n in steps.items() if k.startswith("obst_randcam_randee/")}
+    assert len(extended) == 10 and all(steps[k] == 100_000 for k in extended)
+    assert all(n == 50_000 for k, n in steps.items() if k not in extended)
     # 1. Table 1's four CubeBagClean cells come first: their 24 runs (ppo and davs, 3 seeds)
     # get seen, new-dynamics and unseen-shape evaluations, none deferred, so that each
     # run's three evaluations follow its training.
@@ -78,7 +84,9 @@ def test_davs_train_defaults_to_the_paper_plans_budget(capsys):
     from davs.cli.rl_cmds import _new_config
     from davs.experiments.config import TrainConfig
 
-    budgets = {r.config.total_steps for r in load_plan(PLANS / "paper.toml").runs}
+    # the plan's budget; the one extended cell (100 k, by the plan's rule) is not the default
+    budgets = {r.config.total_steps for r in load_plan(PLANS / "paper.toml").runs
+               if not r.key.startswith("obst_randcam_randee/")}
     assert budgets == {TrainConfig().total_steps} == {50_000}
     parser = build_parser()
     args = parser.parse_args(["train", "--out", "runs/x"])

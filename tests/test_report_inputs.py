@@ -364,5 +364,5 @@ def test_the_eval_doc_of_these_tests_is_a_valid_evaluation(tmp_path):
     res = build_report(runs, tmp_path / "out")
     md = Path(res["runs"]).read_text()
     assert "| ppo (w/o DAVS) | 0 | ppo_seed0 | – | 3 |" in md
-    assert "| ppo (w/o DAVS) | 0 | 2/3 | – → – | –, – | –, – | 12.0 | – |" in \
+    assert "| ppo (w/o DAVS) | 0 | – | 2/3 | – → – | –, – | –, – | 12.0 | – |" in \
         Path(res["behaviour"]).read_text()

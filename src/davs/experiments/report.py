@@ -1955,7 +1955,10 @@ def _stats_cells(st: dict[str, Any] | None) -> list[str]:
 
 
 def _step(e: dict[str, Any]) -> str:
-    return "–" if e["_step"] is None else str(e["_step"])
+    """The step count of the checkpoint ``e`` evaluates, marked *not final* when it is not
+    its run's final one (runs.md, behaviour.md)."""
+    step = "–" if e["_step"] is None else str(e["_step"])
+    return step if e["_final"] else f"{step} (not final)"
 
 
 def runs_table(evals: list[dict[str, Any]]) -> str:
@@ -2005,7 +2008,7 @@ def runs_table(evals: list[dict[str, Any]]) -> str:
                 if len(_known(steps)) > 1:
                     notes.append(f"† {name}: {_budget_note(steps)}.")
             for e in others:
-                lines.append(_run_row(name, e, f"{_step(e)} (not final)"))
+                lines.append(_run_row(name, e, _step(e)))
         if any(_static_on_obstacle(m, cell[1] or cell[0]) for m, _ in cells[cell]):
             notes.append(f"static: {STATIC_OBSTACLE_NOTE}.")
         if notes:
@@ -2406,7 +2409,7 @@ def behaviour_table(evals: list[dict[str, Any]]) -> str:
             seed = m.get("train_seed")
             lines.append(f"| {_method_name(m['method'], m.get('omega'))} | "
                          f"{'–' if seed is None else seed} | "
-                         f"{_step(e)}{'' if e['_final'] else ' (not final)'} | "
+                         f"{_step(e)} | "
                          f"{int(st.get('successes', 0))}/{int(st.get('episodes', 0))} | "
                          + " | ".join(cols) + " |")
         lines.append("")

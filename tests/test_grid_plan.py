@@ -11,6 +11,8 @@ from davs.env_specs import ENV_IDS
 from davs.experiments.plan import PlanError, load_plan, parse_plan
 
 PLANS = Path(__file__).resolve().parents[1] / "plans"
+# the one cell of plans/paper.toml whose extension rule fired (docs/experiments.md): 100 k
+EXTENDED_CELL = "obst_randcam_randee/"
 
 
 def base_plan() -> dict:
@@ -34,7 +36,7 @@ def test_paper_plan_is_tables_1_and_2_on_the_newest_task():
     # 50 k a run, but for the one cell whose extension rule fired (docs/experiments.md):
     # all 10 runs of CubeBagObst random/random, the pilot's included, go on to 100 k
     steps = {r.key: r.config.total_steps for r in plan.runs}
-    extended = {k for k, n in steps.items() if k.startswith("obst_randcam_randee/")}
+    extended = {k for k, n in steps.items() if k.startswith(EXTENDED_CELL)}
     assert len(extended) == 10 and all(steps[k] == 100_000 for k in extended)
     assert all(n == 50_000 for k, n in steps.items() if k not in extended)
     # 1. Table 1's four CubeBagClean cells come first: their 24 runs (ppo and davs, 3 seeds)
@@ -86,7 +88,7 @@ def test_davs_train_defaults_to_the_paper_plans_budget(capsys):
 
     # the plan's budget; the one extended cell (100 k, by the plan's rule) is not the default
     budgets = {r.config.total_steps for r in load_plan(PLANS / "paper.toml").runs
-               if not r.key.startswith("obst_randcam_randee/")}
+               if not r.key.startswith(EXTENDED_CELL)}
     assert budgets == {TrainConfig().total_steps} == {50_000}
     parser = build_parser()
     args = parser.parse_args(["train", "--out", "runs/x"])
